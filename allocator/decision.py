@@ -7,7 +7,15 @@ from enum import StrEnum
 
 import numpy as np
 
-from .incentive import IncentiveGraph, _row, _scratch_graph, incentive_graph
+from .incentive import (
+    DEFAULT_PARAMS,
+    IncentiveGraph,
+    _active,
+    _row,
+    _shared_depot_distance,
+    _swarm_weights,
+    incentive_graph,
+)
 from .matching import _match_positive
 from .state import IncentiveParams, Robots, Tasks
 
@@ -71,21 +79,23 @@ def _order(ids: np.ndarray) -> np.ndarray | None:
     return np.argsort(ids, kind="stable")
 
 
-def _match(graph: IncentiveGraph, robots: Robots, tasks: Tasks) -> np.ndarray:
-    # Match in the canonical (id-sorted) order so that the tie-break does not
-    # depend on the order in which a robot happens to hold its peers and tasks.
-    ro, to = _order(robots.ids), _order(tasks.ids)
-    if ro is None and to is None:
-        rows = np.flatnonzero(graph.feasible.any(axis=1))
-        cols = np.flatnonzero(graph.feasible[rows].any(axis=0)) if rows.size else rows
-        return _match_positive(graph.weights, rows, cols)
-    ro = np.arange(len(robots)) if ro is None else ro
-    to = np.arange(len(tasks)) if to is None else to
-    canon = _match_positive(graph.weights[np.ix_(ro, to)])
-    match = np.full(len(robots), -1, dtype=np.intp)
-    hit = canon >= 0
-    match[ro[hit]] = to[canon[hit]]
-    return match
+def _canonical_rows(robots: Robots, p: IncentiveParams) -> np.ndarray:
+    """The robots that take part, in the order in which the matching takes them.
+
+    That order is a function of the shared state alone, never of the order in
+    which a robot happens to hold its peers and tasks, so that all robots
+    computing on one state break ties alike: by the bound of Eq. (1) with
+    d = 0, (l^r − ε)·exp(−t^r/α), largest first, and then by id. Richest rows
+    first is also what keeps the solver's augmenting paths short.
+    """
+    rows = np.flatnonzero(_active(robots, p))
+    order = _order(robots.ids[rows])
+    if order is not None:
+        rows = rows[order]
+    bound = (robots.range_left[rows] - p.epsilon) * np.exp(
+        (robots.free_time[rows] + p.service_time) * (-1.0 / p.alpha)
+    )
+    return rows[np.argsort(-bound, kind="stable")]
 
 
 def allocate(robots: Robots, tasks: Tasks, params: IncentiveParams | None = None) -> Allocation:
@@ -110,12 +120,20 @@ def allocate(robots: Robots, tasks: Tasks, params: IncentiveParams | None = None
     The bigraph holds every robot that takes part and the union of their feasible
     tasks; edge weights are the incentives of Eq. (1) (:func:`incentive_graph`).
     The matching is exact (:func:`max_weight_matching`) and uses only real edges.
-    Ties are broken by robot and task id, so any robot that computes on the same
-    state gets the same assignment; this includes the mission start, when all
-    robots stand at the depot (the reference code's start-up sort is not used).
+    Ties are broken by a fixed order of robots (largest incentive bound first,
+    then id) and by task id, so any robot that computes on the same state gets
+    the same assignment; this includes the mission start, when all robots stand
+    at the depot (the reference code's start-up sort is not used).
     """
-    graph = incentive_graph(robots, tasks, params)
-    return Allocation(_match(graph, robots, tasks), graph)
+    p = params if params is not None else DEFAULT_PARAMS
+    graph = incentive_graph(robots, tasks, p)
+    rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
+    w = graph.weights[rows] if cols is None else graph.weights[np.ix_(rows, cols)]
+    canon = _match_positive(w, presorted=True)
+    match = np.full(len(robots), -1, dtype=np.intp)
+    hit = canon >= 0
+    match[rows[hit]] = canon[hit] if cols is None else cols[canon[hit]]
+    return Allocation(match, graph)
 
 
 def decide(
@@ -159,27 +177,25 @@ def decide(
     if where.size == 0:
         raise ValueError(f"robot_id {robot_id} is not among robots.ids")
     r = int(where[0])
-    p = params if params is not None else IncentiveParams()
+    p = params if params is not None else DEFAULT_PARAMS
     if robots.payload[r] <= 0:
         return Decision(robot_id, None, Reason.NO_PAYLOAD)
     if robots.range_left[r] <= p.epsilon:
         return Decision(robot_id, None, Reason.NO_RANGE)
     # Its own row first: a robot with no edge of positive incentive need not
     # build the m x n graph of the whole swarm.
-    finish, excess = _row(robots, r, tasks, p)
+    d0 = _shared_depot_distance(robots, tasks)
+    finish, excess = _row(robots, r, tasks, p, d0)
     in_time = finish <= tasks.deadline
     if not (in_time & (excess > 0)).any():
         return Decision(
             robot_id, None, Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
         )
-    graph = _scratch_graph(robots, tasks, p)
-    i = int(_match(graph, robots, tasks)[r])
-    if i < 0:
+    rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
+    w = _swarm_weights(robots, rows, tasks, cols, p, d0)
+    k = int(np.flatnonzero(rows == r)[0])
+    j = int(_match_positive(w, presorted=True)[k])
+    if j < 0:
         return Decision(robot_id, None, Reason.UNMATCHED)
-    return Decision(
-        robot_id,
-        int(tasks.ids[i]),
-        Reason.MATCHED,
-        float(graph.finish_time[r, i]),
-        float(graph.weights[r, i]),
-    )
+    i = j if cols is None else int(cols[j])
+    return Decision(robot_id, int(tasks.ids[i]), Reason.MATCHED, float(finish[i]), float(w[k, j]))

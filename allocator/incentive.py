@@ -49,74 +49,141 @@ class _Scratch(threading.local):
     """
 
     def __init__(self) -> None:
-        self.floats = np.empty((3, 0))
+        self.floats = np.empty((2, 0))
         self.flags = np.empty(0, dtype=bool)
 
-    def take(self, m: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def take(self, m: int, n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         k = m * n
         if self.floats.shape[1] < k:
-            self.floats = np.empty((3, max(k, 2 * self.floats.shape[1])))
+            self.floats = np.empty((2, max(k, 2 * self.floats.shape[1])))
             self.flags = np.empty(self.floats.shape[1], dtype=bool)
-        f = self.floats[:, :k].reshape(3, m, n)
-        return f[0], f[1], f[2], self.flags[:k].reshape(m, n)
+        f = self.floats[:, :k].reshape(2, m, n)
+        return f[0], f[1], self.flags[:k].reshape(m, n)
 
 
 _scratch = _Scratch()
+DEFAULT_PARAMS = IncentiveParams()
 
 
-def _depot_distance(robots: Robots, tasks: Tasks) -> np.ndarray:
+def _depot_distance(robots: Robots, rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """d_i0 for the robots at `rows`: an n-vector when they share one depot (the usual
+    case), else a len(rows) x n array."""
+    depot = robots.depot[rows]
+    if len(depot) and not (depot == depot[0]).all():
+        return _distance(x, y, depot[:, 0:1], depot[:, 1:2])
+    ref = depot[0] if len(depot) else np.zeros(2)
+    return _distance(x, y, ref[0], ref[1])
+
+
+def _distance(x: np.ndarray, y: np.ndarray, x0, y0) -> np.ndarray:
+    """Planar distance from (x0, y0), as the reference implementation measures it;
+    as sqrt(dx² + dy²) rather than hypot, which is several times slower."""
+    dx = x - x0
+    dx *= dx
+    dy = y - y0
+    dy *= dy
+    dx += dy
+    return np.sqrt(dx, out=dx)
+
+
+def _shared_depot_distance(robots: Robots, tasks: Tasks) -> np.ndarray | None:
+    """d_i0 of every task when all robots share one depot, else None."""
     depot = robots.depot
-    if len(robots) and not (depot == depot[0]).all():
-        diff = tasks.position[None, :, :] - depot[:, None, :]
-        return np.hypot(diff[..., 0], diff[..., 1])
-    # one shared depot (the usual case): an n-vector instead of an m x n matrix
-    ref = depot[0] if len(robots) else np.zeros(2)
-    return np.hypot(tasks.x - ref[0], tasks.y - ref[1])[None, :]
+    if len(depot) == 0 or not (depot == depot[0]).all():
+        return None
+    return _distance(tasks.x, tasks.y, depot[0, 0], depot[0, 1])
+
+
+def _outer_difference(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
+    """out[r, j] = a[j] - b[r].
+
+    On large arrays as the rank-2 product [1, -b] @ [a; 1]: both products are
+    exact (by 1) and a single sum is rounded, so it is the correctly rounded
+    difference, bit for bit what ``a - b[:, None]`` gives, and BLAS writes it
+    about three times as fast as numpy's broadcasting loop. Small arrays do not
+    repay the call.
+    """
+    if out.size < 8192:
+        np.subtract(a, b[:, None], out=out)
+        return
+    left = np.empty((len(b), 2))
+    left[:, 0] = 1.0
+    np.negative(b, out=left[:, 1])
+    right = np.empty((2, len(a)))
+    right[0] = a
+    right[1] = 1.0
+    np.matmul(left, right, out=out)
 
 
 def _fill(
     robots: Robots,
-    tasks: Tasks,
+    rows: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    deadline: np.ndarray,
     p: IncentiveParams,
     finish: np.ndarray,
     excess: np.ndarray,
-    weights: np.ndarray,
-    feasible: np.ndarray,
-) -> np.ndarray:
-    """Write t_i^r, Δ_r − ε, w_ri and the edge mask into the given m x n buffers."""
-    np.subtract(tasks.x, robots.position[:, 0:1], out=finish)
+    on_time: np.ndarray,
+    weights: np.ndarray | None = None,
+    d0: np.ndarray | None = None,
+) -> None:
+    """Eq. (1) for the robots at `rows` and the tasks at (x, y, deadline).
+
+    Writes t_i^r into `finish`, Δ_r − ε into `excess`, t_i^r <= δ_i into
+    `on_time`, and exp(−t/α)·(Δ − ε)·[on time] into `weights`; by default the
+    weights overwrite `finish`, one m x n pass fewer on the hot path. Entries with
+    Δ < ε come out negative: the matching reads entries <= 0 as no edge, and
+    :func:`incentive_graph` masks them. Every pass is an elementwise operation
+    or an exact outer difference (:func:`_outer_difference`), so a row computed
+    here agrees with :func:`_row` to the last bit, whatever the array's size.
+    """
+    pos = robots.position[rows]
+    _outer_difference(x, pos[:, 0], finish)
     finish *= finish
-    np.subtract(tasks.y, robots.position[:, 1:2], out=weights)
-    weights *= weights
-    finish += weights
+    _outer_difference(y, pos[:, 1], excess)  # dy² in the excess buffer, for now
+    excess *= excess
+    finish += excess
     np.sqrt(finish, out=finish)  # d_ri
-    np.subtract((robots.range_left - p.epsilon)[:, None], finish, out=excess)
-    excess -= _depot_distance(robots, tasks)
-    finish *= (1.0 / robots.speed)[:, None]
-    finish += (robots.free_time + p.service_time)[:, None]
-    active = (robots.payload > 0) & (robots.range_left > p.epsilon)
-    np.less_equal(finish, tasks.deadline, out=feasible)
-    feasible &= excess >= 0
-    feasible &= active[:, None]
-    np.multiply(finish, -1.0 / p.alpha, out=weights)
-    np.exp(weights, out=weights)
-    weights *= excess
-    weights *= feasible
-    return active
+    reserve = robots.range_left[rows] - p.epsilon
+    if d0 is None:
+        d0 = _depot_distance(robots, rows, x, y)
+    if d0.ndim == 1:
+        _outer_difference(-d0, -reserve, excess)  # l^r − ε − d_i0
+    else:
+        np.subtract(reserve[:, None], d0, out=excess)
+    excess -= finish
+    speed = robots.speed[rows]
+    # one speed for all (the usual case) makes this a scalar pass, about twice as fast
+    if len(speed) and (speed == speed[0]).all():
+        finish *= 1.0 / speed[0]
+    else:
+        finish *= (1.0 / speed)[:, None]
+    finish += (robots.free_time[rows] + p.service_time)[:, None]
+    np.less_equal(finish, deadline, out=on_time)
+    w = finish if weights is None else weights
+    np.multiply(finish, -1.0 / p.alpha, out=w)
+    np.exp(w, out=w)
+    w *= excess
+    w *= on_time
 
 
-def _row(robots: Robots, r: int, tasks: Tasks, p: IncentiveParams) -> tuple[np.ndarray, np.ndarray]:
-    """t_i^r and Δ_r − ε of robot row `r` alone, with the arithmetic of :func:`_fill`,
-    so that a row checked here agrees with the graph to the last bit."""
+def _row(
+    robots: Robots, r: int, tasks: Tasks, p: IncentiveParams, d0: np.ndarray | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """t_i^r and Δ_r − ε of robot row `r` alone (`d0`: the tasks' shared depot
+    distances, when known), with the arithmetic of :func:`_fill`, so that a row
+    checked here agrees with the graph to the last bit."""
     dx = tasks.x - robots.position[r, 0]
     dx *= dx
     dy = tasks.y - robots.position[r, 1]
     dy *= dy
     dx += dy
     d = np.sqrt(dx, out=dx)
-    depot = robots.depot[r]
-    excess = (robots.range_left[r] - p.epsilon) - d
-    excess -= np.hypot(tasks.x - depot[0], tasks.y - depot[1])
+    if d0 is None:
+        d0 = _distance(tasks.x, tasks.y, robots.depot[r, 0], robots.depot[r, 1])
+    excess = (robots.range_left[r] - p.epsilon) - d0
+    excess -= d
     finish = d * (1.0 / robots.speed[r])
     finish += robots.free_time[r] + p.service_time
     return finish, excess
@@ -152,19 +219,39 @@ def feasible_row(
     -------
     ndarray of bool, shape (n,)
     """
-    p = params if params is not None else IncentiveParams()
+    p = params if params is not None else DEFAULT_PARAMS
     if robots.payload[r] <= 0 or robots.range_left[r] <= p.epsilon or len(tasks) == 0:
         return np.zeros(len(tasks), dtype=bool)
     finish, excess = _row(robots, r, tasks, p)
     return (finish <= tasks.deadline + tol) & (excess >= -tol)
 
 
-def _scratch_graph(robots: Robots, tasks: Tasks, p: IncentiveParams) -> IncentiveGraph:
-    """incentive_graph into thread-local buffers, valid until the next call; the
-    range_margin field holds Δ_r − ε."""
-    finish, excess, weights, feasible = _scratch.take(len(robots), len(tasks))
-    active = _fill(robots, tasks, p, finish, excess, weights, feasible)
-    return IncentiveGraph(weights, finish, excess, feasible, active)
+def _active(robots: Robots, p: IncentiveParams) -> np.ndarray:
+    return (robots.payload > 0) & (robots.range_left > p.epsilon)
+
+
+def _swarm_weights(
+    robots: Robots,
+    rows: np.ndarray,
+    tasks: Tasks,
+    order: np.ndarray | None,
+    p: IncentiveParams,
+    d0: np.ndarray | None = None,
+) -> np.ndarray:
+    """The weights of Eq. (1) for the robots at `rows` and the tasks in `order` (all,
+    as given, when None), into thread-local buffers valid until the next call.
+
+    This is the decision's hot path: only robots that take part, and only the
+    weights (entries <= 0 are no edge), so that one decision costs about a dozen
+    passes over the array.
+    """
+    x, y, deadline = tasks.x, tasks.y, tasks.deadline
+    if order is not None:
+        x, y, deadline = x[order], y[order], deadline[order]
+        d0 = None if d0 is None else d0[order]
+    finish, excess, on_time = _scratch.take(len(rows), len(x))
+    _fill(robots, rows, x, y, deadline, p, finish, excess, on_time, d0=d0)
+    return finish
 
 
 def incentive_graph(
@@ -206,10 +293,16 @@ def incentive_graph(
        Allocation in Swarm Robotic Systems for Disaster Response", Eq. (1) and
        Algorithm 1.
     """
-    p = params if params is not None else IncentiveParams()
+    p = params if params is not None else DEFAULT_PARAMS
     m, n = len(robots), len(tasks)
     finish, excess, weights = np.empty((3, m, n))
     feasible = np.empty((m, n), dtype=bool)
-    active = _fill(robots, tasks, p, finish, excess, weights, feasible)
+    _fill(
+        robots, np.arange(m), tasks.x, tasks.y, tasks.deadline, p, finish, excess, feasible, weights
+    )
+    active = _active(robots, p)
+    feasible &= excess >= 0
+    feasible &= active[:, None]
+    weights[~feasible] = 0.0
     excess += p.epsilon
     return IncentiveGraph(weights, finish, excess, feasible, active)

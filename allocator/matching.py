@@ -80,11 +80,18 @@ def max_weight_matching(weights: ArrayLike) -> np.ndarray:
     >>> max_weight_matching([[3.0, 1.0], [2.0, 0.0]]).tolist()
     [1, 0]
     """
-    return _match_positive(_validated(weights))
+    w = _validated(weights)
+    match = np.full(w.shape[0], -1, dtype=np.intp)
+    if w.size == 0:
+        return match
+    rows = np.flatnonzero(w.max(axis=1) > 0)
+    # rows without an edge would only loosen the column pruning
+    match[rows] = _match_positive(w[rows] if rows.size < w.shape[0] else w)
+    return match
 
 
 class _Scratch(threading.local):
-    """Reused buffers for the cost array handed to the solver.
+    """Reused buffers for the column selection and the cost array of the solver.
 
     A fresh array of 100 x 1000 floats costs a page fault per 4 KiB on first
     touch (see incentive._Scratch); so does scipy's own negation when asked to
@@ -94,80 +101,114 @@ class _Scratch(threading.local):
     def __init__(self) -> None:
         self.by_col = np.empty(0)
         self.cost = np.empty(0)
+        self.keep = np.zeros(0, dtype=bool)
 
-    def take(self, m: int, cols: int, rows: int) -> tuple[np.ndarray, np.ndarray]:
-        """An m x cols buffer and a rows x cols one (rows <= m)."""
+    def take(self, m: int, cols: int) -> np.ndarray:
+        """An m x cols buffer for the selected columns."""
         if self.by_col.size < m * cols:
             self.by_col = np.empty(2 * m * cols)
-            self.cost = np.empty(2 * m * cols)
-        by_col = self.by_col[: m * cols].reshape(m, cols)
-        return by_col, self.cost[: rows * cols].reshape(rows, cols)
+        return self.by_col[: m * cols].reshape(m, cols)
+
+    def cost_buffer(self, rows: int, cols: int) -> np.ndarray:
+        if self.cost.size < rows * cols:
+            self.cost = np.empty(2 * rows * cols)
+        return self.cost[: rows * cols].reshape(rows, cols)
+
+    def mask(self, m: int, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """An m x n mask, and its rows as whole uint64 words (padded with False)."""
+        words = -(-n // 8)
+        if self.keep.size < m * words * 8:
+            self.keep = np.zeros(2 * m * words * 8, dtype=bool)
+        full = self.keep[: m * words * 8].reshape(m, words * 8)
+        full[:, n:] = False
+        return full[:, :n], full.view(np.uint64)
 
 
 _scratch = _Scratch()
 
 
-def _top_columns(w: np.ndarray, rows: np.ndarray) -> np.ndarray:
+def _top_columns(w: np.ndarray) -> np.ndarray:
     """Columns that hold an optimal matching: the union of every row's K best.
 
-    With K rows that have edges, row r can always be matched within its K best
-    columns: at most K - 1 other rows occupy some of them, and moving r to a
-    free one loses nothing. So the union of the rows' top-K sets contains a
-    maximum weight matching. When tasks far outnumber robots this union is a
-    fraction of the columns and the solver, whose cost grows with them, gains
-    more than the selection costs.
+    With K rows, row r can always be matched within its K best columns: at most
+    K - 1 other rows occupy some of them, and moving r to a free one loses
+    nothing. So the union of the rows' top-K sets contains a maximum weight
+    matching. When tasks far outnumber robots this union is a fraction of the
+    columns and the solver, whose cost grows with them, gains more than the
+    selection costs. Rows without edges only make K larger than it need be.
     """
-    k = rows.size
-    # Rows without edges stay in: their threshold clips to `tiny` and selects
-    # nothing, and it spares a copy of the array.
-    sub = w
+    k, n = w.shape
+    # On the int64 view, positive floats keep their order and every float <= 0
+    # is <= 0 (negative ones in reverse, which no threshold here distinguishes);
+    # integer partitions and comparisons skip the float ones' NaN handling.
+    bits = w.view(np.int64)
     # The K-th largest of each row, estimated on a strided sample of the columns
     # (an exact partition of all of them costs as much as the solve it saves),
     # then checked: a row whose threshold leaves fewer than K columns gets the
-    # exact one.
-    stride = max(1, sub.shape[1] // (2 * k))
-    sample = sub[:, ::stride]
+    # exact one. Thresholds stay at or above the least positive float (1 as
+    # int64), so non-edges are never selected.
+    stride = max(1, n // k)
+    sample = bits[:, ::stride]
     # aim 1.5 K columns above the threshold, so that few rows fall short
     q = k if stride == 1 else min(sample.shape[1], -(-3 * k // (2 * stride)))
     tau = np.partition(sample, sample.shape[1] - q, axis=1)[:, sample.shape[1] - q]
-    np.maximum(tau, np.finfo(float).tiny, out=tau)
-    keep = sub >= tau[:, None]
-    short = np.flatnonzero((keep.sum(axis=1) < k) & (tau > np.finfo(float).tiny))
+    np.maximum(tau, 1, out=tau)
+    keep, words = _scratch.mask(k, n)
+    np.greater_equal(bits, tau[:, None], out=keep)
+    # Each True is one set bit of a word: a popcount of 1/8 of the row beats
+    # count_nonzero, which casts every bool.
+    short = np.flatnonzero((np.bitwise_count(words).sum(axis=1) < k) & (tau > 1))
     if short.size:
-        exact = np.partition(sub[short], sub.shape[1] - k, axis=1)[:, sub.shape[1] - k]
-        keep[short] = sub[short] >= np.maximum(exact, np.finfo(float).tiny)[:, None]
+        exact = np.partition(bits[short], n - k, axis=1)[:, n - k]
+        keep[short] = bits[short] >= np.maximum(exact, 1)[:, None]
     return np.flatnonzero(keep.any(axis=0))
 
 
-def _match_positive(
-    w: np.ndarray, rows: np.ndarray | None = None, cols: np.ndarray | None = None
-) -> np.ndarray:
-    """max_weight_matching without validation, restricted to `rows` x `cols` (the
-    rows and columns that hold an edge) when the caller knows them; `w` is not
-    modified."""
-    match = np.full(w.shape[0], -1, dtype=np.intp)
-    if rows is None or cols is None:
-        edge = w > 0
-        rows = np.flatnonzero(edge.any(axis=1))
-        cols = np.flatnonzero(edge[rows].any(axis=0)) if rows.size else rows
+def _match_positive(w: np.ndarray, *, presorted: bool = False) -> np.ndarray:
+    """max_weight_matching without validation; entries <= 0 are no edge and `w` is
+    not modified. Every row counts towards the pruning bound of
+    :func:`_top_columns`: callers drop rows known to have no edge.
+
+    The solver augments one row at a time, and taking the rows with the richest
+    edges first keeps its augmenting paths short (about 4x faster on mid-mission
+    flood states); rows are so ordered here unless the caller has `presorted`
+    them (a decision orders robots by their incentive bound before it builds the
+    array). Either way the result is a function of the array alone.
+    """
+    m, n = w.shape
+    match = np.full(m, -1, dtype=np.intp)
+    if w.size == 0:
+        return match
+    if n > 3 * m and m > 1:
+        cols = _top_columns(w)
+        if presorted:
+            rows = np.arange(m)
+            cost = _scratch.cost_buffer(m, cols.size)
+            # mode="clip": with `out`, the default mode buffers the whole gather
+            np.take(w, cols, axis=1, out=cost, mode="clip")
+        else:
+            by_col = _scratch.take(m, cols.size)
+            np.take(w, cols, axis=1, out=by_col, mode="clip")
+            best = by_col.max(axis=1)  # a row's maximum is always among its selected columns
+            rows = np.flatnonzero(best > 0)
+            rows = rows[np.argsort(-best[rows], kind="stable")]
+            cost = _scratch.cost_buffer(rows.size, cols.size)
+            np.take(by_col, rows, axis=0, out=cost, mode="clip")
+    else:
+        best = w.max(axis=1)
+        rows = np.flatnonzero(best > 0)
+        if not presorted:
+            rows = rows[np.argsort(-best[rows], kind="stable")]
+        cols = np.flatnonzero((w[rows] > 0).any(axis=0))
+        cost = w[np.ix_(rows, cols)]
     if rows.size == 0 or cols.size == 0:
         return match
-    if cols.size > 3 * rows.size and rows.size > 1:
-        cols = _top_columns(w, rows)
-    # The solver augments one row at a time; taking the rows with the richest
-    # edges first keeps its augmenting paths short (about 4x faster on
-    # mid-mission flood states). A stable sort keeps the result a function of
-    # the array alone.
-    rows = rows[np.argsort(-w.max(axis=1)[rows], kind="stable")]
-    by_col, cost = _scratch.take(w.shape[0], cols.size, rows.size)
-    if cols.size == w.shape[1]:
-        np.take(w, rows, axis=0, out=cost)
-    else:
-        # columns first: the pruned array is the smaller one to gather rows from
-        np.take(w, cols, axis=1, out=by_col)
-        np.take(by_col, rows, axis=0, out=cost)
     np.negative(cost, out=cost)
-    np.minimum(cost, 0.0, out=cost)
+    # Non-edges (cost >= 0) to 0: on the int64 view of finite floats, positive
+    # ones stay positive and negative ones negative, and the integer minimum
+    # runs several times faster than the float one, which checks for NaN.
+    bits = cost.view(np.int64)
+    np.minimum(bits, 0, out=bits)
     r, c = linear_sum_assignment(cost)
     real = cost[r, c] < 0
     match[rows[r[real]]] = cols[c[real]]

@@ -4,8 +4,11 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from allocator import IncentiveParams, Robots, Tasks, feasible_row, incentive_graph
+from allocator import IncentiveParams, Robots, Tasks, decide, feasible_row, incentive_graph
+from allocator.incentive import _outer_difference
 
 
 def one_robot(range_left=20.0, payload=1, free_time=10.0):
@@ -114,17 +117,21 @@ def test_bad_state_is_refused(make, message):
         make()
 
 
-def test_feasible_row_is_the_graph_row_bit_for_bit():
+@pytest.mark.parametrize("shared", [True, False], ids=["one depot and speed", "per robot"])
+@pytest.mark.parametrize("m_max, n_max", [(8, 30), (40, 700)], ids=["small", "large"])
+def test_feasible_row_is_the_graph_row_bit_for_bit(m_max, n_max, shared):
+    # "large" arrays take the BLAS outer differences, "small" ones numpy's; a
+    # shared depot and speed take the vector and scalar passes.
     rng = np.random.default_rng(11)
-    for _ in range(20):
-        m, n = int(rng.integers(1, 8)), int(rng.integers(0, 30))
+    for _ in range(12):
+        m, n = int(rng.integers(1, m_max)), int(rng.integers(0, n_max))
         robots = Robots(
             rng.uniform(0, 30, (m, 2)),
             rng.uniform(0, 200, m),
             rng.uniform(0, 140, m),
             rng.integers(0, 3, m),
-            rng.uniform(0.3, 1.0, m),
-            rng.uniform(0, 30, (m, 2)),
+            2 / 3 if shared else rng.uniform(0.3, 1.0, m),
+            [15.0, 15.0] if shared else rng.uniform(0, 30, (m, 2)),
         )
         # some deadlines exactly at a robot's finish time, to hit the boundary
         tasks = Tasks(rng.uniform(0, 30, (n, 2)), rng.uniform(0, 300, n))
@@ -136,3 +143,31 @@ def test_feasible_row_is_the_graph_row_bit_for_bit():
         g = incentive_graph(robots, tasks, p)
         for r in range(m):
             np.testing.assert_array_equal(feasible_row(robots, r, tasks, p), g.feasible[r])
+            d = decide(int(robots.ids[r]), robots, tasks, p)
+            if d.task_id is not None:
+                # the decision's own fast path reports the graph's values exactly
+                assert d.finish_time == g.finish_time[r, d.task_id]
+                assert d.incentive == g.weights[r, d.task_id]
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(1, 120),
+    st.integers(0, 900),
+    st.sampled_from([1e-3, 1.0, 30.0, 1e6]),
+    st.integers(0, 2**32 - 1),
+)
+def test_outer_difference_is_numpys_subtraction_bit_for_bit(m, n, scale, seed):
+    # The BLAS path is exact only if the library rounds the one sum it makes;
+    # this pins that on the machine that runs it.
+    rng = np.random.default_rng(seed)
+    a = rng.normal(0, scale, n)
+    b = rng.normal(0, scale, m)
+    if n:
+        a[rng.random(n) < 0.2] = b[0]  # exact zeros
+    b[rng.random(m) < 0.2] = -0.0
+    out = np.empty((m, n))
+    _outer_difference(a, b, out)
+    expected = a - b[:, None]
+    # exact equality (no tolerance); +0 and -0 count as equal, as they do downstream
+    np.testing.assert_array_equal(out, expected)
