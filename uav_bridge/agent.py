@@ -11,12 +11,39 @@ points it runs the allocator on what it would have on board, and nothing else:
   position, time, range, payload, claim) and the tasks announced, as its own
   :class:`~uav_bridge.peers.PeerView` received them.
 
-Decision points: the release item of its task reached (MISSION_ITEM_REACHED);
-back at the depot and refilled; news while idle at the depot (new tasks, a
-peer's claim, delivery or loss). The decision is uploaded as a mission
+Decision points:
+
+- a *lead time* before reaching its task A (``AgentConfig.lead_min`` mission
+  minutes; 0 turns it off): when the remaining distance to A over the planning
+  speed drops to ``lead_min``, the agent decides once its next task B on its
+  *predicted* next-free state (at A, free at now + ETA + service time, range
+  ``l^r`` minus the distance left to A, one kit less) -- the state the paper's
+  robots decide on. A itself is not a candidate. If it finds B it claims B as
+  its next task (:attr:`~uav_bridge.peers.PeerState.next_claim`), publishes its
+  next-free state after B and uploads one mission [A, release, B, release,
+  depot, land], so the vehicle flies on over A without stopping; at A's release
+  B becomes its task with no upload, and B's lead point repeats this. If it
+  finds none, A's release is a decision point as before;
+- the release item of its task reached (MISSION_ITEM_REACHED), unless the
+  next task is already on board;
+- back at the depot and refilled; news while idle at the depot (new tasks, a
+  peer's claim, delivery or loss).
+
+A decision is uploaded as a mission
 (:func:`~uav_bridge.mission_items.build_mission`: to the victim, release, back
 to the depot and land) and started. A mission that is not the next task needs
-no upload: the current one already ends at the depot.
+no upload: the current one already ends at the depot (unless it still goes on
+to a next task given up since; then the depot mission is uploaded).
+
+The release of A can happen while the [A, B] mission is being uploaded (its
+report comes before the new MISSION_ACK). That report is the vehicle's and is
+taken as A's delivery, and the new mission is started at B's waypoint
+(MAV_CMD_MISSION_START with its first item) right at the ACK, before the
+read-back check, which for these uploads follows the start: starting at B is
+one command, where uploading [B, ...] instead would leave the vehicle flying
+the new mission's A items (back over A, releasing again) for a whole upload.
+A release reported over A after that is counted as a double release, never as
+a second delivery.
 
 A task counts as delivered only when the vehicle reports its release item
 reached: MISSION_ITEM_REACHED of the release item, or, when that one message is
@@ -46,7 +73,7 @@ from mission.domain import HORIZON_MIN, PAYLOAD, SPEED_KM_PER_MIN
 from mission.methods import make_method
 from mission.metrics import Stop
 from uav_bridge.mission_items import FlightProfile, Mission, build_mission
-from uav_bridge.peers import ACTIVE, LOST, RETIRED, PeerBus, PeerState, PeerView
+from uav_bridge.peers import ACTIVE, LOST, RETIRED, PeerBus, PeerState, PeerView, beaten
 
 __all__ = ["Agent", "AgentConfig", "MissionClock"]
 
@@ -99,6 +126,9 @@ class AgentConfig:
         Also accept MISSION_CURRENT moving past the release item (lossy links).
     seed : int
         Seed of the method's random choices.
+    lead_min : float
+        Mission minutes before reaching its task at which an agent decides its
+        next one (0: at the release, as the paper's robots on arrival).
     """
 
     speed_km_min: float = SPEED_KM_PER_MIN
@@ -113,11 +143,23 @@ class AgentConfig:
     peer_timeout_s: float = 5.0
     confirm_by_progress: bool = True
     seed: int = 0
+    lead_min: float = 0.0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.lead_min) and self.lead_min >= 0):
+            raise ValueError(f"lead_min must be a number of minutes >= 0, got {self.lead_min}")
 
 
 @dataclass
 class _Flight:
-    """The mission the vehicle flies now, and what it is for."""
+    """The mission the vehicle flies now, and what it is for.
+
+    `task` is the task whose release is awaited; `next_task` the one after it
+    in the same mission (decided at the lead point). `stale` marks a mission
+    that goes on to a next task given up since. `skipped` holds the seqs of a
+    delivered task's items the vehicle was started past (a release reported
+    there is a double release).
+    """
 
     mission: Mission
     task: int | None
@@ -127,10 +169,17 @@ class _Flight:
     low_seen: bool = False
     confirmed: bool = False
     airborne_seen: bool = False
+    next_task: int | None = None
+    lead_tried: bool = False
+    stale: bool = False
+    skipped: frozenset[int] = frozenset()
 
     @property
     def release(self) -> int:
-        return next(s for s, tid in self.mission.release_seq.items() if tid == self.task)
+        return self.release_of(self.task)
+
+    def release_of(self, task) -> int:
+        return next(s for s, tid in self.mission.release_seq.items() if tid == task)
 
 
 class Agent:
@@ -152,6 +201,8 @@ class Agent:
         ``starting``, ``idle``, ``to_task``, ``returning``, ``lost``, ``retired``, ``stopped``.
     task : int or None
         Task flown to.
+    next_task : int or None
+        Task to fly to after `task`, already in the mission on board.
     payload : int
     stops : list of mission.metrics.Stop
     decision_ms : list of float
@@ -165,6 +216,15 @@ class Agent:
         Deliveries confirmed by ``item_reached`` and by ``progress``.
     conflicts : int
         Release items reached for tasks a peer had already delivered.
+    lead_decisions : int
+        Next tasks decided at the lead point and put on board.
+    release_gaps_s : list of float
+        Per delivery followed by another task: mission seconds from the release
+        reached to the mission to that task started (0 when it was on board).
+    lead_races : int
+        Releases reached while the mission with the next task was uploaded.
+    double_releases : int
+        Release items reported over a task already delivered by this vehicle.
     """
 
     def __init__(self, vehicle, bus: PeerBus, frame, clock: MissionClock, config: AgentConfig):
@@ -182,6 +242,7 @@ class Agent:
         self._wake = threading.Event()
         self.view.on_change(self._wake.set)
         self._reached: queue.Queue[tuple[int, float]] = queue.Queue()
+        self._inbox: list[tuple[int, float]] = []
         vehicle.on_item_reached(self._on_reached)
         self._stop = threading.Event()
         self._pub_lock = threading.RLock()
@@ -191,6 +252,8 @@ class Agent:
         self.status = ACTIVE
         self.task: int | None = None
         self.claim_stamp = 0
+        self.next_task: int | None = None
+        self.next_stamp = 0
         self.payload = config.capacity
         self.delivered: list[tuple[int, float]] = []
         self.flight: _Flight | None = None
@@ -206,6 +269,10 @@ class Agent:
         self.confirmations = {"item_reached": 0, "later_item": 0, "progress": 0}
         self.conflicts = 0
         self.yields = 0
+        self.lead_decisions = 0
+        self.release_gaps_s: list[float] = []
+        self.lead_races = 0
+        self.double_releases = 0
         self.telemetry = None
         self._seq = 0
         self._next_free = (self.depot.copy(), 0.0, 0.0, config.capacity)
@@ -264,6 +331,7 @@ class Agent:
     def _publish_locked(self) -> None:
         pos, free, rng, pay = self._next_free
         self._seq += 1
+        active = self.status == ACTIVE
         stamp = self.bus.publish(
             PeerState(
                 agent=self.id,
@@ -274,13 +342,17 @@ class Agent:
                 free_min=float(free),
                 range_km=float(rng),
                 payload=int(pay),
-                claim=self.task if self.status == ACTIVE else None,
+                claim=self.task if active else None,
                 claim_stamp=self.claim_stamp,
                 delivered=tuple(self.delivered),
+                next_claim=self.next_task if active else None,
+                next_claim_stamp=self.next_stamp,
             )
         )
         if self.task is not None and self.claim_stamp == 0:
             self.claim_stamp = stamp
+        if self.next_task is not None and self.next_stamp == 0:
+            self.next_stamp = stamp
         self._last_beat = time.monotonic()
 
     # ------------------------------------------------------------------ loop
@@ -320,6 +392,8 @@ class Agent:
         self._take_reached(t, now)
         if self.state == "to_task":
             self._check_yield(t, now)
+        if self.state == "to_task" and pos is not None:
+            self._check_lead(t, now, pos)
         f = self.flight
         if f is not None and not f.airborne_seen:
             # Telemetry still says "landed" for a moment after a start from the ground.
@@ -330,8 +404,11 @@ class Agent:
             and self._landed_at_depot(t)
         ):
             if self.state == "to_task" and self.flight and not self.flight.confirmed:
-                self._log(f"landed without a report of task {self.task} released; handed back")
-                self.task = None
+                self._log(
+                    f"landed without a report of task {self.task} released; handed back"
+                    + (f" with next task {self.next_task}" if self.next_task is not None else "")
+                )
+                self.task = self.next_task = None
             self.state = "idle"
             self.flight = None
             self._ground_since = now
@@ -373,9 +450,10 @@ class Agent:
         self._log(
             "lost (no heartbeat)"
             + (f"; task {self.task} handed back" if self.task is not None else "")
+            + (f"; next task {self.next_task} handed back" if self.next_task is not None else "")
         )
         self.state, self.status = "lost", LOST
-        self.task = None
+        self.task = self.next_task = None
         self.flight = None
         self._publish()
 
@@ -394,20 +472,33 @@ class Agent:
         self._publish()
 
     # ------------------------------------------------------------------ deliveries
-    def _take_reached(self, t, now: float) -> None:
-        trigger = None
+    def _drain(self) -> None:
         while True:
             try:
-                seq, at = self._reached.get_nowait()
+                self._inbox.append(self._reached.get_nowait())
             except queue.Empty:
-                break
+                return
+
+    def _take_reached(self, t, now: float) -> None:
+        self._drain()
+        inbox, self._inbox = self._inbox, []
+        trigger = None
+        for seq, at in inbox:
             f = self.flight
-            if f is None or f.confirmed or f.task is None or at < f.acked_perf:
+            if f is None or at < f.acked_perf:
                 continue  # nothing to confirm, or a report about the mission before
-            if seq >= f.release:
-                # The release item, or (its report lost) a later one: items run in order.
+            if seq in f.skipped and f.mission.release_seq.get(seq) is not None:
+                tid = f.mission.release_seq[seq]
+                self.double_releases += 1
+                self._log(f"released again over task {tid} (already delivered): double release")
+                continue
+            # The release item, or (its report lost) a later one: items run in order.
+            # One report may settle both tasks of a mission (the first's report lost).
+            while f.task is not None and not f.confirmed and seq >= f.release:
                 trigger = at
                 self._deliver(t, now, "item_reached" if seq == f.release else "later_item", at)
+                if self.flight is not f:
+                    break
         f = self.flight
         if (
             self.cfg.confirm_by_progress
@@ -422,7 +513,12 @@ class Agent:
             elif f.low_seen and now >= f.earliest_release_min:
                 self._deliver(t, now, "progress", trigger or time.perf_counter())
 
-    def _deliver(self, t, now: float, how: str, trigger: float) -> None:
+    def _deliver(self, t, now: float, how: str, trigger: float, *, decide: bool = True) -> None:
+        """The vehicle reported the current task's release: book it, then fly on.
+
+        With a next task on board it becomes the task (no upload); otherwise,
+        with `decide`, the agent decides (a decision point).
+        """
         f = self.flight
         assert f is not None and f.task is not None
         tid = f.task
@@ -442,8 +538,31 @@ class Agent:
         else:
             self._log(f"reached task {tid} after its deadline ({now:.1f} > {deadline:g} min)")
         self._stop_here(t, now, tid, delivered=on_time and not conflict, conflict=conflict)
+        if f.next_task is not None:
+            self._promote(f, now)
+            return
         self.task = None
-        self._decide_and_fly(t, now, airborne=True, trigger=trigger)
+        if decide:
+            self._decide_and_fly(
+                t, now, airborne=True, trigger=trigger, yielded=f.stale, after_release=True
+            )
+
+    def _promote(self, f: _Flight, now: float) -> None:
+        # The next task is on board: the vehicle is already on its way.
+        a, b = self._notice(f.task), self._notice(f.next_task)
+        leg = math.hypot(b.x_km - a.x_km, b.y_km - a.y_km) if a and b else 0.0
+        with self._pub_lock:
+            self.task, self.claim_stamp = f.next_task, self.next_stamp
+            self.next_task, self.next_stamp = None, 0
+            f.task, f.next_task = self.task, None
+            f.confirmed = f.low_seen = f.lead_tried = False
+            f.earliest_release_min = now + 0.5 * leg / self.cfg.speed_km_min
+            self._publish()
+        self.release_gaps_s.append(0.0)
+        self._log(f"on to task {self.task}, on board since the lead point (no upload)")
+
+    def _notice(self, tid):
+        return None if tid is None else self.view.snapshot()[2].get(tid)
 
     def _stop_here(self, t, now: float, task, *, delivered: bool, conflict: bool) -> None:
         pos = t.position_km(self.frame) or (float("nan"), float("nan"))
@@ -463,18 +582,63 @@ class Agent:
         )
         self._km_at_stop, self._min_at_stop = self.km, now
 
+    def _beaten(self, task: int, stamp: int, active) -> bool:
+        return task in self.view.delivered() or beaten(task, (stamp, self.id), active) is not None
+
     def _check_yield(self, t, now: float) -> None:
-        if self.task is None or (self.flight and self.flight.confirmed):
+        f = self.flight
+        if self.task is None or f is None or f.confirmed:
             return
         active, _, _ = self.view.snapshot()
-        mine = (self.claim_stamp, self.id)
-        beaten = any(p.claim == self.task and p.claim_key < mine for p in active)
-        if beaten or self.task in self.view.delivered():
+        if self.next_task is not None and self._beaten(self.next_task, self.next_stamp, active):
+            self._log(f"yields its next task {self.next_task} to a peer's earlier claim")
+            self.yields += 1
+            self._excluded.add(self.next_task)
+            with self._pub_lock:
+                self.next_task, self.next_stamp = None, 0
+                # The mission on board still goes on to it: at the release the
+                # agent decides again and uploads something else, if it finds
+                # no new next task before.
+                f.next_task, f.stale, f.lead_tried = None, True, False
+                self._next_free = self._free_after(self.task, t, now)
+                self._publish()
+        if self._beaten(self.task, self.claim_stamp, active):
             self._log(f"yields task {self.task} to a peer's earlier claim")
             self.yields += 1
             self._excluded.add(self.task)
-            self.task = None
+            pos = t.position_km(self.frame)
+            if self.next_task is not None and pos is not None:
+                # Skip to the next task, from here: a fresh mission to it.
+                b = self._notice(self.next_task)
+                with self._pub_lock:
+                    self.task, self.claim_stamp = self.next_task, self.next_stamp
+                    self.next_task, self.next_stamp = None, 0
+                    self._publish()
+                self._fly(
+                    self._mission_to([b], pos, airborne=True),
+                    self.task,
+                    now,
+                    time.perf_counter(),
+                    pos,
+                    math.hypot(b.x_km - pos[0], b.y_km - pos[1]),
+                )
+                return
+            self.task = self.next_task = None
             self._decide_and_fly(t, now, airborne=True, trigger=time.perf_counter(), yielded=True)
+
+    def _free_after(self, tid, t, now: float):
+        """Next-free state after the current task `tid`, flown from here."""
+        pos = t.position_km(self.frame)
+        n = self._notice(tid)
+        if n is None or pos is None or t.remaining_range_km is None:
+            return self._next_free
+        d = math.hypot(n.x_km - pos[0], n.y_km - pos[1])
+        return (
+            np.array([n.x_km, n.y_km]),
+            now + d / self.cfg.speed_km_min + self.cfg.params.service_time,
+            float(t.remaining_range_km) - d,
+            self.payload - 1,
+        )
 
     # ------------------------------------------------------------------ at the depot
     def _idle(self, t, now: float) -> None:
@@ -500,10 +664,15 @@ class Agent:
         self._decide_and_fly(t, now, airborne=False, trigger=time.perf_counter())
 
     # ------------------------------------------------------------------ decisions
-    def _view_now(self, t, now: float, pos) -> tuple[Robots, Tasks, list]:
+    def _view_now(
+        self, t, now: float, own: tuple, exclude: set[int] = frozenset()
+    ) -> tuple[Robots, Tasks, list]:
+        """The allocator's input from this agent's view; `own` is its own row
+        (position, free time, range, payload), `exclude` tasks it may not take."""
         active, _, notices = self.view.snapshot()
         taken = set(self.view.delivered()) | {tid for tid, _ in self.delivered} | self._excluded
-        taken |= {p.claim for p in active if p.claim is not None}
+        taken |= {tid for p in active for tid in p.claims()}
+        taken |= set(exclude)
         open_ = [
             n
             for n in notices.values()
@@ -511,7 +680,7 @@ class Agent:
             and n.release_min <= now
             and min(n.deadline_min, self.cfg.horizon_min) >= now
         ]
-        rows = [(pos, now, float(t.remaining_range_km), self.payload, self.id)]
+        rows = [(*own, self.id)]
         rows += [
             ((p.x_km, p.y_km), max(p.free_min, now), p.range_km, p.payload, p.agent) for p in active
         ]
@@ -531,8 +700,8 @@ class Agent:
         )
         return robots, tasks, open_
 
-    def _choose(self, t, now: float, pos) -> tuple[int | None, object]:
-        robots, tasks, open_ = self._view_now(t, now, pos)
+    def _choose(self, t, now: float, own: tuple, exclude: set[int] = frozenset()):
+        robots, tasks, open_ = self._view_now(t, now, own, exclude)
         c0 = time.perf_counter()
         choice = None
         if len(tasks) and feasible_row(robots, 0, tasks, self.cfg.params).any():
@@ -541,15 +710,107 @@ class Agent:
         notice = next((n for n in open_ if n.id == choice), None)
         return choice, notice
 
+    def _check_lead(self, t, now: float, pos) -> None:
+        """Decide the next task once, `lead_min` before reaching the current one."""
+        f = self.flight
+        lead = self.cfg.lead_min
+        if (
+            lead <= 0
+            or f is None
+            or f.confirmed
+            or f.task is None
+            or f.next_task is not None
+            or f.lead_tried
+            or self.payload < 2
+            or t.remaining_range_km is None
+        ):
+            return
+        a = self._notice(f.task)
+        if a is None:
+            return
+        d = math.hypot(a.x_km - pos[0], a.y_km - pos[1])
+        eta = d / self.cfg.speed_km_min
+        if eta > lead:
+            return
+        f.lead_tried = True
+        trigger = time.perf_counter()
+        # The paper's next-free state: at A, after it, with A's leg and kit spent.
+        own = (
+            (a.x_km, a.y_km),
+            now + eta + self.cfg.params.service_time,
+            float(t.remaining_range_km) - d,
+            self.payload - 1,
+        )
+        notice = None
+        for _ in range(5):  # claim, check the peers' claims, yield to an earlier one
+            tid, notice = self._choose(t, now, own, exclude={f.task})
+            if tid is None:
+                break
+            leg = math.hypot(notice.x_km - a.x_km, notice.y_km - a.y_km)
+            with self._pub_lock:
+                self.next_task, self.next_stamp = int(tid), 0
+                self._next_free = (
+                    np.array([notice.x_km, notice.y_km]),
+                    own[1] + leg / self.cfg.speed_km_min + self.cfg.params.service_time,
+                    own[2] - leg,
+                    own[3] - 1,
+                )
+                self._publish()
+            active, _, _ = self.view.snapshot()
+            if not self._beaten(self.next_task, self.next_stamp, active):
+                break
+            self._excluded.add(self.next_task)
+            self.yields += 1
+            self.next_task, self.next_stamp, notice = None, 0, None
+            with self._pub_lock:
+                self._next_free = self._free_after(f.task, t, now)
+                self._publish()
+        if notice is None:
+            return  # nothing now; A's release decides again (news may come)
+        self._log(f"lead point {eta:.2f} min before task {f.task}: next task {self.next_task}")
+        self._fly(
+            self._mission_to([a, notice], pos, airborne=True),
+            f.task,
+            now,
+            trigger,
+            pos,
+            d,
+            queued=self.next_task,
+        )
+
+    def _mission_to(self, notices, pos, *, airborne: bool) -> Mission:
+        here = self.frame.to_wgs84(pos[0], pos[1])
+        targets = []
+        for n in notices:
+            lat, lon = self.frame.to_wgs84(n.x_km, n.y_km)
+            targets.append((float(lat), float(lon)))
+        return build_mission(
+            targets,
+            task_ids=[n.id for n in notices],
+            autopilot=self._autopilot(),
+            depot=self._depot_ll(),
+            position=(float(here[0]), float(here[1])),
+            on_ground=not airborne,
+            profile=self.cfg.profile,
+        )
+
     def _decide_and_fly(
-        self, t, now: float, *, airborne: bool, trigger: float, yielded: bool = False
+        self,
+        t,
+        now: float,
+        *,
+        airborne: bool,
+        trigger: float,
+        yielded: bool = False,
+        after_release: bool = False,
     ) -> None:
         pos = t.position_km(self.frame)
         if pos is None or t.remaining_range_km is None:
             return
         notice = None
+        own = (pos, now, float(t.remaining_range_km), self.payload)
         for _ in range(5):  # claim, check the peers' claims, yield to an earlier one
-            tid, notice = self._choose(t, now, pos)
+            tid, notice = self._choose(t, now, own)
             if tid is None:
                 break
             d = math.hypot(notice.x_km - pos[0], notice.y_km - pos[1])
@@ -563,8 +824,7 @@ class Agent:
                 )
                 self._publish()
             active, _, _ = self.view.snapshot()
-            mine = (self.claim_stamp, self.id)
-            if not any(p.claim == self.task and p.claim_key < mine for p in active):
+            if not self._beaten(self.task, self.claim_stamp, active):
                 break
             self._excluded.add(self.task)
             self.yields += 1
@@ -600,19 +860,16 @@ class Agent:
                     pos,
                 )
             return
-        lat, lon = self.frame.to_wgs84(notice.x_km, notice.y_km)
-        here = self.frame.to_wgs84(pos[0], pos[1])
-        mission = build_mission(
-            [(float(lat), float(lon))],
-            task_ids=[self.task],
-            autopilot=self._autopilot(),
-            depot=self._depot_ll(),
-            position=(float(here[0]), float(here[1])),
-            on_ground=not airborne,
-            profile=self.cfg.profile,
-        )
         d = math.hypot(notice.x_km - pos[0], notice.y_km - pos[1])
-        self._fly(mission, self.task, now, trigger, pos, d)
+        self._fly(
+            self._mission_to([notice], pos, airborne=airborne),
+            self.task,
+            now,
+            trigger,
+            pos,
+            d,
+            after_release=after_release,
+        )
 
     def _autopilot(self) -> str:
         return self.vehicle.autopilot if self.vehicle.autopilot in ("px4", "ardupilot") else "px4"
@@ -620,29 +877,97 @@ class Agent:
     def _depot_ll(self) -> tuple[float, float]:
         return (float(self.frame.lat), float(self.frame.lon))
 
-    def _fly(self, mission: Mission, task, now: float, trigger: float, pos, d: float = 0.0):
-        from uav_bridge.mission_protocol import MissionError
+    def _old_release(self, old: _Flight | None, acked: float) -> tuple[str, float] | None:
+        """The old mission's report of its task's release, if it came before `acked`."""
+        if old is None or old.task is None or old.confirmed:
+            return None
+        self._drain()
+        rseq = old.release
+        for seq, at in self._inbox:
+            if old.acked_perf <= at < acked and seq >= rseq:
+                return ("item_reached" if seq == rseq else "later_item"), at
+        return None
+
+    def _fly(
+        self,
+        mission: Mission,
+        task,
+        now: float,
+        trigger: float,
+        pos,
+        d: float = 0.0,
+        *,
+        queued: int | None = None,
+        after_release: bool = False,
+    ):
+        """Upload `mission` for `task` (then `queued`, on board too) and start it."""
+        from uav_bridge.mission_items import same_mission
+        from uav_bridge.mission_protocol import MissionError, MissionVerifyError
         from uav_bridge.vehicle import CommandError
 
+        old = self.flight
+        race = None
+        first = 0
         try:
-            self.vehicle.upload_mission(mission)
+            # A lead upload is checked by read-back after the start: the start
+            # must follow the ACK at once when the release raced the upload.
+            self.vehicle.upload_mission(mission, verify=queued is None)
             acked = time.perf_counter()
             self.point_to_ack_ms.append((acked - trigger) * 1e3)
-            self.vehicle.start_mission()
+            if queued is not None:
+                race = self._old_release(old, acked)
+                if race is not None:
+                    # B's waypoint: the item after A's release.
+                    first = next(s for s, k in mission.release_seq.items() if k == task) + 1
+            self.vehicle.start_mission(first=first)
+            started = time.perf_counter()
+            if queued is not None:
+                problem = same_mission(
+                    mission.items, self.vehicle.download_mission(), autopilot=mission.autopilot
+                )
+                if problem:
+                    raise MissionVerifyError(f"vehicle {self.id}: verify failed: {problem}")
         except (MissionError, CommandError, TimeoutError) as exc:
+            if race is not None:
+                self._deliver_raced(old, race, now)
             if self.vehicle.telemetry.lost:
                 self._lose(now)
                 return
+            back = [k for k in (task, queued) if k is not None]
             self.rejections.append(f"vehicle {self.id}: {exc}")
-            self._log(f"mission refused ({exc}); task {task} handed back; retired")
-            self.task, self.flight = None, None
+            self._log(f"mission refused ({exc}); task(s) {back} handed back; retired")
+            self.task = self.next_task = None
+            self.flight = None
             self.state, self.status = "retired", RETIRED
             self._publish()
             if self.telemetry is not None and not self._landed_at_depot(self.telemetry):
                 with contextlib.suppress(Exception):
                     self.vehicle.return_to_launch()
             return
+        if after_release and task is not None:
+            self.release_gaps_s.append((started - trigger) * self.clock.speedup)
         # The release cannot come sooner than half the flight there (old reports aside).
         earliest = now + 0.5 * d / self.cfg.speed_km_min
-        self.flight = _Flight(mission, task, now, earliest, acked)
+        self.flight = _Flight(mission, task, now, earliest, acked, next_task=queued)
         self.state = "to_task" if task is not None else "returning"
+        if queued is not None:
+            self.lead_decisions += 1
+            if race is not None:
+                self._deliver_raced(old, race, now)
+
+    def _deliver_raced(self, old: _Flight, race: tuple[str, float], now: float) -> None:
+        """The old mission released its task during the upload: that report counts."""
+        how, at = race
+        new = self.flight if self.flight is not old else None
+        self.lead_races += 1
+        self._log(
+            f"task {old.task} released during the upload of the next mission; "
+            + ("started at the next task" if new else "upload failed")
+        )
+        if new is None:
+            self.flight = old
+            self._deliver(self.telemetry or self.vehicle.telemetry, now, how, at, decide=False)
+            return
+        a = old.task
+        new.skipped = frozenset(s for s in range(new.release_of(a) + 1))
+        self._deliver(self.telemetry or self.vehicle.telemetry, now, how, at, decide=False)

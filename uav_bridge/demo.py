@@ -14,6 +14,7 @@ the loop cope: packet loss, a vehicle going silent, a vehicle refusing missions.
 
 from __future__ import annotations
 
+import math
 import threading
 from dataclasses import dataclass, replace
 
@@ -47,6 +48,9 @@ class DemoOptions:
         Wall seconds without heartbeat before a vehicle counts as lost.
     timeout_s : float or None
         Wall-clock limit of the run.
+    lead_min : float
+        Mission minutes before reaching its task at which an agent decides and
+        uploads its next one (0: at the release item).
     """
 
     vehicles: int = 10
@@ -62,6 +66,7 @@ class DemoOptions:
     peer_latency_s: float = 0.0
     timeout_s: float | None = None
     fleet: Fleet | None = None
+    lead_min: float = 0.0
 
 
 def run_demo(
@@ -78,6 +83,8 @@ def run_demo(
     o = options or DemoOptions()
     if o.vehicles < 1 or o.tasks < 1:
         raise ValueError("demo: --vehicles and --tasks must be at least 1")
+    if not (math.isfinite(o.lead_min) and o.lead_min >= 0):
+        raise ValueError(f"demo: lead time must be a number of minutes >= 0, got {o.lead_min}")
     fleet = replace(o.fleet or Fleet(), size=o.vehicles)
     scenario = generate(o.tasks, o.seed, fleet=fleet)
     frame = scenario.frame
@@ -132,6 +139,7 @@ def run_demo(
                     timeout_s=o.timeout_s,
                     progress=progress,
                     progress_s=progress_s,
+                    lead_min=o.lead_min,
                 ),
                 stop_event=stop_event,
             )

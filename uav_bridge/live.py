@@ -58,6 +58,9 @@ class LiveOptions:
         Give up (vehicles sent home) after this many wall seconds.
     progress : callable or None
         ``progress(snapshot_dict)`` about every `progress_s` wall seconds.
+    lead_min : float
+        Mission minutes before reaching its task at which an agent decides and
+        uploads its next one (0: at the release item).
     """
 
     speedup: float = 1.0
@@ -71,6 +74,7 @@ class LiveOptions:
     progress: Callable[[dict], None] | None = None
     progress_s: float = 1.0
     confirm_by_progress: bool = True
+    lead_min: float = 0.0
 
 
 @dataclass
@@ -103,6 +107,18 @@ class LiveResult:
             f"    decision point -> upload ACK: median {ack['median']:.1f} ms, "
             f"p95 {ack['p95']:.1f} ms over {ack['count']} uploads"
         )
+        gaps = lv["release_to_next_start_s"]
+        lines.append(
+            f"    release -> mission to the next task started: median {gaps['median']:.1f}, "
+            f"max {gaps['max']:.1f} mission s over {gaps['count']} "
+            f"({gaps['on_board']} already on board); lead time {lv['lead_min']:g} min, "
+            f"lead decisions {lv['lead_decisions']}"
+        )
+        if lv["lead_races"] or lv["double_releases"]:
+            lines.append(
+                f"    releases during the upload of the next mission: {lv['lead_races']}; "
+                f"double releases: {lv['double_releases']}"
+            )
         if lv["lost"]:
             lines.append(f"    vehicles lost: {', '.join(map(str, lv['lost']))}")
         for text in lv["rejected"]:
@@ -219,6 +235,8 @@ def run_live(
     LiveResult
     """
     opts = options or LiveOptions()
+    if not (math.isfinite(opts.lead_min) and opts.lead_min >= 0):
+        raise ValueError(f"lead time must be a number of minutes >= 0, got {opts.lead_min}")
     if not vehicles:
         raise ValueError("no vehicles to fly")
     if scenario.frame is None:
@@ -239,6 +257,7 @@ def run_live(
         peer_timeout_s=opts.peer_timeout_s,
         confirm_by_progress=opts.confirm_by_progress,
         seed=opts.seed,
+        lead_min=opts.lead_min,
     )
     model = RangeModel(full_range_km=fleet.full_range, reserve_km=opts.reserve_km)
     agents = []
@@ -329,6 +348,7 @@ def _progress(agents, status: dict[int, str], now: float) -> dict:
                 "range_km": None if t is None else t.remaining_range_km,
                 "payload": a.payload,
                 "task": a.task,
+                "next_task": a.next_task,
                 "delivered": len(a.delivered),
             }
         )
@@ -352,6 +372,7 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
     expired = ~done & (deadline < cut)
     decision_ms = [ms for a in agents for ms in a.decision_ms]
     ack = [ms for a in agents for ms in a.point_to_ack_ms]
+    gaps = [g for a in agents for g in a.release_gaps_s]
     index = {a.id: k for k, a in enumerate(agents)}
     routes: list[list[Stop]] = []
     for a in agents:
@@ -413,6 +434,8 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
                 "km": a.km,
                 "conflicts": a.conflicts,
                 "yields": a.yields,
+                "lead_decisions": a.lead_decisions,
+                "release_to_next_start_s": list(a.release_gaps_s),
                 "point_to_ack_ms_median": _percentile(a.point_to_ack_ms, 50),
                 "point_to_ack_ms_p95": _percentile(a.point_to_ack_ms, 95),
                 "uploads": len(a.point_to_ack_ms),
@@ -427,6 +450,17 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
             for k in ("item_reached", "later_item", "progress")
         },
         "yields": sum(a.yields for a in agents),
+        "lead_min": opts.lead_min,
+        "lead_decisions": sum(a.lead_decisions for a in agents),
+        "lead_races": sum(a.lead_races for a in agents),
+        "double_releases": sum(a.double_releases for a in agents),
+        "release_to_next_start_s": {
+            "median": _percentile(gaps, 50),
+            "max": float(max(gaps)) if gaps else 0.0,
+            "total": float(sum(gaps)),
+            "count": len(gaps),
+            "on_board": sum(1 for g in gaps if g == 0.0),
+        },
         "point_to_ack_ms": {
             "median": _percentile(ack, 50),
             "p95": _percentile(ack, 95),

@@ -9,7 +9,12 @@ import sys
 from mission.argtypes import lat_lon, non_negative, positive, positive_int
 from mission.cli import fleet_from_args
 
-__all__ = ["add_parser"]
+__all__ = ["DEMO_LEAD_MIN", "add_parser"]
+
+#: The demo's lead time: long enough that the lead point comes before the
+#: victim at the stubs' telemetry rate (a position every 0.67 mission minutes
+#: at speedup 200), so the vehicles are seen flying on over the victims.
+DEMO_LEAD_MIN = 1.0
 
 
 def _vehicle_minutes(text: str) -> tuple[int, float]:
@@ -56,6 +61,19 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         default=5.0,
         metavar="S",
         help="seconds without heartbeat after which a vehicle is lost and its task handed back (5)",
+    )
+
+
+def _add_lead(p: argparse.ArgumentParser, default: float) -> None:
+    p.add_argument(
+        "--lead-time",
+        type=non_negative,
+        default=default,
+        metavar="MIN",
+        help="decide each vehicle's next task MIN mission minutes before it reaches its "
+        "current one (remaining distance / planning speed), on the state it will have "
+        "there, and upload both in one mission so it flies on over the victim without "
+        f"stopping; 0: decide when the release is reached ({default:g})",
     )
 
 
@@ -160,6 +178,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 timeout_s=args.timeout,
                 progress=table,
                 progress_s=every,
+                lead_min=args.lead_time,
             ),
         )
     return _finish(args, result)
@@ -190,8 +209,9 @@ def _add_run(sub) -> None:
             "Connect to the vehicles, and for each start an agent that decides on board "
             "knowledge only (its telemetry: battery -> range, position, payload; its peers' "
             "shared states and the open tasks), uploads the mission and starts it, at each "
-            "decision point: release item reached, back at the depot and refilled, new tasks, "
-            "a peer lost. A task counts as delivered only when the vehicle reports the release "
+            "decision point: a lead time before reaching its task (--lead-time), release item "
+            "reached, back at the depot and refilled, new tasks, a peer lost. A task counts as "
+            "delivered only when the vehicle reports the release "
             "item reached. Ends when every task is done or expired and the vehicles are home, "
             "or on Ctrl-C (vehicles sent home, summary printed)."
         ),
@@ -253,6 +273,7 @@ def _add_run(sub) -> None:
         help="dec: Dec-MRTA; rnd: random feasible task (dec)",
     )
     p.add_argument("--seed", type=int, default=0, help="seed of random choices (0)")
+    _add_lead(p, 0.0)
     _add_fleet(p)
     _add_output(p, None)
     p.set_defaults(func=_cmd_run)
@@ -285,6 +306,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             lost_timeout_s=args.lost_timeout,
             timeout_s=args.timeout,
             fleet=fleet_from_args(args, args.vehicles),
+            lead_min=args.lead_time,
         ),
         progress=table,
         progress_s=every,
@@ -332,6 +354,7 @@ def _add_demo(sub) -> None:
         default="px4",
         help="wire flavour of the stub vehicles (px4)",
     )
+    _add_lead(p, DEMO_LEAD_MIN)
     f = p.add_argument_group("faults")
     f.add_argument(
         "--loss",

@@ -1,7 +1,7 @@
 """Live progress of ``mrta run`` / ``mrta demo`` on stderr, and the map of the routes flown.
 
 :class:`ProgressTable` redraws a table per vehicle (state, battery, range,
-payload, current task, tasks delivered) and the task counts in place on a
+payload, current task and the next one on board, tasks delivered) and the task counts in place on a
 terminal; on a pipe or a log it prints one line per update instead.
 :func:`plot_routes` draws the tracks the vehicles reported (GLOBAL_POSITION_INT)
 over the tasks, done / expired / open, into a PNG (matplotlib, Agg backend).
@@ -36,15 +36,17 @@ class ProgressTable:
         lines = [
             head,
             f"{'vehicle':>7}  {'state':<9} {'battery':>7} {'range':>8} "
-            f"{'kits':>4} {'task':>5} {'done':>4}",
+            f"{'kits':>4} {'task':>9} {'done':>4}",
         ]
         for r in snap["vehicles"]:
             bat = "-" if r["battery"] is None else f"{100 * r['battery']:.0f} %"
             rng = "-" if r["range_km"] is None else f"{r['range_km']:.1f} km"
             task = "-" if r["task"] is None else str(r["task"])
+            if r.get("next_task") is not None:
+                task += f">{r['next_task']}"
             lines.append(
                 f"{r['vehicle']:>7}  {r['state']:<9} {bat:>7} {rng:>8} {r['payload']:>4} "
-                f"{task:>5} {r['delivered']:>4}"
+                f"{task:>9} {r['delivered']:>4}"
             )
         up = f"\x1b[{self._lines}F" if self._lines else ""
         self.stream.write(up + "".join(f"\x1b[2K{line}\n" for line in lines))

@@ -14,11 +14,16 @@ network carrier (UDP broadcast, a mesh radio, MAVLink TUNNEL) can replace
 :class:`InProcessBus` without touching the agents. The in-process bus can delay
 and drop messages (seeded) to exercise that later case.
 
+Claims. An agent holds at most two: the task it flies to (``claim``) and,
+after a decision a lead time before reaching it, the task it will fly to next
+in the same mission (``next_claim``). Peers plan without both.
+
 Conflicts. Two agents that decide at the same moment may claim the same task.
 A new claim is stamped by the carrier when it is published (:meth:`PeerBus.publish`
 returns the stamp: the in-process bus's order of publication; on a network, a
-Lamport clock); an agent that sees a peer's claim with a smaller key
-``(stamp, agent)`` on the task it holds yields it and decides again. Every agent
+Lamport clock); an agent that sees a peer's claim (either of its two) with a
+smaller key ``(stamp, agent)`` on a task it holds (either of its two) yields it
+and decides again. Every agent
 publishes its claim *before* it checks the others', and the in-process bus
 stamps and delivers under one lock, so of two racing agents the later one
 always sees the earlier claim: at zero latency a task is never flown by two
@@ -44,6 +49,7 @@ __all__ = [
     "PeerState",
     "PeerView",
     "TaskNotice",
+    "beaten",
     "decode",
     "encode",
 ]
@@ -78,6 +84,11 @@ class PeerState:
     claim_stamp : int
         The carrier's stamp of that claim (0: a new claim, to be stamped); with
         `agent`, the key that settles conflicts.
+    next_claim : int or None
+        The task it will fly to after `claim`, in the same mission (decided a
+        lead time before reaching `claim`); None if none yet.
+    next_claim_stamp : int
+        The carrier's stamp of `next_claim` (0: new, to be stamped).
     delivered : tuple of (task id, mission minute)
         Every task it delivered (MISSION_ITEM_REACHED of the release item).
     """
@@ -93,14 +104,42 @@ class PeerState:
     claim: int | None = None
     claim_stamp: int = 0
     delivered: tuple[tuple[int, float], ...] = ()
+    next_claim: int | None = None
+    next_claim_stamp: int = 0
 
     def __post_init__(self) -> None:
         if self.status not in _STATUSES:
             raise ValueError(f"PeerState.status must be one of {_STATUSES}, got {self.status!r}")
+        if self.next_claim is not None and self.next_claim == self.claim:
+            raise ValueError(
+                f"PeerState of agent {self.agent}: next_claim repeats claim {self.claim}"
+            )
 
     @property
     def claim_key(self) -> tuple[int, int]:
         return (self.claim_stamp, self.agent)
+
+    def claims(self) -> dict[int, tuple[int, int]]:
+        """Every task it holds -> the key ``(stamp, agent)`` of that claim."""
+        out = {}
+        if self.claim is not None:
+            out[self.claim] = (self.claim_stamp, self.agent)
+        if self.next_claim is not None:
+            out[self.next_claim] = (self.next_claim_stamp, self.agent)
+        return out
+
+
+def beaten(task: int, key: tuple[int, int], peers: Iterable[PeerState]) -> PeerState | None:
+    """The peer whose claim on `task` (current or next) is earlier than `key`, if any.
+
+    The earlier-claim-wins rule: an agent holding `task` with claim key `key`
+    yields it when this returns a peer.
+    """
+    for p in peers:
+        theirs = p.claims().get(task)
+        if theirs is not None and theirs < key:
+            return p
+    return None
 
 
 @dataclass(frozen=True)
@@ -176,8 +215,8 @@ class PeerView:
                 self.states[msg.agent] = msg
                 # Beats repeat the same content; only news wakes the agent.
                 changed = old is None or (
-                    (old.status, old.claim, old.delivered, old.payload)
-                    != (msg.status, msg.claim, msg.delivered, msg.payload)
+                    (old.status, old.claim, old.next_claim, old.delivered, old.payload)
+                    != (msg.status, msg.claim, msg.next_claim, msg.delivered, msg.payload)
                 )
             else:
                 for t in msg:
@@ -225,7 +264,8 @@ class PeerBus:
         """Send `message` to every subscriber; return its stamp (increasing).
 
         A :class:`PeerState` with a claim and ``claim_stamp == 0`` goes out with
-        ``claim_stamp`` set to the returned stamp.
+        ``claim_stamp`` set to the returned stamp; so does ``next_claim`` with
+        ``next_claim_stamp``.
         """
         raise NotImplementedError
 
@@ -267,6 +307,8 @@ class InProcessBus(PeerBus):
             if isinstance(message, PeerState):
                 if message.claim is not None and message.claim_stamp == 0:
                     message = replace(message, claim_stamp=stamp)
+                if message.next_claim is not None and message.next_claim_stamp == 0:
+                    message = replace(message, next_claim_stamp=stamp)
                 data = encode(message)
             else:
                 data = encode(list(message))
