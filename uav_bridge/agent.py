@@ -960,6 +960,8 @@ class Agent:
         how, at = race
         new = self.flight if self.flight is not old else None
         self.lead_races += 1
+        # Booked at the report's mission minute, not the decision's.
+        now = self.clock.now_min() - (time.perf_counter() - at) * self.clock.speedup / 60.0
         self._log(
             f"task {old.task} released during the upload of the next mission; "
             + ("started at the next task" if new else "upload failed")

@@ -1,0 +1,314 @@
+"""The lead-point decision of one agent, step by step, against a scripted vehicle.
+
+The vehicle here is a stand-in that records uploads and starts and lets the test
+say where the vehicle is and which items it reported; the agent and the peer
+bus are the real ones. The end-to-end behaviour over MAVLink on stub vehicles is
+in test_live_lead.py.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from mission.geodesy import LocalFrame
+from uav_bridge.agent import Agent, AgentConfig, MissionClock
+from uav_bridge.battery import RangeModel
+from uav_bridge.mission_protocol import MissionAckError
+from uav_bridge.peers import ACTIVE, LOST, RETIRED, InProcessBus, PeerState, PeerView, TaskNotice
+from uav_bridge.telemetry import Telemetry
+
+DEPOT = (47.3977, 8.5456)
+FRAME = LocalFrame(*DEPOT)
+SPEED = 40.0 / 60.0  # km per minute
+
+
+class ScriptedVehicle:
+    """Records what the agent asks; the test sets its telemetry and reports."""
+
+    autopilot = "px4"
+
+    def __init__(self, sysid: int = 1) -> None:
+        self.sysid = sysid
+        self.range_model = RangeModel(full_range_km=140.0, reserve_km=0.0)
+        self.uploads: list = []
+        self.starts: list[int] = []
+        self.verify: list[bool] = []
+        self.mission = None
+        self.refuse = False
+        self.during_upload = None  # called inside upload_mission (a report before the ACK)
+        self._callbacks: list = []
+        self.telemetry = Telemetry(1, 1, "px4", 2, armed=False, landed_state="on_ground")
+        self.place(0.0, 0.0, on_ground=True)
+
+    def place(self, x_km: float, y_km: float, *, on_ground: bool = False) -> None:
+        lat, lon = FRAME.to_wgs84(x_km, y_km)
+        self.telemetry = replace(
+            self.telemetry,
+            lat=float(lat),
+            lon=float(lon),
+            armed=not on_ground,
+            landed_state="on_ground" if on_ground else "in_air",
+            battery_fraction=1.0,
+            remaining_range_km=100.0,
+        )
+
+    def report(self, seq: int) -> None:
+        for cb in self._callbacks:
+            cb(seq)
+
+    # The Vehicle interface the agent uses.
+    def on_item_reached(self, cb) -> None:
+        self._callbacks.append(cb)
+
+    def upload_mission(self, mission, *, verify: bool = True):
+        if self.refuse:
+            raise MissionAckError("vehicle 1: mission refused: MAV_MISSION_DENIED")
+        if self.during_upload is not None:
+            self.during_upload()
+            self.during_upload = None
+        self.uploads.append(mission)
+        self.verify.append(verify)
+        self.mission = mission
+
+    def start_mission(self, *, first: int = 0, **_) -> None:
+        self.starts.append(first)
+
+    def download_mission(self):
+        return list(self.mission.items)
+
+    def return_to_launch(self) -> None:
+        pass
+
+
+def _notice(tid: int, x: float, y: float) -> TaskNotice:
+    return TaskNotice(tid, x, y, deadline_min=300.0)
+
+
+def _setup(tasks, *, lead_min: float = 2.0):
+    bus = InProcessBus()
+    ground = PeerView(0)
+    bus.subscribe(ground.receive)
+    vehicle = ScriptedVehicle()
+    agent = Agent(vehicle, bus, FRAME, MissionClock(1.0), AgentConfig(lead_min=lead_min))
+    bus.publish([_notice(*t) for t in tasks])
+    return bus, ground, vehicle, agent
+
+
+def _fly_to_first(vehicle, agent, a=(1, 2.0, 0.0)) -> None:
+    """From the depot the agent takes task `a` (the only one known yet)."""
+    agent._step()  # starting -> idle at the depot -> decides
+    assert agent.task == a[0] and agent.next_task is None
+    assert list(vehicle.uploads[-1].release_seq.values()) == [a[0]]
+    vehicle.place(0.5, 0.0)  # airborne, 1.5 km (2.25 min) from A: before the lead point
+    agent._step()
+    assert agent.next_task is None and len(vehicle.uploads) == 1
+
+
+def _peer(agent_id: int, claim=None, next_claim=None, stamp: int = 0, seq: int = 1) -> PeerState:
+    return PeerState(
+        agent_id,
+        seq,
+        ACTIVE,
+        -5.0,
+        -5.0,
+        0.0,
+        100.0,
+        3,
+        claim=claim,
+        claim_stamp=stamp,
+        next_claim=next_claim,
+        next_claim_stamp=stamp,
+    )
+
+
+def _lead_choice(peer_claims) -> tuple[ScriptedVehicle, Agent, PeerView]:
+    # A at (2, 0); tasks 2 and 3 just past A, task 4 far away: Dec-MRTA's pick
+    # from A is 2 or 3 unless both are held by a peer.
+    bus, ground, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    _fly_to_first(vehicle, agent)
+    bus.publish([_notice(2, 2.5, 0.0), _notice(3, 2.6, 0.3), _notice(4, -6.0, 6.0)])
+    if peer_claims:
+        bus.publish(_peer(2, claim=2, next_claim=3))
+    vehicle.place(1.0, 0.0)  # 1.0 km = 1.5 min from A: inside the 2-minute lead
+    agent._step()
+    return vehicle, agent, ground
+
+
+def test_lead_point_decides_from_the_predicted_state_and_uploads_both():
+    vehicle, agent, ground = _lead_choice(peer_claims=False)
+    assert agent.task == 1 and agent.next_task in (2, 3)
+    mission = vehicle.uploads[-1]
+    assert list(mission.release_seq.values()) == [1, agent.next_task]
+    assert vehicle.starts[-1] == 0 and vehicle.verify[-1] is False  # read back after the start
+    assert agent.lead_decisions == 1
+    mine = ground.snapshot()[0][0]
+    assert (mine.claim, mine.next_claim) == (1, agent.next_task)
+    assert mine.next_claim_stamp > mine.claim_stamp > 0
+    # Its next-free state is after B: at B, two kits spent.
+    b = {2: (2.5, 0.0), 3: (2.6, 0.3)}[agent.next_task]
+    assert (mine.x_km, mine.y_km) == pytest.approx(b)
+    assert mine.payload == agent.cfg.capacity - 2
+
+
+def test_lead_point_excludes_both_claims_of_a_peer_and_its_own_task():
+    vehicle, agent, _ = _lead_choice(peer_claims=True)
+    assert agent.next_task == 4  # 2 and 3 held by peer 2 (claim, next claim); 1 is its own
+    assert list(vehicle.uploads[-1].release_seq.values()) == [1, 4]
+
+
+def test_lead_point_fires_once_and_not_without_a_lead_time():
+    vehicle, agent, _ = _lead_choice(peer_claims=False)
+    agent._step()
+    agent._step()
+    assert agent.lead_decisions == 1 and len(vehicle.uploads) == 2
+    _bus, _, vehicle, agent = _setup([(1, 2.0, 0.0), (2, 2.5, 0.0)], lead_min=0.0)
+    agent._step()
+    vehicle.place(1.99, 0.0)
+    agent._step()
+    assert agent.next_task is None and len(vehicle.uploads) == 1
+    with pytest.raises(ValueError, match="lead_min"):
+        AgentConfig(lead_min=float("nan"))
+    with pytest.raises(ValueError, match="lead_min"):
+        AgentConfig(lead_min=-1.0)
+
+
+def test_release_of_the_current_task_moves_on_to_the_next_without_an_upload():
+    bus, ground, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    _fly_to_first(vehicle, agent)
+    bus.publish([_notice(2, 5.0, 0.0), _notice(3, 8.0, 0.0)])  # B 4.5 min past A
+    vehicle.place(1.0, 0.0)
+    agent._step()
+    assert (agent.task, agent.next_task) == (1, 2)
+    mission = vehicle.uploads[-1]
+    release = {tid: seq for seq, tid in mission.release_seq.items()}
+    vehicle.place(2.0, 0.0)
+    vehicle.report(release[1])
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1]
+    assert agent.task == 2 and agent.next_task is None
+    assert len(vehicle.uploads) == 2  # nothing new on board: B was already there
+    assert agent.release_gaps_s == [0.0]
+    mine = ground.snapshot()[0][0]
+    assert (mine.claim, mine.next_claim) == (2, None)
+    vehicle.report(release[1])  # a repeated report of A's release changes nothing
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1]
+    # B's lead point: the same again, [B, C] from here.
+    vehicle.place(4.0, 0.0)
+    agent._step()
+    assert (agent.task, agent.next_task) == (2, 3)
+    assert list(vehicle.uploads[-1].release_seq.values()) == [2, 3]
+    assert agent.lead_decisions == 2
+    vehicle.report(next(s for s, t in vehicle.uploads[-1].release_seq.items() if t == 2))
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1, 2] and agent.task == 3
+
+
+def test_one_later_report_settles_both_tasks_when_the_first_is_lost():
+    vehicle, agent, _ = _lead_choice(peer_claims=False)
+    b = agent.next_task
+    mission = vehicle.uploads[-1]
+    release_b = next(s for s, t in mission.release_seq.items() if t == b)
+    vehicle.report(release_b)  # A's release report lost; B's release implies A's
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1, b]
+
+
+def test_a_peers_earlier_claim_on_the_next_task_is_yielded_and_a_new_one_decided():
+    bus, ground, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    _fly_to_first(vehicle, agent)
+    bus.publish([_notice(2, 2.5, 0.0), _notice(3, 2.0, 2.0)])
+    vehicle.place(1.0, 0.0)
+    agent._step()
+    assert agent.next_task == 2
+    # Peer 3's claim on 2 was stamped earlier (it arrives late, as over a slow link).
+    bus.publish(_peer(3, claim=2, stamp=1))
+    agent._step()
+    assert agent.yields == 1 and agent.task == 1
+    # It decides again at once (still inside the lead time): 3 goes on board instead.
+    assert agent.next_task == 3
+    assert list(vehicle.uploads[-1].release_seq.values()) == [1, 3]
+    mine = next(p for p in ground.snapshot()[0] if p.agent == 1)
+    assert (mine.claim, mine.next_claim) == (1, 3)
+
+
+def test_next_task_yielded_with_none_left_uploads_the_depot_mission_at_the_release():
+    bus, _ground, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    _fly_to_first(vehicle, agent)
+    bus.publish([_notice(2, 2.5, 0.0)])
+    vehicle.place(1.0, 0.0)
+    agent._step()
+    assert agent.next_task == 2
+    bus.publish(_peer(3, next_claim=2, stamp=1))  # earlier, as its next claim
+    agent._step()
+    assert agent.next_task is None and agent.flight.stale
+    uploads = len(vehicle.uploads)
+    vehicle.report(1)  # A's release in [A, release, 2, release, depot, land]
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1]
+    # The mission on board still goes to task 2: it is replaced by the way home.
+    assert len(vehicle.uploads) == uploads + 1
+    assert vehicle.uploads[-1].release_seq == {} and agent.state == "returning"
+
+
+def test_a_peers_earlier_claim_on_the_current_task_skips_to_the_next():
+    vehicle, agent, ground = _lead_choice(peer_claims=False)
+    b = agent.next_task
+    bus = agent.bus
+    bus.publish(_peer(3, claim=1, stamp=1))
+    agent._step()
+    assert agent.task == b and agent.next_task is None and agent.yields == 1
+    assert list(vehicle.uploads[-1].release_seq.values()) == [b]
+    mine = next(p for p in ground.snapshot()[0] if p.agent == 1)
+    assert (mine.claim, mine.next_claim) == (b, None)
+
+
+def test_release_reported_during_the_upload_counts_and_the_new_mission_starts_at_b():
+    bus, _ground, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    _fly_to_first(vehicle, agent)
+    old = vehicle.uploads[-1]
+    old_release = next(iter(old.release_seq))
+    bus.publish([_notice(2, 2.5, 0.0)])
+    vehicle.place(1.0, 0.0)
+    # The old mission's release of A is reported while [A, B] goes up.
+    vehicle.during_upload = lambda: vehicle.report(old_release)
+    agent._step()
+    new = vehicle.uploads[-1]
+    release = {tid: seq for seq, tid in new.release_seq.items()}
+    assert [tid for tid, _ in agent.delivered] == [1]
+    assert agent.task == 2 and agent.lead_races == 1
+    assert vehicle.starts[-1] == release[1] + 1  # B's waypoint, past A's items
+    # If the vehicle released over A again anyway, that is no second delivery.
+    vehicle.report(release[1])
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1]
+    assert agent.double_releases == 1 and agent.task == 2
+    vehicle.report(release[2])
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1, 2]
+
+
+def test_refused_lead_upload_hands_both_tasks_back():
+    bus, ground, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    _fly_to_first(vehicle, agent)
+    bus.publish([_notice(2, 2.5, 0.0)])
+    vehicle.refuse = True
+    vehicle.place(1.0, 0.0)
+    agent._step()
+    assert agent.state == "retired" and agent.task is None and agent.next_task is None
+    mine = ground.snapshot()[1][0]
+    assert mine.status == RETIRED and mine.claim is None and mine.next_claim is None
+    assert "handed back" in agent.events[-1] and "[1, 2]" in agent.events[-1]
+
+
+def test_lost_vehicle_hands_both_tasks_back():
+    vehicle, agent, ground = _lead_choice(peer_claims=False)
+    assert agent.next_task is not None
+    vehicle.telemetry = replace(vehicle.telemetry, lost=True)
+    agent._step()
+    assert agent.task is None and agent.next_task is None
+    mine = ground.snapshot()[1][0]
+    assert mine.status == LOST and mine.claim is None and mine.next_claim is None
+    assert "next task" in agent.events[-1] and "handed back" in agent.events[-1]
