@@ -8,7 +8,14 @@ JSON with the median and p95 over all uploads and per vehicle, against the
 target (median <= 50 ms), and, as the baseline measured in the same run, the
 allocator's share (decision compute median) of that time.
 
-    python benchmarks/live.py [--vehicles 20] [--tasks 500] [--seconds 25]
+Then the same flight again with a lead time (``--lead``): each agent decides
+its next task that many mission minutes before reaching its current one and
+puts both on board. The ``lead`` section compares the two runs: mission
+seconds from a release reached to the mission to the next task started
+(0 when it was on board; the time a vehicle is not yet heading to its next
+victim), as the ratio lead / no lead, and the tasks done in the same wall time.
+
+    python benchmarks/live.py [--vehicles 20] [--tasks 500] [--seconds 25] [--lead 1]
 """
 
 from __future__ import annotations
@@ -31,13 +38,10 @@ def main() -> None:
     p.add_argument("--tasks", type=int, default=500)
     p.add_argument("--speedup", type=float, default=100.0)
     p.add_argument("--seconds", type=float, default=25.0, help="wall seconds to fly")
+    p.add_argument("--lead", type=float, default=1.0, help="lead time of the second run, min")
     args = p.parse_args()
-    stop = threading.Event()
-    threading.Timer(args.seconds, stop.set).start()
-    r = run_demo(
-        DemoOptions(vehicles=args.vehicles, tasks=args.tasks, speedup=args.speedup, seed=0),
-        stop_event=stop,
-    )
+    r = _fly(args, 0.0)
+    with_lead = _fly(args, args.lead)
     ack = r.live["point_to_ack_ms"]
     per_vehicle = {
         v["vehicle"]: [round(v["point_to_ack_ms_median"], 1), round(v["point_to_ack_ms_p95"], 1)]
@@ -58,8 +62,42 @@ def main() -> None:
         "tasks_done": r.result.tasks_done,
         "mission_min": round(r.live["mission_min"], 1),
         "per_vehicle_median_p95_ms": per_vehicle,
+        "lead": _compare(r, with_lead, args.lead),
     }
     print(json.dumps(out))
+
+
+def _fly(args, lead_min: float):
+    stop = threading.Event()
+    threading.Timer(args.seconds, stop.set).start()
+    return run_demo(
+        DemoOptions(
+            vehicles=args.vehicles,
+            tasks=args.tasks,
+            speedup=args.speedup,
+            seed=0,
+            lead_min=lead_min,
+        ),
+        stop_event=stop,
+    )
+
+
+def _compare(base, lead, lead_min: float) -> dict:
+    b, x = base.live["release_to_next_start_s"], lead.live["release_to_next_start_s"]
+    per_b = b["total"] / b["count"] if b["count"] else 0.0
+    per_x = x["total"] / x["count"] if x["count"] else 0.0
+    return {
+        "lead_min": lead_min,
+        "lead_decisions": lead.live["lead_decisions"],
+        "releases_followed_by_a_task": [b["count"], x["count"]],
+        "next_task_on_board_at_release": [b["on_board"], x["on_board"]],
+        "release_to_next_start_s_mean": [round(per_b, 2), round(per_x, 2)],
+        "release_to_next_start_s_median": [round(b["median"], 2), round(x["median"], 2)],
+        "ratio_release_to_next_start_lead_to_none": round(per_x / per_b, 3) if per_b else None,
+        "tasks_done_same_wall_time": [base.result.tasks_done, lead.result.tasks_done],
+        "double_releases": lead.live["double_releases"],
+        "conflicts": [base.result.conflicts, lead.result.conflicts],
+    }
 
 
 if __name__ == "__main__":

@@ -11,7 +11,9 @@ The mission ends when every task is done or expired and every vehicle still in
 the mission is home (lost ones excepted), at the horizon, or on Ctrl-C
 (vehicles in the air are sent home, RTL); the summary has the keys of
 ``mrta simulate --json`` plus a ``live`` section (lost vehicles, refused
-uploads, decision-point -> upload-ACK latency, how deliveries were confirmed).
+uploads, decision-point -> upload-ACK latency, how deliveries were confirmed,
+decisions taken at the lead point and the mission seconds from a release to the
+mission to the next task started).
 """
 
 from __future__ import annotations
