@@ -75,6 +75,9 @@ class ScriptedVehicle:
     def start_mission(self, *, first: int = 0, **_) -> None:
         self.starts.append(first)
 
+    def set_current_item(self, seq: int) -> None:
+        self.starts.append(("current", seq))
+
     def download_mission(self):
         return list(self.mission.items)
 
@@ -312,3 +315,18 @@ def test_lost_vehicle_hands_both_tasks_back():
     mine = ground.snapshot()[1][0]
     assert mine.status == LOST and mine.claim is None and mine.next_claim is None
     assert "next task" in agent.events[-1] and "handed back" in agent.events[-1]
+
+
+def test_ardupilot_is_told_the_current_item_the_px4_way_is_refused_there():
+    # ArduPilot keeps the old mission's index and refuses MISSION_START's first
+    # item; the agent sets the current item to A's waypoint instead.
+    bus, _, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    vehicle.autopilot = "ardupilot"
+    _fly_to_first(vehicle, agent)
+    bus.publish([_notice(2, 2.5, 0.0)])
+    vehicle.place(1.0, 0.0)
+    agent._step()
+    mission = vehicle.uploads[-1]
+    release = {tid: seq for seq, tid in mission.release_seq.items()}
+    assert mission.items[0].seq == 0 and release[1] == 2  # seq 0 is ArduPilot's home
+    assert vehicle.starts[-2:] == [("current", release[1] - 1), 0]

@@ -907,19 +907,19 @@ class Agent:
 
         old = self.flight
         race = None
-        first = 0
         try:
             # A lead upload is checked by read-back after the start: the start
             # must follow the ACK at once when the release raced the upload.
             self.vehicle.upload_mission(mission, verify=queued is None)
             acked = time.perf_counter()
             self.point_to_ack_ms.append((acked - trigger) * 1e3)
-            if queued is not None:
+            if queued is None:
+                self.vehicle.start_mission()
+            else:
                 race = self._old_release(old, acked)
-                if race is not None:
-                    # B's waypoint: the item after A's release.
-                    first = next(s for s, k in mission.release_seq.items() if k == task) + 1
-            self.vehicle.start_mission(first=first)
+                # A's waypoint; B's (the item after A's release) if A is done.
+                seq = self._release_in(mission, task)
+                self._start_at(seq + 1 if race is not None else seq - 1)
             started = time.perf_counter()
             if queued is not None:
                 problem = same_mission(
@@ -954,6 +954,24 @@ class Agent:
             self.lead_decisions += 1
             if race is not None:
                 self._deliver_raced(old, race, now)
+
+    @staticmethod
+    def _release_in(mission: Mission, task) -> int:
+        return next(s for s, k in mission.release_seq.items() if k == task)
+
+    def _start_at(self, seq: int) -> None:
+        """Start the mission just uploaded at item `seq`, whatever the vehicle kept.
+
+        A new mission in flight starts from its first item on PX4 and keeps the
+        index of the old one on ArduPilot; either way the vehicle must fly on
+        at `seq`. PX4 takes it as MISSION_START's first item; ArduPilot refuses
+        a first item there and takes MAV_CMD_DO_SET_MISSION_CURRENT instead.
+        """
+        if self._autopilot() == "ardupilot":
+            self.vehicle.set_current_item(seq)
+            self.vehicle.start_mission()
+        else:
+            self.vehicle.start_mission(first=seq)
 
     def _deliver_raced(self, old: _Flight, race: tuple[str, float], now: float) -> None:
         """The old mission released its task during the upload: that report counts."""

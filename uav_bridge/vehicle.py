@@ -471,6 +471,13 @@ class Vehicle:
             self.arm(timeout=max(0.0, deadline - time.monotonic()), retry_interval=0.5)
         self.command(mavlink.MAV_CMD_MISSION_START, first, last)
 
+    def set_current_item(self, seq: int) -> None:
+        """Make mission item `seq` the one flown now (MAV_CMD_DO_SET_MISSION_CURRENT).
+
+        The vehicle goes straight there, skipping the items before it.
+        """
+        self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
+
     def return_to_launch(self) -> None:
         """Fly home and land (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
         self.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
