@@ -37,13 +37,19 @@ to a next task given up since; then the depot mission is uploaded).
 
 The release of A can happen while the [A, B] mission is being uploaded (its
 report comes before the new MISSION_ACK). That report is the vehicle's and is
-taken as A's delivery, and the new mission is started at B's waypoint
-(MAV_CMD_MISSION_START with its first item) right at the ACK, before the
-read-back check, which for these uploads follows the start: starting at B is
-one command, where uploading [B, ...] instead would leave the vehicle flying
-the new mission's A items (back over A, releasing again) for a whole upload.
-A release reported over A after that is counted as a double release, never as
-a second delivery.
+taken as A's delivery, and the new mission is started at B's waypoint right
+at the ACK, before the read-back check, which for these uploads follows the
+start: starting at B is one command, where uploading [B, ...] instead would
+leave the vehicle flying the new mission's A items (back over A, releasing
+again) for a whole upload. A release reported over A after that is counted as a
+double release, never as a second delivery. Every [A, B] mission is started
+at an explicit item (A's waypoint, or B's after such a race), because a
+vehicle in flight restarts a new mission from its first item (PX4) or keeps
+the old mission's index (ArduPilot): MISSION_START's first item on PX4,
+MAV_CMD_DO_SET_MISSION_CURRENT on ArduPilot (see :meth:`Agent._start_at`).
+The window left is one round trip between the vehicle's ACK and its start
+command; a lead time well above the upload time (the demo's 1 minute) keeps
+the release out of the upload altogether.
 
 A task counts as delivered only when the vehicle reports its release item
 reached: MISSION_ITEM_REACHED of the release item, or, when that one message is
