@@ -80,7 +80,11 @@ def test_telemetry_from_a_vehicle():
         with ScriptedVehicle(port, telemetry=telemetry) as peer:
             vehicle = conn.wait_vehicle(timeout=10)
             deadline = time.monotonic() + 10
-            while vehicle.telemetry.remaining_range_km is None:
+            # each field comes in its own message: wait for the last of them
+            while any(
+                getattr(vehicle.telemetry, k) is None
+                for k in ("remaining_range_km", "landed_state", "voltage_v", "relative_alt_m")
+            ):
                 assert time.monotonic() < deadline
                 time.sleep(0.02)
             t = vehicle.telemetry

@@ -84,6 +84,17 @@ def test_packet_loss_20_percent_mission_completes():
     assert sum(confirmed.values()) >= d["tasks_done"]
 
 
+def test_strict_confirmation_counts_only_item_reached_reports(capsys):
+    # --confirm reached: every delivery rests on a MISSION_ITEM_REACHED, even with loss
+    args = ["demo", "--vehicles", "3", "--tasks", "12", "--speedup", "500", "--loss", "0.1"]
+    assert main([*args, "--confirm", "reached", "--json", "--quiet", "--no-map"]) == 0
+    d = json.loads(capsys.readouterr().out)
+    _every_task_settled(d)
+    confirmed = d["live"]["confirmed"]
+    assert confirmed["progress"] == 0
+    assert confirmed["item_reached"] + confirmed["later_item"] >= d["tasks_done"] > 0
+
+
 def test_vehicle_refusing_uploads_is_reported_and_others_fly_its_tasks():
     r = run_demo(DemoOptions(**SMALL, refuse=(2,)))
     d = r.to_dict()

@@ -51,6 +51,9 @@ class DemoOptions:
     lead_min : float
         Mission minutes before reaching its task at which an agent decides and
         uploads its next one (0: at the release item).
+    confirm_by_progress : bool
+        Also count MISSION_CURRENT moving past a release item as its report
+        (``mrta demo --confirm progress``); False: MISSION_ITEM_REACHED only.
     """
 
     vehicles: int = 10
@@ -67,6 +70,7 @@ class DemoOptions:
     timeout_s: float | None = None
     fleet: Fleet | None = None
     lead_min: float = 0.0
+    confirm_by_progress: bool = True
 
 
 def run_demo(
@@ -140,6 +144,7 @@ def run_demo(
                     progress=progress,
                     progress_s=progress_s,
                     lead_min=o.lead_min,
+                    confirm_by_progress=o.confirm_by_progress,
                 ),
                 stop_event=stop_event,
             )

@@ -77,6 +77,18 @@ def _add_lead(p: argparse.ArgumentParser, default: float) -> None:
     )
 
 
+def _add_confirm(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--confirm",
+        choices=("reached", "progress"),
+        default="progress",
+        help="what counts as a vehicle's report that a kit was released: 'reached', "
+        "MISSION_ITEM_REACHED of the release item or of a later item of the same mission "
+        "(items run in order); 'progress', also MISSION_CURRENT moving past the release "
+        "item, so that one lost message on a lossy link loses no delivery (progress)",
+    )
+
+
 def _add_output(p: argparse.ArgumentParser, map_default: str | None) -> None:
     p.add_argument(
         "--json", action="store_true", help="print one JSON object (the summary) on stdout"
@@ -179,6 +191,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 progress=table,
                 progress_s=every,
                 lead_min=args.lead_time,
+                confirm_by_progress=args.confirm == "progress",
             ),
         )
     return _finish(args, result)
@@ -274,6 +287,7 @@ def _add_run(sub) -> None:
     )
     p.add_argument("--seed", type=int, default=0, help="seed of random choices (0)")
     _add_lead(p, 0.0)
+    _add_confirm(p)
     _add_fleet(p)
     _add_output(p, None)
     p.set_defaults(func=_cmd_run)
@@ -307,6 +321,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             timeout_s=args.timeout,
             fleet=fleet_from_args(args, args.vehicles),
             lead_min=args.lead_time,
+            confirm_by_progress=args.confirm == "progress",
         ),
         progress=table,
         progress_s=every,
@@ -355,6 +370,7 @@ def _add_demo(sub) -> None:
         help="wire flavour of the stub vehicles (px4)",
     )
     _add_lead(p, DEMO_LEAD_MIN)
+    _add_confirm(p)
     f = p.add_argument_group("faults")
     f.add_argument(
         "--loss",
