@@ -306,6 +306,31 @@ def test_refused_lead_upload_hands_both_tasks_back():
     assert "handed back" in agent.events[-1] and "[1, 2]" in agent.events[-1]
 
 
+def test_a_mission_that_never_takes_off_hands_both_tasks_back_and_flies_again(monkeypatch):
+    # A slow, lossy upload outlasts the old mission: the vehicle has landed at the
+    # depot by the ACK, and the [A, B] mission (no take-off) leaves it there.
+    bus, _, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    _fly_to_first(vehicle, agent)
+    bus.publish([_notice(2, 2.5, 0.0)])
+    vehicle.place(1.0, 0.0)  # inside the lead
+
+    def land():  # and the start arms it again on the ground
+        vehicle.place(0.0, 0.0, on_ground=True)
+        vehicle.telemetry = replace(vehicle.telemetry, armed=True)
+
+    vehicle.during_upload = land
+    agent._step()
+    assert (agent.task, agent.next_task) == (1, 2) and len(vehicle.uploads) == 2
+    agent._step()  # within the grace: a start from the ground may still be coming
+    assert (agent.state, agent.task, agent.next_task) == ("to_task", 1, 2)
+    monkeypatch.setattr(agent, "cfg", replace(agent.cfg, start_grace_s=0.0))
+    agent._step()
+    assert any("not taking off" in e and "handed back" in e for e in agent.events)
+    # back in the pool, and decided again from the ground: a mission with a take-off
+    assert agent.state == "to_task" and agent.task in (1, 2) and len(vehicle.uploads) == 3
+    assert vehicle.uploads[-1].items[0].command == 22  # MAV_CMD_NAV_TAKEOFF
+
+
 def test_lost_vehicle_hands_both_tasks_back():
     vehicle, agent, ground = _lead_choice(peer_claims=False)
     assert agent.next_task is not None

@@ -135,6 +135,10 @@ class AgentConfig:
     lead_min : float
         Mission minutes before reaching its task at which an agent decides its
         next one (0: at the release, as the paper's robots on arrival).
+    start_grace_s : float
+        Wall seconds a vehicle with a mission may sit on the ground at the
+        depot (a start from the ground takes off sooner); after that its mission
+        did not take off, its tasks go back and it counts as home.
     """
 
     speed_km_min: float = SPEED_KM_PER_MIN
@@ -150,6 +154,7 @@ class AgentConfig:
     confirm_by_progress: bool = True
     seed: int = 0
     lead_min: float = 0.0
+    start_grace_s: float = 5.0
 
     def __post_init__(self) -> None:
         if not (math.isfinite(self.lead_min) and self.lead_min >= 0):
@@ -285,6 +290,7 @@ class Agent:
         self._last_beat = 0.0
         self._idle_version: tuple | None = None
         self._ground_since: float | None = None
+        self._grounded_since: float | None = None
         self._excluded: set[int] = set()
         self.error: BaseException | None = None
 
@@ -404,20 +410,40 @@ class Agent:
         if f is not None and not f.airborne_seen:
             # Telemetry still says "landed" for a moment after a start from the ground.
             f.airborne_seen = t.landed_state not in (None, "on_ground")
+        # A mission that never took the vehicle up: it had landed at the depot
+        # before a slow (lossy) upload finished, and the mission, built for a
+        # vehicle in the air, has no take-off; the start armed it on the ground.
+        # Only a start from the ground leaves a flying vehicle there, and only
+        # for a moment.
+        if self.state in ("to_task", "returning") and self._on_ground_at_depot(t):
+            if self._grounded_since is None:
+                self._grounded_since = time.perf_counter()
+        else:
+            self._grounded_since = None
+        grounded = (
+            self._grounded_since is not None
+            and time.perf_counter() - self._grounded_since > self.cfg.start_grace_s
+        )
         if (
             self.state in ("to_task", "returning")
-            and (f is None or f.airborne_seen)
-            and self._landed_at_depot(t)
+            and (f is None or f.airborne_seen or grounded)
+            and (self._landed_at_depot(t) or grounded)
         ):
             if self.state == "to_task" and self.flight and not self.flight.confirmed:
                 self._log(
-                    f"landed without a report of task {self.task} released; handed back"
+                    (
+                        "on the ground at the depot, mission not taking off,"
+                        if grounded
+                        else "landed"
+                    )
+                    + f" without a report of task {self.task} released; handed back"
                     + (f" with next task {self.next_task}" if self.next_task is not None else "")
                 )
                 self.task = self.next_task = None
             self.state = "idle"
             self.flight = None
             self._ground_since = now
+            self._grounded_since = None
             self._next_free = (self.depot.copy(), now, 0.0, self.payload)
             self._publish()
         if self.state == "starting" and pos is not None and t.remaining_range_km is not None:
@@ -444,8 +470,11 @@ class Agent:
         self.track.append((now, pos[0], pos[1]))
 
     def _landed_at_depot(self, t) -> bool:
+        return not t.armed and self._on_ground_at_depot(t)
+
+    def _on_ground_at_depot(self, t) -> bool:
         pos = t.position_km(self.frame)
-        if pos is None or t.landed_state != "on_ground" or t.armed:
+        if pos is None or t.landed_state != "on_ground":
             return False
         return math.hypot(pos[0] - self.depot[0], pos[1] - self.depot[1]) <= (
             self.cfg.depot_radius_km
