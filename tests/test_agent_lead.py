@@ -331,6 +331,25 @@ def test_a_mission_that_never_takes_off_hands_both_tasks_back_and_flies_again(mo
     assert vehicle.uploads[-1].items[0].command == 22  # MAV_CMD_NAV_TAKEOFF
 
 
+@pytest.mark.parametrize("upload_s, fires", [(0.0, False), (0.2, True)])
+def test_slow_uploads_move_the_lead_point_earlier(upload_s, fires):
+    # At speedup 300 a 0.2 s upload is a mission minute: with a 2-minute lead the
+    # agent decides 3 minutes out, so the mission with B is on board in time.
+    import time as _time
+
+    bus = InProcessBus()
+    vehicle = ScriptedVehicle()
+    agent = Agent(vehicle, bus, FRAME, MissionClock(300.0), AgentConfig(lead_min=2.0))
+    bus.publish([_notice(1, 2.0, 0.0), _notice(2, 2.5, 0.0)])
+    vehicle.during_upload = lambda: _time.sleep(upload_s)
+    agent._step()  # from the depot to task 1 (the nearer one), a slow or fast upload
+    assert agent.task == 1 and len(vehicle.uploads) == 1
+    vehicle.place(0.3, 0.0)  # 1.7 km = 2.55 min from task 1: outside the bare lead
+    agent._step()
+    assert (agent.next_task is not None) is fires
+    assert len(vehicle.uploads) == (2 if fires else 1)
+
+
 def test_lost_vehicle_hands_both_tasks_back():
     vehicle, agent, ground = _lead_choice(peer_claims=False)
     assert agent.next_task is not None

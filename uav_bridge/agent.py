@@ -65,6 +65,7 @@ A vehicle that refuses a mission is reported and *retired*: its task goes back.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import math
 import queue
@@ -134,7 +135,9 @@ class AgentConfig:
         Seed of the method's random choices.
     lead_min : float
         Mission minutes before reaching its task at which an agent decides its
-        next one (0: at the release, as the paper's robots on arrival).
+        next one (0: at the release, as the paper's robots on arrival), plus
+        the time its slowest recent upload took, so that the next mission is on
+        board that long before the release.
     start_grace_s : float
         Wall seconds a vehicle with a mission may sit on the ground at the
         depot (a start from the ground takes off sooner); after that its mission
@@ -291,6 +294,7 @@ class Agent:
         self._idle_version: tuple | None = None
         self._ground_since: float | None = None
         self._grounded_since: float | None = None
+        self._upload_s: collections.deque[float] = collections.deque(maxlen=5)
         self._excluded: set[int] = set()
         self.error: BaseException | None = None
 
@@ -749,6 +753,11 @@ class Agent:
         """Decide the next task once, `lead_min` before reaching the current one."""
         f = self.flight
         lead = self.cfg.lead_min
+        if lead > 0 and self._upload_s:
+            # Decide early enough that the mission with B is on board `lead_min`
+            # before A, however long uploads take on this link now (lossy links
+            # retransmit); the slowest of the last few, in mission minutes.
+            lead += max(self._upload_s) * self.clock.speedup / 60.0
         if (
             lead <= 0
             or f is None
@@ -945,8 +954,10 @@ class Agent:
         try:
             # A lead upload is checked by read-back after the start: the start
             # must follow the ACK at once when the release raced the upload.
+            sent = time.perf_counter()
             self.vehicle.upload_mission(mission, verify=queued is None)
             acked = time.perf_counter()
+            self._upload_s.append(acked - sent)
             self.point_to_ack_ms.append((acked - trigger) * 1e3)
             if queued is None:
                 self.vehicle.start_mission()

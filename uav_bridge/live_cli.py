@@ -71,9 +71,10 @@ def _add_lead(p: argparse.ArgumentParser, default: float) -> None:
         default=default,
         metavar="MIN",
         help="decide each vehicle's next task MIN mission minutes before it reaches its "
-        "current one (remaining distance / planning speed), on the state it will have "
-        "there, and upload both in one mission so it flies on over the victim without "
-        f"stopping; 0: decide when the release is reached ({default:g})",
+        "current one (remaining distance / planning speed; plus the time its slowest "
+        "recent upload took), on the state it will have there, and upload both in one "
+        "mission so it flies on over the victim without stopping; 0: decide when the "
+        f"release is reached ({default:g})",
     )
 
 
