@@ -75,7 +75,9 @@ def test_dropped_vehicle_hands_its_task_to_another():
 
 
 def test_packet_loss_20_percent_mission_completes():
-    r = run_demo(DemoOptions(**{**SMALL, "tasks": 12, "lost_timeout_s": 5.0}, loss=0.2))
+    # Heartbeats come at 1 Hz: at 20 % loss, 5 s of silence happens by chance in
+    # about one run in 40 (0.2^5 per second, 3 vehicles, ~25 s), 10 s never.
+    r = run_demo(DemoOptions(**{**SMALL, "tasks": 12, "lost_timeout_s": 10.0}, loss=0.2))
     d = r.to_dict()
     _every_task_settled(d)
     assert d["live"]["lost"] == []

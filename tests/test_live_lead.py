@@ -7,6 +7,7 @@ with the mission item that released it), independently of the agents' books.
 from __future__ import annotations
 
 import math
+import threading
 
 import numpy as np
 import pytest
@@ -75,10 +76,12 @@ def test_demo_with_lead_time_flies_on_over_victims_and_matches_simulate(monkeypa
 
 
 def test_release_during_the_upload_of_the_next_mission_is_delivered_once(tmp_path):
-    # 60 ms each way: the [A, B] upload takes about a second of wall time, and the
-    # lead point (0.5 mission min = 0.5 s before A at speedup 60) comes later
-    # than that before A, so A's release is reported by the old mission while
-    # the new one goes up. A is released once, B from the new mission.
+    # The link turns slow (60 ms each way) once the vehicle is on its way to A,
+    # after a fast first upload: the agent's lead point, moved earlier only by
+    # that fast upload, comes 0.5 mission min (0.5 s at speedup 60) before A, and
+    # the [A, B] upload now takes about a second, so A's release is reported by
+    # the old mission while the new one goes up. A is released once, B from the
+    # new mission.
     frame = LocalFrame(*DEPOT)
     a, b = (1.5, 0.0), (1.5, 1.5)
     lines = ["id,lat,lon,deadline_min"]
@@ -89,10 +92,18 @@ def test_release_during_the_upload_of_the_next_mission_is_delivered_once(tmp_pat
     path.write_text("\n".join(lines) + "\n")
     sc = load_scenario(tasks_file=path, depot_latlon=DEPOT)
     config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
-    with Swarm(1, speedup=60, home=DEPOT, config=config, latency_ms=60) as swarm:
+    with Swarm(1, speedup=60, home=DEPOT, config=config) as swarm:
+
+        def slow_link_once_airborne():
+            if swarm.wait_until(lambda s: not s.states()[0].landed, timeout=60):
+                swarm.set_link(latency_ms=60)
+
+        slow = threading.Thread(target=slow_link_once_airborne, daemon=True)
+        slow.start()
         with Connection([url for _, url in swarm.endpoints], lost_timeout=5.0) as conn:
             vehicles = conn.wait_vehicles(1, timeout=10)
             r = run_live(vehicles, sc, LiveOptions(speedup=60, timeout_s=90, lead_min=0.5))
+        slow.join(timeout=1)
         st = swarm.states()[0]
     lv = r.live
     assert lv["ended"] == "complete" and r.result.tasks_done == 2
