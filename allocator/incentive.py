@@ -65,13 +65,20 @@ _scratch = _Scratch()
 DEFAULT_PARAMS = IncentiveParams()
 
 
-def _depot_distance(robots: Robots, rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """d_i0 for the robots at `rows`: an n-vector when they share one depot (the usual
-    case), else a len(rows) x n array."""
-    depot = robots.depot[rows]
+def _one_depot(depot: np.ndarray) -> np.ndarray | None:
+    """The depot these robots share (the usual case), or None when they differ."""
     if len(depot) and not (depot == depot[0]).all():
+        return None
+    return depot[0] if len(depot) else np.zeros(2)
+
+
+def _depot_distance(robots: Robots, rows: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """d_i0 for the robots at `rows`: an n-vector when they share one depot, else a
+    len(rows) x n array."""
+    depot = robots.depot[rows]
+    ref = _one_depot(depot)
+    if ref is None:
         return _distance(x, y, depot[:, 0:1], depot[:, 1:2])
-    ref = depot[0] if len(depot) else np.zeros(2)
     return _distance(x, y, ref[0], ref[1])
 
 
@@ -88,10 +95,8 @@ def _distance(x: np.ndarray, y: np.ndarray, x0, y0) -> np.ndarray:
 
 def _shared_depot_distance(robots: Robots, tasks: Tasks) -> np.ndarray | None:
     """d_i0 of every task when all robots share one depot, else None."""
-    depot = robots.depot
-    if len(depot) == 0 or not (depot == depot[0]).all():
-        return None
-    return _distance(tasks.x, tasks.y, depot[0, 0], depot[0, 1])
+    ref = _one_depot(robots.depot) if len(robots) else None
+    return None if ref is None else _distance(tasks.x, tasks.y, ref[0], ref[1])
 
 
 def _outer_difference(a: np.ndarray, b: np.ndarray, out: np.ndarray) -> None:
@@ -174,12 +179,7 @@ def _row(
     """t_i^r and Δ_r − ε of robot row `r` alone (`d0`: the tasks' shared depot
     distances, when known), with the arithmetic of :func:`_fill`, so that a row
     checked here agrees with the graph to the last bit."""
-    dx = tasks.x - robots.position[r, 0]
-    dx *= dx
-    dy = tasks.y - robots.position[r, 1]
-    dy *= dy
-    dx += dy
-    d = np.sqrt(dx, out=dx)
+    d = _distance(tasks.x, tasks.y, robots.position[r, 0], robots.position[r, 1])
     if d0 is None:
         d0 = _distance(tasks.x, tasks.y, robots.depot[r, 0], robots.depot[r, 1])
     excess = (robots.range_left[r] - p.epsilon) - d0

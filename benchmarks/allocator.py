@@ -20,28 +20,19 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 import time
 from pathlib import Path
 
 import networkx as nx
 import numpy as np
-from scipy.io import loadmat
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from allocator import Tasks, allocate, decide, matching_weight
-from mission.datasets import load_mat
+from mission.datasets import flood_set, load_mat
 from mission.domain import Fleet
 from mission.simulator import snapshot
-
-DATASET = "FloodSim_DataSet_n1000_run_1.mat"
-
-
-def dataset_dir() -> Path:
-    env = os.environ.get("MRTA_DATASETS")
-    return Path(env) if env else Path(__file__).resolve().parents[2] / "shared/datasets/bigmrta"
 
 
 def networkx_matching(weights: np.ndarray) -> tuple[float, float]:
@@ -80,13 +71,10 @@ def main() -> int:
     ap.add_argument("--cases", default="10x100,50x500,100x1000", help="comma-separated MxN")
     args = ap.parse_args()
 
-    path = dataset_dir() / DATASET
+    path = flood_set(1000, 1)
     if not path.exists():
         print(f"benchmarks/allocator.py: error: data set not found: {path}", file=sys.stderr)
         return 2
-    data = loadmat(path)
-    pos = data["taskData"][:, :2].astype(float)
-    deadline = data["taskData"][:, 3].astype(float)
 
     try:
         times = [float(v) for v in args.at.split(",")]
@@ -101,8 +89,9 @@ def main() -> int:
             m, n = (int(v) for v in case.lower().split("x"))
             scenario = load_mat(path, fleet=Fleet(size=m))
             robots, _ = snapshot(scenario, robots=m, at_min=at)
-            idx = np.sort(np.random.default_rng(0).choice(len(pos), n, replace=False))
-            tasks = Tasks(pos[idx], deadline[idx], idx)
+            every = scenario.tasks
+            idx = np.sort(np.random.default_rng(0).choice(len(every.ids), n, replace=False))
+            tasks = Tasks(every.position[idx], every.deadline[idx], every.ids[idx])
             # the decider: the robot that is next free, as in the simulator
             active = np.flatnonzero(robots.payload > 0)
             decider = int(robots.ids[active[np.argmin(robots.free_time[active])]])

@@ -123,6 +123,7 @@ def test_feasible_row_is_the_graph_row_bit_for_bit(m_max, n_max, shared):
     # "large" arrays take the BLAS outer differences, "small" ones numpy's; a
     # shared depot and speed take the vector and scalar passes.
     rng = np.random.default_rng(11)
+    matched = 0
     for _ in range(12):
         m, n = int(rng.integers(1, m_max)), int(rng.integers(0, n_max))
         robots = Robots(
@@ -148,6 +149,8 @@ def test_feasible_row_is_the_graph_row_bit_for_bit(m_max, n_max, shared):
                 # the decision's own fast path reports the graph's values exactly
                 assert d.finish_time == g.finish_time[r, d.task_id]
                 assert d.incentive == g.weights[r, d.task_id]
+                matched += 1
+    assert matched >= 5  # the decision checks above did run
 
 
 @settings(max_examples=60, deadline=None)
