@@ -84,8 +84,6 @@ class _Run:
         # Nothing is delivered after the mission ends: the horizon caps every deadline.
         self.deadline = np.minimum(t.deadline, self.horizon)
         self.depot = scenario.robot_depots(m)
-        self.depot_dist = np.hypot(*(self.tpos[None, :, :] - self.depot[:, None, :]).T).T
-        self.rids = np.arange(m, dtype=np.int64)
         # next-free state (truth)
         self.pos = self.depot.copy()
         self.free = np.zeros(m)
@@ -238,7 +236,8 @@ class _Run:
         rng_left[r] = self.rng_left[r]
         pay = self.vpay.copy()
         pay[r] = self.pay[r]
-        robots = Robots(pos, free, rng_left, pay, self.speed, self.depot, self.rids)
+        # ids default to the row index, which is the robot id here
+        robots = Robots(pos, free, rng_left, pay, self.speed, self.depot)
         open_ = self.vreleased & ~self.vclaimed & (self.deadline >= t)
         if self.own_claims[r]:
             open_[self.own_claims[r]] = False
@@ -259,7 +258,7 @@ class _Run:
         choice: int | None = None
         if feasible.any():
             c0 = time.perf_counter()
-            tid = self.method.decide(int(self.rids[r]), robots, tasks, self.params)
+            tid = self.method.decide(r, robots, tasks, self.params)
             spent = time.perf_counter() - c0
             if tid is not None:
                 k = np.flatnonzero(tasks.ids == tid)
@@ -354,7 +353,7 @@ class _Run:
         depart = max(free, float(self.release[j]))
         d = float(np.hypot(*(self.tpos[j] - self.pos[r])))
         finish = depart + d / self.speed + self.params.service_time
-        margin = self.rng_left[r] - d - self.depot_dist[r, j]
+        margin = self.rng_left[r] - d - float(np.hypot(*(self.depot[r] - self.tpos[j])))
         tid = int(self.tids[j])
         if self.pay[r] <= 0:
             raise RuntimeError(f"plan: robot {r} has no kit left for task {tid}")
@@ -524,7 +523,6 @@ def snapshot(
         run.pay.copy(),
         run.speed,
         run.depot,
-        run.rids,
     )
     open_ = (run.release <= at_min) & ~run.claimed & (run.deadline >= at_min)
     idx = np.flatnonzero(open_)
