@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from .argtypes import float_list, int_list
+from .argtypes import float_list, int_list, positive, positive_int
 from .datasets import dataset_dir, flood_set, load_mat
 from .domain import Scenario
 from .generator import generate
@@ -453,7 +453,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="N:M,...",
         help="compare: tasks:robots per set size (default 10:4,50:10,100:20)",
     )
-    p.add_argument("--runs", type=int, default=10, help="compare: sets per size (default 10)")
+    p.add_argument(
+        "--runs", type=positive_int, default=10, help="compare: sets per size (default 10)"
+    )
     p.add_argument(
         "--methods",
         type=lambda s: [m for m in s.split(",") if m],
@@ -464,7 +466,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--seeds",
-        type=int,
+        type=positive_int,
         default=None,
         help="runs of the random method per case, seeds 0.. (default: 5 for compare, 1 else)",
     )
@@ -477,7 +479,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument(
         "--time-step",
-        type=float,
+        type=positive,
         default=None,
         metavar="MIN",
         help="decide only every MIN minutes like the reference code (default event-driven)",
@@ -490,10 +492,6 @@ def _with_defaults(args: argparse.Namespace) -> int:
         args.seeds = 5 if args.experiment == "compare" else 1
     if args.methods is None:
         args.methods = ["dec", "rnd", "ilp"] if args.experiment == "compare" else ["dec", "rnd"]
-    if args.seeds < 1 or args.runs < 1:
-        raise ValueError("--seeds and --runs must be at least 1")
-    if args.time_step is not None and not args.time_step > 0:
-        raise ValueError("--time-step must be positive")
     from .methods import METHODS
 
     for m in args.methods:
