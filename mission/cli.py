@@ -140,7 +140,7 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
-def _add_scenario_options(p: argparse.ArgumentParser, *, robots_default: int | None) -> None:
+def _add_scenario_options(p: argparse.ArgumentParser) -> None:
     src = p.add_argument_group("scenario (one source)")
     one = src.add_mutually_exclusive_group(required=True)
     one.add_argument(
@@ -182,10 +182,9 @@ def _add_scenario_options(p: argparse.ArgumentParser, *, robots_default: int | N
     dyn.add_argument("--batch", type=positive_int, default=13, help="tasks per release (13)")
     dyn.add_argument("--every", type=positive, default=13.0, help="minutes between releases (13)")
     uav = p.add_argument_group("robots")
-    if robots_default is None:
-        uav.add_argument(
-            "--robots", type=positive_int, required=True, metavar="M", help="number of robots"
-        )
+    uav.add_argument(
+        "--robots", type=positive_int, required=True, metavar="M", help="number of robots"
+    )
     uav.add_argument("--speed", type=positive, default=40.0, help="cruise speed, km/h (40)")
     uav.add_argument(
         "--range", type=positive, default=RANGE_KM, help="range on a full battery, km (140)"
@@ -221,7 +220,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         ),
         epilog="example: mrta simulate --generate 200 --robots 20 --seed 1",
     )
-    _add_scenario_options(p, robots_default=None)
+    _add_scenario_options(p)
     p.add_argument(
         "--method",
         choices=sorted(METHODS),

@@ -186,7 +186,3 @@ class Scenario:
     def with_robots(self, m: int) -> Scenario:
         """The same scenario with `m` robots."""
         return replace(self, fleet=replace(self.fleet, size=m))
-
-    def with_tasks(self, tasks: TaskSet) -> Scenario:
-        """The same scenario with other tasks (e.g. release times set)."""
-        return replace(self, tasks=tasks)
