@@ -22,7 +22,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from mission.datasets import dataset_dir, load_mat
+from mission.argtypes import int_list
+from mission.datasets import flood_set, load_mat
 from mission.methods import make_method
 from mission.simulator import simulate
 
@@ -30,12 +31,13 @@ from mission.simulator import simulate
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--vrp-time-limit", type=float, default=60.0, help="seconds per VRP plan")
-    ap.add_argument("--robots", default="20,50,100", help="fleet sizes on the 1000-task set")
+    ap.add_argument(
+        "--robots", type=int_list, default=[20, 50, 100], help="fleet sizes on the 1000-task set"
+    )
     ap.add_argument("--rnd-seeds", type=int, default=5, help="seeds of RND-Feas per set")
     args = ap.parse_args()
-    folder = dataset_dir()
-    small = [folder / f"FloodSim_DataSet_n10_run_{k}.mat" for k in range(1, 11)]
-    big = folder / "FloodSim_DataSet_n1000_run_1.mat"
+    small = [flood_set(10, k) for k in range(1, 11)]
+    big = flood_set(1000, 1)
     missing = [p for p in [*small, big] if not p.exists()]
     if missing:
         print(
@@ -67,7 +69,7 @@ def main() -> int:
 
     big_out = []
     sc = load_mat(big)
-    for m in (int(v) for v in args.robots.split(",")):
+    for m in args.robots:
         t0 = time.perf_counter()
         dec = simulate(sc, make_method("dec"), robots=m)
         dec_wall = time.perf_counter() - t0
