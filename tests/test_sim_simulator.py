@@ -117,7 +117,22 @@ def test_snapshot_is_mid_mission_state():
     done_time = full.done_time[tasks.ids]
     assert not (done_time <= 90).any()
     assert 0 < len(tasks) < 300
-    assert decide(3, robots, tasks, sc.params).robot_id == 3
+    # each robot's next-free state is where, when and with what range its last leg
+    # begun by 90 leaves it in the full run (the depot refills the range)
+    f = sc.fleet
+    for r, route in enumerate(full.routes):
+        legs = [s for s in route if s.depart_min <= 90.0]
+        pos, free, rng = sc.depot[0], 90.0, f.full_range
+        if legs:
+            s, home = legs[-1], legs[-1].task is None
+            pos = (s.x_km, s.y_km)
+            free = max(s.arrive_min + (f.turnaround if home else 0.0), 90.0)
+            rng = f.full_range if home else s.range_left_km
+        np.testing.assert_allclose(robots.position[r], pos, err_msg=f"robot {r}")
+        assert math.isclose(robots.free_time[r], free), r
+        assert math.isclose(robots.range_left[r], rng), r
+    d = decide(3, robots, tasks, sc.params)
+    assert d.robot_id == 3 and (d.task_id is None or d.task_id in tasks.ids)
     with pytest.raises(ValueError, match="at_min"):
         snapshot(sc, at_min=400.0)
 
