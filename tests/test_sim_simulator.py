@@ -211,7 +211,8 @@ def test_methods_registry_and_bad_options():
     with pytest.raises(ValueError, match="unknown method 'nope'"):
         simulate(sc, "nope")
     for kwargs in ({"robots": 0}, {"latency": -1.0}, {"time_step": 0.0}, {"lead_time": -2.0}):
-        with pytest.raises(ValueError):
+        (name,) = kwargs
+        with pytest.raises(ValueError, match=f"^{name} is "):
             simulate(sc, "dec", **kwargs)
 
 
