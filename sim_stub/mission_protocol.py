@@ -38,7 +38,8 @@ from sim_stub.mission_store import MissionItem, check_item, home_item, stored_fo
 __all__ = ["MissionServer"]
 
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
-ALL_TYPES = mavlink.MAV_MISSION_TYPE_ALL
+_MISSION_ONLY = frozenset({MISSION})
+_CLEARABLE = frozenset({MISSION, mavlink.MAV_MISSION_TYPE_ALL})
 
 _HANDLED = frozenset(
     {
@@ -128,8 +129,9 @@ class MissionServer:
         return [home_item(*self.home()), *self.items]
 
     @property
-    def busy(self) -> bool:
-        return self._upload is not None
+    def count(self) -> int:
+        """Length of :meth:`wire_items`, without building the home item."""
+        return self.flavour.first_item + len(self.items)
 
     # Dispatch -----------------------------------------------------------------------
 
@@ -167,9 +169,7 @@ class MissionServer:
     # Upload ------------------------------------------------------------------------
 
     def _on_count(self, msg, client, now: float) -> None:
-        mission_type = int(getattr(msg, "mission_type", MISSION))
-        if mission_type != MISSION:
-            self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+        if self._mission_type(msg, client, _MISSION_ONLY) is None:
             return
         if self._upload is not None:
             self._fail()  # a new count restarts the transfer
@@ -216,7 +216,7 @@ class MissionServer:
         up.items[seq] = item
         up.retries = 0
         if len(up.items) == up.count:
-            first = 1 if self.flavour.home_in_mission else 0
+            first = self.flavour.first_item
             items = [stored_form(up.items[s], self.flavour) for s in range(first, up.count)]
             self._last_done = (up.client, up.count - 1, now)
             self._upload = None
@@ -247,19 +247,14 @@ class MissionServer:
     # Download and clear --------------------------------------------------------------
 
     def _on_request_list(self, msg, client) -> None:
-        mission_type = int(getattr(msg, "mission_type", MISSION))
-        if mission_type != MISSION:
-            self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+        if self._mission_type(msg, client, _MISSION_ONLY) is None:
             return
         if self._upload is not None:
             self._fail()
-        count = len(self.wire_items())
-        self.send(self.mav.mission_count_encode(client[0], client[1], count, MISSION))
+        self.send(self.mav.mission_count_encode(*client, self.count, MISSION))
 
     def _on_request(self, msg, client) -> None:
-        mission_type = int(getattr(msg, "mission_type", MISSION))
-        if mission_type != MISSION:
-            self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+        if self._mission_type(msg, client, _MISSION_ONLY) is None:
             return
         items = self.wire_items()
         seq = int(msg.seq)
@@ -267,50 +262,31 @@ class MissionServer:
             self._ack(client, mavlink.MAV_MISSION_INVALID_SEQUENCE)
             return
         it = items[seq]
-        sysid, compid = client
         if msg.get_type() == "MISSION_REQUEST":
-            x, y = it.legacy_xy()
-            out = self.mav.mission_item_encode(
-                sysid,
-                compid,
-                seq,
-                it.frame,
-                it.command,
-                it.current,
-                it.autocontinue,
-                it.param1,
-                it.param2,
-                it.param3,
-                it.param4,
-                x,
-                y,
-                it.z,
-                MISSION,
-            )
+            encode, (x, y) = self.mav.mission_item_encode, it.legacy_xy()
         else:
-            out = self.mav.mission_item_int_encode(
-                sysid,
-                compid,
-                seq,
-                it.frame,
-                it.command,
-                it.current,
-                it.autocontinue,
-                it.param1,
-                it.param2,
-                it.param3,
-                it.param4,
-                it.x,
-                it.y,
-                it.z,
-                MISSION,
-            )
+            encode, (x, y) = self.mav.mission_item_int_encode, (it.x, it.y)
+        out = encode(
+            *client,
+            seq,
+            it.frame,
+            it.command,
+            it.current,
+            it.autocontinue,
+            it.param1,
+            it.param2,
+            it.param3,
+            it.param4,
+            x,
+            y,
+            it.z,
+            MISSION,
+        )
         self.send(out)
 
     def _on_clear(self, msg, client) -> None:
-        mission_type = int(getattr(msg, "mission_type", MISSION))
-        if mission_type not in (MISSION, ALL_TYPES):
-            self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+        mission_type = self._mission_type(msg, client, _CLEARABLE)
+        if mission_type is None:
             return
         if self._upload is not None:
             self._fail()
@@ -320,6 +296,14 @@ class MissionServer:
         self.items = []
         self._ack(client, mavlink.MAV_MISSION_ACCEPTED, mission_type)
         self.on_mission([])
+
+    def _mission_type(self, msg, client, allowed: frozenset[int]) -> int | None:
+        """The message's mission type, or None once one outside `allowed` is refused."""
+        mission_type = int(getattr(msg, "mission_type", MISSION))
+        if mission_type in allowed:
+            return mission_type
+        self._ack(client, mavlink.MAV_MISSION_UNSUPPORTED, mission_type)
+        return None
 
     def _ack(self, client, result: int, mission_type: int = MISSION) -> None:
         self.send(self.mav.mission_ack_encode(client[0], client[1], result, mission_type))
