@@ -376,7 +376,7 @@ class Vehicle:
 
     def send_mission_current(self) -> None:
         f = self.flight
-        total = len(self.missions.wire_items())
+        total = self.missions.count
         if not f.mission:
             state = mavlink.MISSION_STATE_NO_MISSION
         elif f.mission_done:
