@@ -79,7 +79,7 @@ class Flight:
 
     ``events`` collects what the wire should hear about, as tuples:
     ``("reached", seq)``, ``("text", severity, text)``, ``("released", Release)``,
-    ``("landed",)``, ``("refilled",)``; the vehicle drains it after each step.
+    ``("landed",)``; the vehicle drains it after each step.
     """
 
     def __init__(
@@ -152,9 +152,7 @@ class Flight:
             self.custom_mode = custom_mode
             self._phase = 0
             self._hold_left = 0.0
-            if self.behaviour not in (Behaviour.GUIDED, Behaviour.HOLD):
-                self._target = None
-            elif self.landed:
+            if self.landed or self.behaviour not in (Behaviour.GUIDED, Behaviour.HOLD):
                 self._target = None
 
     def set_behaviour(self, behaviour: Behaviour) -> None:
@@ -163,11 +161,9 @@ class Flight:
     def takeoff(self, alt_m: float) -> None:
         """Climb in place to `alt_m` above home (PX4 AUTO.TAKEOFF, ArduCopter GUIDED)."""
         self._takeoff_alt = max(alt_m, 1.0)
-        if self.flavour.name == "px4":
-            self.set_behaviour(Behaviour.TAKEOFF)
-            self._phase = 0
-        else:
-            self.set_behaviour(Behaviour.GUIDED)
+        self.set_behaviour(Behaviour.TAKEOFF)
+        if self.behaviour is Behaviour.GUIDED:
+            # ArduCopter has no take-off mode: it climbs to a GUIDED target overhead.
             self._target = (self.n, self.e, self._takeoff_alt)
 
     def reposition(self, lat: float, lon: float, alt_m: float) -> None:
@@ -265,7 +261,7 @@ class Flight:
                 self.set_behaviour(Behaviour.HOLD)
             return left
         if b is Behaviour.RTL:
-            return self._fly_rtl(dt, None)
+            return self._fly_rtl(dt)
         if b is Behaviour.LAND:
             return self._fly_land(dt, None, None)
         if self._target is not None:
@@ -314,7 +310,6 @@ class Flight:
             self.payload = self.config.payload_capacity
             self.failsafe = False
             self.refills += 1
-            self.events.append(("refilled",))
             self.events.append(
                 ("text", mavlink.MAV_SEVERITY_INFO, "Battery swapped, payload refilled")
             )
@@ -375,7 +370,7 @@ class Flight:
             self._touchdown()
         return left
 
-    def _fly_rtl(self, dt: float, seq: int | None) -> float:
+    def _fly_rtl(self, dt: float) -> float:
         if self._phase == 0:
             left, arrived = self._move(self.n, self.e, max(self.alt, self.config.rtl_alt_m), dt)
             if not arrived:
@@ -457,7 +452,7 @@ class Flight:
                 self._complete_item()
             return left
         if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            left = self._fly_rtl(dt, self.current)
+            left = self._fly_rtl(dt)
             if self.landed:
                 self._complete_item()
             return left
