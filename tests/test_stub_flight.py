@@ -11,7 +11,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from pyproj import Geod
 
 from sim_stub import BatteryPack, Swarm, VehicleConfig
-from tests.test_stub_client import HOME, Client, Item, offset, release, rtl, takeoff, waypoint
+from tests.test_stub_client import HOME, Client, offset, release, rtl, takeoff, waypoint
 
 GEOD = Geod(ellps="WGS84")
 ACC = mavlink.MAV_RESULT_ACCEPTED
@@ -243,7 +243,3 @@ def test_several_vehicles_fly_independently():
             assert _geodesic((st.releases[0].lat, st.releases[0].lon), victim) < 1.0
         for c in clients:
             c.close()
-
-
-def test_item_unused_helper_is_an_item():
-    assert isinstance(waypoint(*HOME), Item)

@@ -216,7 +216,7 @@ def test_clear_all_px4_and_ardupilot(px4, ardupilot):
         c.mav.mission_clear_all_send(1, 1, 0)
         assert c.recv("MISSION_ACK").type == ACCEPTED
         assert len(c.download()) == left  # ArduPilot keeps its home item
-        assert swarm.state(1).mission == () or left == 1
+        assert len(swarm.state(1).mission) == left
 
 
 def test_set_current_by_message_and_by_command(px4):
