@@ -65,7 +65,6 @@ class Battery:
         self.pack = pack
         self.used = 0.0
         self.distance_m = 0.0  # horizontal distance flown since the last swap
-        self.hover_s = 0.0  # airborne time without horizontal motion since the swap
         self.total_distance_m = 0.0
         self._rate = 0.0  # fraction per second over the last step, for the current
 
@@ -91,7 +90,6 @@ class Battery:
     def hover(self, seconds: float) -> None:
         """Charge `seconds` airborne without horizontal motion."""
         self.used += seconds / self.pack.hover_endurance_s
-        self.hover_s += seconds
 
     def note_rate(self, used_before: float, seconds: float) -> None:
         """Remember the drain rate over the last step (for current_battery)."""
@@ -102,7 +100,6 @@ class Battery:
         """A full battery, as after a swap at the depot."""
         self.used = 0.0
         self.distance_m = 0.0
-        self.hover_s = 0.0
         self._rate = 0.0
 
     def set_remaining(self, fraction: float) -> None:
