@@ -86,9 +86,9 @@ def handle_command(v: Vehicle, msg, now: float) -> None:
         after()
 
 
-def _refuse(v: Vehicle, text: str, px4: int = DENIED) -> tuple[int, None]:
+def _refuse(v: Vehicle, text: str) -> tuple[int, None]:
     v.statustext(mavlink.MAV_SEVERITY_CRITICAL, text)
-    return (px4 if v.flavour.name == "px4" else FAILED), None
+    return v.flavour.refusal_result, None
 
 
 def _arm_disarm(v: Vehicle, c: Command, now: float):
@@ -140,7 +140,7 @@ def _mission_start(v: Vehicle, c: Command, now: float):
     f = v.flight
     if not f.mission:
         return _refuse(v, "Mission start denied: no mission")
-    if v.flavour.name != "px4" and not f.armed:
+    if v.flavour.mission_start_needs_arm and not f.armed:
         return _refuse(v, "Mission start denied: disarmed")
     first = _int(c.params[0])
     if first >= v.flavour.first_item and f.set_current(first):

@@ -103,6 +103,10 @@ class Flavour:
     takeoff_alt_is_amsl : bool
         PX4's NAV_TAKEOFF command takes param7 as altitude AMSL; ArduCopter's as
         altitude above home.
+    refusal_result : int
+        MAV_RESULT of a command refused by a check (PX4: DENIED, ArduPilot: FAILED).
+    mission_start_needs_arm : bool
+        ArduPilot refuses MISSION_START while disarmed; PX4 accepts it.
     """
 
     name: str
@@ -118,6 +122,8 @@ class Flavour:
     armable: frozenset[Behaviour] = field(default_factory=lambda: frozenset(Behaviour))
     auto_disarm: bool = False
     takeoff_alt_is_amsl: bool = False
+    refusal_result: int = mavlink.MAV_RESULT_DENIED
+    mission_start_needs_arm: bool = False
 
     @property
     def first_item(self) -> int:
@@ -181,6 +187,8 @@ ARDUPILOT = Flavour(
     ),
     armable=frozenset({Behaviour.MANUAL, Behaviour.GUIDED, Behaviour.HOLD}),
     auto_disarm=True,
+    refusal_result=mavlink.MAV_RESULT_FAILED,
+    mission_start_needs_arm=True,
 )
 
 
