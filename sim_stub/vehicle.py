@@ -331,15 +331,10 @@ class Vehicle:
             )
         )
 
-    def _gps_ok(self) -> bool:
-        return self.position_ready(self.now)
-
     def send_gps_raw(self) -> None:
         f = self.flight
         lat, lon = f.lat_lon
-        ok = self._gps_ok()
-        speed = math.hypot(f.vn, f.ve)
-        cog = round(math.degrees(math.atan2(f.ve, f.vn)) % 360 * 100) if speed > 0.1 else 65535
+        ok = self.position_ready(self.now)
         self.send(
             self.mav.gps_raw_int_encode(
                 int(f.sim_time * 1e6),
@@ -349,8 +344,8 @@ class Vehicle:
                 round((f.home_alt_amsl + f.alt) * 1000),
                 80,
                 120,
-                round(speed * 100),
-                cog,
+                round(math.hypot(f.vn, f.ve) * 100),
+                _course_cdeg(f.vn, f.ve),
                 12 if ok else 4,
             )
         )
@@ -358,8 +353,6 @@ class Vehicle:
     def send_global_position(self) -> None:
         f = self.flight
         lat, lon = f.lat_lon
-        speed = math.hypot(f.vn, f.ve)
-        hdg = round(math.degrees(math.atan2(f.ve, f.vn)) % 360 * 100) if speed > 0.1 else 65535
         self.send(
             self.mav.global_position_int_encode(
                 self._time_boot_ms(),
@@ -370,7 +363,7 @@ class Vehicle:
                 _clip16(f.vn * 100),
                 _clip16(f.ve * 100),
                 _clip16(f.vd * 100),
-                hdg,
+                _course_cdeg(f.vn, f.ve),
             )
         )
 
@@ -516,6 +509,13 @@ class Vehicle:
             uploads_failed=self.missions.uploads_failed,
             bad_frames=self.bad_frames,
         )
+
+
+def _course_cdeg(vn: float, ve: float) -> int:
+    """Course over ground in centidegrees; 65535 (unknown) when nearly still."""
+    if math.hypot(vn, ve) <= 0.1:
+        return 65535
+    return round(math.degrees(math.atan2(ve, vn)) % 360 * 100)
 
 
 def _clip16(value: float) -> int:
