@@ -62,6 +62,7 @@ print(json.dumps({"datagrams": count, "seconds": time.monotonic() - (start or ti
 
 def _fly_everyone(swarm: Swarm) -> None:
     """Give every vehicle a long mission through its in-process state (no client needed)."""
+    from sim_stub.flavour import Behaviour
     from sim_stub.mission_store import MissionItem
 
     for handle in swarm:
@@ -76,7 +77,7 @@ def _fly_everyone(swarm: Swarm) -> None:
         with swarm._lock:
             v.missions.items = items
             v.flight.load_mission(items)
-            v.flight.set_mode(v.flavour.mode_for[v.flight.behaviour.MISSION])
+            v.flight.set_behaviour(Behaviour.MISSION)
             v.flight.arm()
 
 
