@@ -133,7 +133,7 @@ class MissionItem:
     def legacy_xy(self) -> tuple[float, float]:
         """x, y as a legacy MISSION_ITEM carries them (degrees in global frames)."""
         if self.frame in GLOBAL_FRAMES:
-            return self.x / 1e7, self.y / 1e7
+            return self.lat, self.lon
         return float(self.x), float(self.y)
 
 
