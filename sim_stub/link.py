@@ -78,7 +78,7 @@ class Link:
         sock: socket.socket,
         target: tuple[str, int],
         rng: random.Random,
-        schedule: Callable[[float, Callable[[], None]], None],
+        schedule: Callable[[float, Callable[[float], None]], None],
         deliver: Callable[[bytes, tuple, float], None],
         faults: LinkFaults | None = None,
     ) -> None:
