@@ -177,7 +177,6 @@ class _Flight:
 
     mission: Mission
     task: int | None
-    uploaded_min: float
     earliest_release_min: float
     acked_perf: float
     low_seen: bool = False
@@ -190,10 +189,7 @@ class _Flight:
 
     @property
     def release(self) -> int:
-        return self.release_of(self.task)
-
-    def release_of(self, task) -> int:
-        return next(s for s, tid in self.mission.release_seq.items() if tid == task)
+        return self.mission.release_of(self.task)
 
 
 class Agent:
@@ -428,11 +424,8 @@ class Agent:
             self._grounded_since is not None
             and time.perf_counter() - self._grounded_since > self.cfg.start_grace_s
         )
-        if (
-            self.state in ("to_task", "returning")
-            and (f is None or f.airborne_seen or grounded)
-            and (self._landed_at_depot(t) or grounded)
-        ):
+        landed = (f is None or f.airborne_seen) and self._landed_at_depot(t)
+        if self.state in ("to_task", "returning") and (landed or grounded):
             if self.state == "to_task" and self.flight and not self.flight.confirmed:
                 self._log(
                     (
@@ -671,12 +664,18 @@ class Agent:
         n = self._notice(tid)
         if n is None or pos is None or t.remaining_range_km is None:
             return self._next_free
-        d = math.hypot(n.x_km - pos[0], n.y_km - pos[1])
+        return self._after((pos, now, float(t.remaining_range_km), self.payload), n)
+
+    def _after(self, own: tuple, notice) -> tuple:
+        """The next-free state (position, free time, range, payload) after flying
+        from `own`, such a state, to `notice` and releasing a kit there."""
+        pos, free, rng, payload = own
+        d = math.hypot(notice.x_km - pos[0], notice.y_km - pos[1])
         return (
-            np.array([n.x_km, n.y_km]),
-            now + d / self.cfg.speed_km_min + self.cfg.params.service_time,
-            float(t.remaining_range_km) - d,
-            self.payload - 1,
+            np.array([notice.x_km, notice.y_km]),
+            free + d / self.cfg.speed_km_min + self.cfg.params.service_time,
+            rng - d,
+            payload - 1,
         )
 
     # ------------------------------------------------------------------ at the depot
@@ -749,6 +748,40 @@ class Agent:
         notice = next((n for n in open_ if n.id == choice), None)
         return choice, notice
 
+    def _claim(self, t, now: float, own: tuple, *, after: int | None = None):
+        """Choose a task from the next-free state `own` and claim it: as the task,
+        or as the next task `after` that one (then not a candidate). A claim that a
+        peer's earlier claim beats is yielded and another chosen, up to 5 times.
+
+        Returns the notice of the task kept, or None.
+        """
+        exclude = frozenset() if after is None else {after}
+        for _ in range(5):
+            tid, notice = self._choose(t, now, own, exclude)
+            if tid is None:
+                return None
+            tid = int(tid)
+            with self._pub_lock:
+                if after is None:
+                    self.task, self.claim_stamp = tid, 0
+                else:
+                    self.next_task, self.next_stamp = tid, 0
+                self._next_free = self._after(own, notice)
+                self._publish()
+            stamp = self.claim_stamp if after is None else self.next_stamp
+            if not self._beaten(tid, stamp, self.view.snapshot()[0]):
+                return notice
+            self._excluded.add(tid)
+            self.yields += 1
+            if after is None:
+                self.task = None
+                continue
+            with self._pub_lock:  # withdraw the next claim
+                self.next_task, self.next_stamp = None, 0
+                self._next_free = self._free_after(after, t, now)
+                self._publish()
+        return None
+
     def _check_lead(self, t, now: float, pos) -> None:
         """Decide the next task once, `lead_min` before reaching the current one."""
         f = self.flight
@@ -779,36 +812,8 @@ class Agent:
         f.lead_tried = True
         trigger = time.perf_counter()
         # The paper's next-free state: at A, after it, with A's leg and kit spent.
-        own = (
-            (a.x_km, a.y_km),
-            now + eta + self.cfg.params.service_time,
-            float(t.remaining_range_km) - d,
-            self.payload - 1,
-        )
-        notice = None
-        for _ in range(5):  # claim, check the peers' claims, yield to an earlier one
-            tid, notice = self._choose(t, now, own, exclude={f.task})
-            if tid is None:
-                break
-            leg = math.hypot(notice.x_km - a.x_km, notice.y_km - a.y_km)
-            with self._pub_lock:
-                self.next_task, self.next_stamp = int(tid), 0
-                self._next_free = (
-                    np.array([notice.x_km, notice.y_km]),
-                    own[1] + leg / self.cfg.speed_km_min + self.cfg.params.service_time,
-                    own[2] - leg,
-                    own[3] - 1,
-                )
-                self._publish()
-            active, _, _ = self.view.snapshot()
-            if not self._beaten(self.next_task, self.next_stamp, active):
-                break
-            self._excluded.add(self.next_task)
-            self.yields += 1
-            self.next_task, self.next_stamp, notice = None, 0, None
-            with self._pub_lock:
-                self._next_free = self._free_after(f.task, t, now)
-                self._publish()
+        own = self._after((pos, now, float(t.remaining_range_km), self.payload), a)
+        notice = self._claim(t, now, own, after=f.task)
         if notice is None:
             return  # nothing now; A's release decides again (news may come)
         self._log(f"lead point {eta:.2f} min before task {f.task}: next task {self.next_task}")
@@ -851,33 +856,9 @@ class Agent:
         pos = t.position_km(self.frame)
         if pos is None or t.remaining_range_km is None:
             return
-        notice = None
         own = (pos, now, float(t.remaining_range_km), self.payload)
-        for _ in range(5):  # claim, check the peers' claims, yield to an earlier one
-            tid, notice = self._choose(t, now, own)
-            if tid is None:
-                break
-            d = math.hypot(notice.x_km - pos[0], notice.y_km - pos[1])
-            with self._pub_lock:
-                self.task, self.claim_stamp = int(tid), 0
-                self._next_free = (
-                    np.array([notice.x_km, notice.y_km]),
-                    now + d / self.cfg.speed_km_min + self.cfg.params.service_time,
-                    float(t.remaining_range_km) - d,
-                    self.payload - 1,
-                )
-                self._publish()
-            active, _, _ = self.view.snapshot()
-            if not self._beaten(self.task, self.claim_stamp, active):
-                break
-            self._excluded.add(self.task)
-            self.yields += 1
-            self.task, notice = None, None
+        notice = self._claim(t, now, own)
         if self.task is None:
-            home_km = math.hypot(pos[0] - self.depot[0], pos[1] - self.depot[1])
-            full = self.vehicle.range_model.range_from_fraction(1.0)
-            back = now + home_km / self.cfg.speed_km_min + self.cfg.turnaround_min
-            self._next_free = (self.depot.copy(), back, full, self.cfg.capacity)
             if not airborne:
                 self._next_free = (
                     self.depot.copy(),
@@ -887,6 +868,10 @@ class Agent:
                 )
                 self._publish()
                 return
+            home_km = math.hypot(pos[0] - self.depot[0], pos[1] - self.depot[1])
+            full = self.vehicle.range_model.range_from_fraction(1.0)
+            back = now + home_km / self.cfg.speed_km_min + self.cfg.turnaround_min
+            self._next_free = (self.depot.copy(), back, full, self.cfg.capacity)
             self.state = "returning"
             self._publish()
             if yielded:  # the mission on board still goes to the task given up
@@ -964,7 +949,7 @@ class Agent:
             else:
                 race = self._old_release(old, acked)
                 # A's waypoint; B's (the item after A's release) if A is done.
-                seq = self._release_in(mission, task)
+                seq = mission.release_of(task)
                 self._start_at(seq + 1 if race is not None else seq - 1)
             started = time.perf_counter()
             if queued is not None:
@@ -994,16 +979,12 @@ class Agent:
             self.release_gaps_s.append((started - trigger) * self.clock.speedup)
         # The release cannot come sooner than half the flight there (old reports aside).
         earliest = now + 0.5 * d / self.cfg.speed_km_min
-        self.flight = _Flight(mission, task, now, earliest, acked, next_task=queued)
+        self.flight = _Flight(mission, task, earliest, acked, next_task=queued)
         self.state = "to_task" if task is not None else "returning"
         if queued is not None:
             self.lead_decisions += 1
             if race is not None:
                 self._deliver_raced(old, race, now)
-
-    @staticmethod
-    def _release_in(mission: Mission, task) -> int:
-        return next(s for s, k in mission.release_seq.items() if k == task)
 
     def _start_at(self, seq: int) -> None:
         """Start the mission just uploaded at item `seq`, whatever the vehicle kept.
@@ -1032,8 +1013,6 @@ class Agent:
         )
         if new is None:
             self.flight = old
-            self._deliver(self.telemetry or self.vehicle.telemetry, now, how, at, decide=False)
-            return
-        a = old.task
-        new.skipped = frozenset(s for s in range(new.release_of(a) + 1))
+        else:
+            new.skipped = frozenset(range(new.mission.release_of(old.task) + 1))
         self._deliver(self.telemetry or self.vehicle.telemetry, now, how, at, decide=False)

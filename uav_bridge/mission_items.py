@@ -268,6 +268,10 @@ class Mission:
     def __len__(self) -> int:
         return len(self.items)
 
+    def release_of(self, task: object) -> int:
+        """Sequence number of the release item of `task`."""
+        return next(s for s, tid in self.release_seq.items() if tid == task)
+
 
 def _wire(lat: float, lon: float) -> tuple[int, int]:
     return round(lat * 1e7), round(lon * 1e7)
