@@ -109,7 +109,7 @@ def test_racing_claims_leave_each_task_with_one_holder(agents, tasks, seed):
         stamp = bus.publish(_state(a, 1, claim=wanted[a]))
         mine = (stamp, a)
         peers = views[a - 1].snapshot()[0]
-        if not any(p.claim == wanted[a] and p.claim_key < mine for p in peers):
+        if beaten(wanted[a], mine, peers) is None:
             kept[a] = wanted[a]
 
     threads = [threading.Thread(target=agent, args=(a,)) for a in range(1, agents + 1)]

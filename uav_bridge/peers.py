@@ -115,10 +115,6 @@ class PeerState:
                 f"PeerState of agent {self.agent}: next_claim repeats claim {self.claim}"
             )
 
-    @property
-    def claim_key(self) -> tuple[int, int]:
-        return (self.claim_stamp, self.agent)
-
     def claims(self) -> dict[int, tuple[int, int]]:
         """Every task it holds -> the key ``(stamp, agent)`` of that claim."""
         out = {}
