@@ -11,7 +11,7 @@ from mission.scenario import load_scenario
 from sim_stub import Swarm, VehicleConfig
 from uav_bridge.cli import main
 from uav_bridge.connection import Connection
-from uav_bridge.live import LiveOptions, run_live
+from uav_bridge.live import LiveOptions, TaskFeed, run_live
 
 DEPOT = (47.3977, 8.5456)
 FAST = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
@@ -48,6 +48,24 @@ def test_run_flies_tasks_added_to_a_watched_folder(tmp_path, capsys):
     done = {s["task"] for route in d["routes"] for s in route if s["delivered"]}
     assert done == {1, 2, 7, 8}
     assert any("new task(s) from b.csv" in n for n in d["live"]["notes"])
+
+
+def test_task_feed_notes_the_new_tasks_of_each_file(tmp_path):
+    folder = tmp_path / "tasks"
+    folder.mkdir()
+    _csv(folder / "a.csv", [(1, 2.0, 1.0, 90)])
+    feed = TaskFeed(load_scenario(tasks_file=folder / "a.csv", depot_latlon=DEPOT), folder)
+    assert [n.id for n in feed.notices] == [1] and feed.notes == []
+    _csv(folder / "b.csv", [(7, 1.0, -2.0, 89), (8, 3.0, 3.0, 89)])
+    _csv(folder / "c.csv", [(9, -1.0, 2.0, 89), (1, 2.0, 1.0, 90)])  # 1 is known already
+    new = feed.poll(12.0)
+    assert sorted(n.id for n in new) == [7, 8, 9]
+    assert all(n.release_min == 12.0 for n in new)
+    assert feed.notes == [
+        "2 new task(s) from b.csv at 12.0 min",
+        "1 new task(s) from c.csv at 12.0 min",
+    ]
+    assert feed.poll(13.0) == []  # unchanged files are not read again
 
 
 def test_stop_sends_airborne_vehicles_home(tmp_path):

@@ -186,6 +186,7 @@ class TaskFeed:
                 continue
             lat, lon = sc.frame.to_wgs84(sc.tasks.position[:, 0], sc.tasks.position[:, 1])
             x, y = self.frame.to_local(lat, lon)
+            before = len(new)
             for k, tid in enumerate(sc.tasks.ids.tolist()):
                 if tid in self.ids:
                     continue
@@ -199,8 +200,10 @@ class TaskFeed:
                 )
                 self.ids.add(n.id)
                 new.append(n)
-            if new and not initial:
-                self.notes.append(f"{len(new)} new task(s) from {path.name} at {now_min:.1f} min")
+            if len(new) > before and not initial:
+                self.notes.append(
+                    f"{len(new) - before} new task(s) from {path.name} at {now_min:.1f} min"
+                )
         self.notices += new
         return new
 
