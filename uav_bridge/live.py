@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -482,13 +481,3 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
         task_status=status,
         depot_km=tuple(map(float, feed.frame.origin_km)),
     )
-
-
-def print_progress_line(snapshot: dict, stream=sys.stderr) -> None:
-    """One line of progress (for logs)."""
-    t = snapshot["tasks"]
-    stream.write(
-        f"{snapshot['mission_min']:7.1f} min  done {t['done']}  open {t['open']}  "
-        f"expired {t['expired']}\n"
-    )
-    stream.flush()

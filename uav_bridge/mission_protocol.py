@@ -340,11 +340,6 @@ class Transfer:
         self.wait_s = min(self._upper, 2 * self.wait_s)
         self.peer.send(self._last)
 
-    def cancel(self, reason: str) -> None:
-        with self.lock:
-            if not self.done.is_set():
-                self.fail(MissionError(f"vehicle {self.peer.sysid}: {reason}"))
-
 
 def run_transfer(transfer: Transfer, attach: Callable[[Transfer | None], None]):
     """Run `transfer` to its end on the calling thread; return its result.
