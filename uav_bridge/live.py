@@ -239,8 +239,6 @@ def run_live(
     LiveResult
     """
     opts = options or LiveOptions()
-    if not (math.isfinite(opts.lead_min) and opts.lead_min >= 0):
-        raise ValueError(f"lead time must be a number of minutes >= 0, got {opts.lead_min}")
     if not vehicles:
         raise ValueError("no vehicles to fly")
     if scenario.frame is None:
