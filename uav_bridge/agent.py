@@ -931,8 +931,8 @@ class Agent:
     ):
         """Upload `mission` for `task` (then `queued`, on board too) and start it."""
         from uav_bridge.mission_items import same_mission
-        from uav_bridge.mission_protocol import MissionError, MissionVerifyError
-        from uav_bridge.vehicle import CommandError
+        from uav_bridge.mission_protocol import MissionVerifyError
+        from uav_bridge.vehicle import VehicleError
 
         old = self.flight
         race = None
@@ -958,7 +958,7 @@ class Agent:
                 )
                 if problem:
                     raise MissionVerifyError(f"vehicle {self.id}: verify failed: {problem}")
-        except (MissionError, CommandError, TimeoutError) as exc:
+        except VehicleError as exc:
             if race is not None:
                 self._deliver_raced(old, race, now)
             if self.vehicle.telemetry.lost:
