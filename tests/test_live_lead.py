@@ -71,8 +71,13 @@ def test_demo_with_lead_time_flies_on_over_victims_and_matches_simulate(monkeypa
     assert lv["lead_decisions"] >= 1
     assert lv["release_to_next_start_s"]["on_board"] >= 1
     assert any(rel.seq == 3 for st in states for rel in st.releases)
+    # Per vehicle, each lead decision is an upload its stub completed, after the
+    # first mission from the ground (the stub's count, not the agent's).
     per_vehicle = {v["vehicle"]: v["lead_decisions"] for v in lv["vehicles"]}
-    assert sum(per_vehicle.values()) == lv["lead_decisions"]
+    assert sorted(per_vehicle) == [st.sysid for st in states] == [1, 2, 3]
+    for st in states:
+        if per_vehicle[st.sysid]:
+            assert st.uploads_completed >= per_vehicle[st.sysid] + 1
 
 
 def test_release_during_the_upload_of_the_next_mission_is_delivered_once(tmp_path):
