@@ -77,6 +77,25 @@ def _cmd_allocate(args: argparse.Namespace) -> int:
     return 0
 
 
+def add_fleet_options(group) -> None:
+    """Add ``--speed``, ``--range``, ``--payload`` and ``--turnaround``, the options
+    :func:`fleet_from_args` reads, to an argparse parser or group."""
+    group.add_argument("--speed", type=positive, default=40.0, help="cruise speed, km/h (40)")
+    group.add_argument(
+        "--range", type=positive, default=RANGE_KM, help="range on a full battery, km (140)"
+    )
+    group.add_argument(
+        "--payload", type=positive_int, default=PAYLOAD, help="kits per sortie, Q (5)"
+    )
+    group.add_argument(
+        "--turnaround",
+        type=non_negative,
+        default=0.0,
+        help="minutes on the ground at the depot to reload and swap the battery, before the "
+        "payload counts as refilled (0)",
+    )
+
+
 def fleet_from_args(args: argparse.Namespace, size: int) -> Fleet:
     """The fleet of the options ``--speed`` (km/h), ``--range``, ``--payload`` and
     ``--turnaround``, shared by ``simulate``, ``run`` and ``demo``."""
@@ -186,17 +205,7 @@ def _add_scenario_options(p: argparse.ArgumentParser, *, robots_default: int | N
         uav.add_argument(
             "--robots", type=positive_int, required=True, metavar="M", help="number of robots"
         )
-    uav.add_argument("--speed", type=positive, default=40.0, help="cruise speed, km/h (40)")
-    uav.add_argument(
-        "--range", type=positive, default=RANGE_KM, help="range on a full battery, km (140)"
-    )
-    uav.add_argument("--payload", type=positive_int, default=PAYLOAD, help="kits per sortie, Q (5)")
-    uav.add_argument(
-        "--turnaround",
-        type=non_negative,
-        default=0.0,
-        help="minutes at the depot to reload and swap the battery (0)",
-    )
+    add_fleet_options(uav)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -7,7 +7,7 @@ import json
 import sys
 
 from mission.argtypes import lat_lon, non_negative, positive, positive_int
-from mission.cli import fleet_from_args
+from mission.cli import add_fleet_options, fleet_from_args
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -36,24 +36,12 @@ def _probability(text: str) -> float:
 
 def _add_fleet(p: argparse.ArgumentParser) -> None:
     g = p.add_argument_group("vehicles")
-    g.add_argument(
-        "--speed", type=positive, default=40.0, help="cruise speed for planning, km/h (40)"
-    )
-    g.add_argument(
-        "--range", type=positive, default=140.0, help="range on a full battery, km (140)"
-    )
+    add_fleet_options(g)
     g.add_argument(
         "--reserve",
         type=non_negative,
         default=14.0,
         help="range kept back, never planned with, km (14): l^r = battery x range - reserve",
-    )
-    g.add_argument("--payload", type=positive_int, default=5, help="kits per sortie, Q (5)")
-    g.add_argument(
-        "--turnaround",
-        type=non_negative,
-        default=0.0,
-        help="mission minutes on the ground at the depot before the payload counts as refilled (0)",
     )
     g.add_argument(
         "--lost-timeout",
