@@ -18,7 +18,9 @@ SMALL = dict(vehicles=3, tasks=20, seed=0, speedup=500, timeout_s=120, lost_time
 
 
 def _every_task_settled(d: dict) -> None:
-    assert d["tasks_done"] + d["tasks_expired"] + d["tasks_open"] == d["tasks_total"]
+    # Done counts the ground's books; the routes are the agents' own stops.
+    delivered = [s["task"] for route in d["routes"] for s in route if s["delivered"]]
+    assert len(delivered) == len(set(delivered)) == d["tasks_done"]
     assert d["tasks_open"] == 0
     assert d["live"]["ended"] == "complete"
     assert d["live"]["errors"] == []
