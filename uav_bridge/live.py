@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import math
 import os
-import sys
 import threading
 import time
 from collections.abc import Callable, Sequence
@@ -186,6 +185,7 @@ class TaskFeed:
                 continue
             lat, lon = sc.frame.to_wgs84(sc.tasks.position[:, 0], sc.tasks.position[:, 1])
             x, y = self.frame.to_local(lat, lon)
+            before = len(new)
             for k, tid in enumerate(sc.tasks.ids.tolist()):
                 if tid in self.ids:
                     continue
@@ -199,8 +199,10 @@ class TaskFeed:
                 )
                 self.ids.add(n.id)
                 new.append(n)
-            if new and not initial:
-                self.notes.append(f"{len(new)} new task(s) from {path.name} at {now_min:.1f} min")
+            if len(new) > before and not initial:
+                self.notes.append(
+                    f"{len(new) - before} new task(s) from {path.name} at {now_min:.1f} min"
+                )
         self.notices += new
         return new
 
@@ -237,8 +239,6 @@ def run_live(
     LiveResult
     """
     opts = options or LiveOptions()
-    if not (math.isfinite(opts.lead_min) and opts.lead_min >= 0):
-        raise ValueError(f"lead time must be a number of minutes >= 0, got {opts.lead_min}")
     if not vehicles:
         raise ValueError("no vehicles to fly")
     if scenario.frame is None:
@@ -479,13 +479,3 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
         task_status=status,
         depot_km=tuple(map(float, feed.frame.origin_km)),
     )
-
-
-def print_progress_line(snapshot: dict, stream=sys.stderr) -> None:
-    """One line of progress (for logs)."""
-    t = snapshot["tasks"]
-    stream.write(
-        f"{snapshot['mission_min']:7.1f} min  done {t['done']}  open {t['open']}  "
-        f"expired {t['expired']}\n"
-    )
-    stream.flush()
