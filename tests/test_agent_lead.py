@@ -62,6 +62,15 @@ class ScriptedVehicle:
     def on_item_reached(self, cb) -> None:
         self._callbacks.append(cb)
 
+    def on_statustext(self, cb) -> None:
+        pass
+
+    def reset_battery(self, percent: float = 100.0) -> None:
+        self.telemetry = replace(self.telemetry, battery_fraction=percent / 100)
+
+    def gripper(self, action: int) -> None:
+        pass
+
     def upload_mission(self, mission, *, verify: bool = True):
         if self.refuse:
             raise MissionAckError("vehicle 1: mission refused: MAV_MISSION_DENIED")
@@ -77,6 +86,15 @@ class ScriptedVehicle:
 
     def set_current_item(self, seq: int) -> None:
         self.starts.append(("current", seq))
+
+    def wait_mission_current(self, seq: int, timeout: float) -> bool:
+        return self.starts[-1] == ("current", seq)
+
+    def reposition(self, lat: float, lon: float, alt: float) -> None:
+        self.starts.append(("reposition", round(lat * 1e7), round(lon * 1e7), len(self.uploads)))
+
+    def set_mode(self, mode: str) -> None:
+        self.starts.append(("mode", mode))
 
     def download_mission(self):
         return list(self.mission.items)
@@ -361,9 +379,10 @@ def test_lost_vehicle_hands_both_tasks_back():
     assert "next task" in agent.events[-1] and "handed back" in agent.events[-1]
 
 
-def test_ardupilot_is_told_the_current_item_the_px4_way_is_refused_there():
-    # ArduPilot keeps the old mission's index and refuses MISSION_START's first
-    # item; the agent sets the current item to A's waypoint instead.
+def test_ardupilot_is_diverted_before_the_upload_and_resumed_at_the_new_item():
+    # ArduPilot writes an in-flight upload item by item at its current index
+    # (a release written there runs): the vehicle is diverted to A in GUIDED
+    # first, then the new mission is made current at A's waypoint and resumed.
     bus, _, vehicle, agent = _setup([(1, 2.0, 0.0)])
     vehicle.autopilot = "ardupilot"
     _fly_to_first(vehicle, agent)
@@ -373,4 +392,6 @@ def test_ardupilot_is_told_the_current_item_the_px4_way_is_refused_there():
     mission = vehicle.uploads[-1]
     release = {tid: seq for seq, tid in mission.release_seq.items()}
     assert mission.items[0].seq == 0 and release[1] == 2  # seq 0 is ArduPilot's home
-    assert vehicle.starts[-2:] == [("current", release[1] - 1), 0]
+    a_wp = mission.items[release[1] - 1]
+    diverted = ("reposition", a_wp.x, a_wp.y, len(vehicle.uploads) - 1)
+    assert vehicle.starts[-3:] == [diverted, ("current", a_wp.seq), ("mode", "AUTO")]

@@ -46,7 +46,8 @@ double release, never as a second delivery. Every [A, B] mission is started
 at an explicit item (A's waypoint, or B's after such a race), because a
 vehicle in flight restarts a new mission from its first item (PX4) or keeps
 the old mission's index (ArduPilot): MISSION_START's first item on PX4,
-MAV_CMD_DO_SET_MISSION_CURRENT on ArduPilot (see :meth:`Agent._start_at`).
+a divert to GUIDED, DO_SET_MISSION_CURRENT and AUTO on ArduPilot (see
+:mod:`uav_bridge.takeover`).
 The window left is one round trip between the vehicle's ACK and its start
 command; a lead time well above the upload time (the demo's 1 minute) keeps
 the release out of the upload altogether.
@@ -71,7 +72,7 @@ import math
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -79,10 +80,16 @@ from allocator import IncentiveParams, Robots, Tasks, feasible_row
 from mission.domain import HORIZON_MIN, PAYLOAD, SPEED_KM_PER_MIN
 from mission.methods import make_method
 from mission.metrics import Stop
+from uav_bridge.delivery import GRIPPER_RELEASED, ReleaseWatch
 from uav_bridge.mission_items import FlightProfile, Mission, build_mission
 from uav_bridge.peers import ACTIVE, LOST, RETIRED, PeerBus, PeerState, PeerView, beaten
+from uav_bridge.takeover import take_over
+from uav_bridge.turnaround import SWAP_MODES, turn_around
 
 __all__ = ["Agent", "AgentConfig", "MissionClock"]
+
+#: Wall seconds before a vehicle whose pre-arm checks refused is tried again.
+ARM_RETRY_S = 5.0
 
 
 class MissionClock:
@@ -118,7 +125,8 @@ class AgentConfig:
     horizon_min : float
         End of the mission; deadlines are capped there.
     turnaround_min : float
-        Mission minutes on the ground at the depot before the payload counts as refilled.
+        Mission minutes on the ground at the depot before the battery is swapped
+        and the payload counts as refilled.
     method : str
         ``"dec"`` (Dec-MRTA) or another decentralized method of :mod:`mission.methods`.
     profile : FlightProfile
@@ -142,6 +150,8 @@ class AgentConfig:
         Wall seconds a vehicle with a mission may sit on the ground at the
         depot (a start from the ground takes off sooner); after that its mission
         did not take off, its tasks go back and it counts as home.
+    battery_swap : {"command", "wait"}
+        How the battery comes back at the depot (:mod:`uav_bridge.turnaround`).
     """
 
     speed_km_min: float = SPEED_KM_PER_MIN
@@ -158,8 +168,11 @@ class AgentConfig:
     seed: int = 0
     lead_min: float = 0.0
     start_grace_s: float = 5.0
+    battery_swap: str = "command"
 
     def __post_init__(self) -> None:
+        if self.battery_swap not in SWAP_MODES:
+            raise ValueError(f"battery_swap must be one of {SWAP_MODES}, got {self.battery_swap!r}")
         if not (math.isfinite(self.lead_min) and self.lead_min >= 0):
             raise ValueError(f"lead_min must be a number of minutes >= 0, got {self.lead_min}")
 
@@ -168,8 +181,9 @@ class AgentConfig:
 class _Flight:
     """The mission the vehicle flies now, and what it is for.
 
-    `task` is the task whose release is awaited; `next_task` the one after it
-    in the same mission (decided at the lead point). `stale` marks a mission
+    `task` is the task whose release is awaited (`watch` gathers the vehicle's
+    reports of it, from `since`, when the mission took over); `next_task` the
+    one after it in the same mission (decided at the lead point). `stale` marks a mission
     that goes on to a next task given up since. `skipped` holds the seqs of a
     delivered task's items the vehicle was started past (a release reported
     there is a double release).
@@ -178,8 +192,8 @@ class _Flight:
     mission: Mission
     task: int | None
     earliest_release_min: float
-    acked_perf: float
-    low_seen: bool = False
+    since: float
+    watch: ReleaseWatch | None = None
     confirmed: bool = False
     airborne_seen: bool = False
     next_task: int | None = None
@@ -190,6 +204,14 @@ class _Flight:
     @property
     def release(self) -> int:
         return self.mission.release_of(self.task)
+
+    def watch_task(self, since: float, by_progress: bool) -> None:
+        """Start watching for the release of :attr:`task`, on reports from `since`."""
+        if self.task is None:
+            self.watch = None
+            return
+        rel = self.release
+        self.watch = ReleaseWatch(rel - 1, rel, since, by_progress)
 
 
 class Agent:
@@ -251,9 +273,11 @@ class Agent:
         bus.subscribe(self.view.receive)
         self._wake = threading.Event()
         self.view.on_change(self._wake.set)
-        self._reached: queue.Queue[tuple[int, float]] = queue.Queue()
-        self._inbox: list[tuple[int, float]] = []
+        # (kind, value, perf time): "reached" seq, "text" STATUSTEXT
+        self._reached: queue.Queue[tuple[str, object, float]] = queue.Queue()
+        self._inbox: list[tuple[str, object, float]] = []
         vehicle.on_item_reached(self._on_reached)
+        vehicle.on_statustext(self._on_text)
         self._stop = threading.Event()
         self._pub_lock = threading.RLock()
         self._thread = threading.Thread(target=self._run, name=f"agent {self.id}", daemon=True)
@@ -276,7 +300,7 @@ class Agent:
         self._min_at_stop = 0.0
         self.events: list[str] = []
         self.rejections: list[str] = []
-        self.confirmations = {"item_reached": 0, "later_item": 0, "progress": 0}
+        self.confirmations = {"item_reached": 0, "gripper": 0, "later_item": 0, "progress": 0}
         self.conflicts = 0
         self.yields = 0
         self.lead_decisions = 0
@@ -293,6 +317,8 @@ class Agent:
         self._upload_s: collections.deque[float] = collections.deque(maxlen=5)
         self._excluded: set[int] = set()
         self.error: BaseException | None = None
+        self._retry_at = 0.0
+        self._flown = False  # since the last turn-around
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> Agent:
@@ -326,8 +352,17 @@ class Agent:
 
     def _on_reached(self, seq: int) -> None:
         # Reader thread: note the time the decision point arrived, wake the agent.
-        self._reached.put((seq, time.perf_counter()))
+        self._reached.put(("reached", seq, time.perf_counter()))
         self._wake.set()
+
+    def _on_text(self, text: str) -> None:
+        if GRIPPER_RELEASED.match(text.strip()):
+            self._reached.put(("text", text, time.perf_counter()))
+            self._wake.set()
+
+    def _minute_at(self, perf: float) -> float:
+        """The mission minute of a ``time.perf_counter()`` reading in the past."""
+        return self.clock.now_min() - (time.perf_counter() - perf) * self.clock.speedup / 60.0
 
     # ------------------------------------------------------------------ sharing
     def _publish(self) -> None:
@@ -515,35 +550,35 @@ class Agent:
         self._drain()
         inbox, self._inbox = self._inbox, []
         trigger = None
-        for seq, at in inbox:
+        for kind, value, at in inbox:
             f = self.flight
-            if f is None or at < f.acked_perf:
+            if f is None or at < f.since:
                 continue  # nothing to confirm, or a report about the mission before
-            if seq in f.skipped and f.mission.release_seq.get(seq) is not None:
-                tid = f.mission.release_seq[seq]
+            if kind == "reached" and value in f.skipped and value in f.mission.release_seq:
+                tid = f.mission.release_seq[value]
                 self.double_releases += 1
                 self._log(f"released again over task {tid} (already delivered): double release")
                 continue
-            # The release item, or (its report lost) a later one: items run in order.
             # One report may settle both tasks of a mission (the first's report lost).
-            while f.task is not None and not f.confirmed and seq >= f.release:
+            while f.task is not None and not f.confirmed and f.watch is not None:
+                w = f.watch
+                if not (w.reached(value, at) if kind == "reached" else w.text(value, at)):
+                    break
                 trigger = at
-                self._deliver(t, now, "item_reached" if seq == f.release else "later_item", at)
+                # Booked when the victim's waypoint was reached, if that was reported.
+                self._deliver(t, self._minute_at(w.reached_at or at), w.how, at)
                 if self.flight is not f:
                     break
         f = self.flight
-        if (
-            self.cfg.confirm_by_progress
-            and f is not None
-            and not f.confirmed
-            and f.task is not None
-            and t.mission_current is not None
-        ):
-            rseq = f.release
-            if t.mission_current <= rseq:
-                f.low_seen = True
-            elif f.low_seen and now >= f.earliest_release_min:
-                self._deliver(t, now, "progress", trigger or time.perf_counter())
+        cur = t.mission_current
+        if f is None or f.confirmed or f.watch is None or cur is None:
+            return
+        # The release cannot be past before half the flight there: an earlier
+        # MISSION_CURRENT beyond it is the mission before still being reported.
+        if cur <= f.release or now >= f.earliest_release_min:
+            perf = time.perf_counter()
+            if f.watch.current(cur, perf):
+                self._deliver(t, now, "progress", trigger or perf)
 
     def _deliver(self, t, now: float, how: str, trigger: float, *, decide: bool = True) -> None:
         """The vehicle reported the current task's release: book it, then fly on.
@@ -571,7 +606,7 @@ class Agent:
             self._log(f"reached task {tid} after its deadline ({now:.1f} > {deadline:g} min)")
         self._stop_here(t, now, tid, delivered=on_time and not conflict, conflict=conflict)
         if f.next_task is not None:
-            self._promote(f, now)
+            self._promote(f, now, trigger)
             return
         self.task = None
         if decide:
@@ -579,7 +614,7 @@ class Agent:
                 t, now, airborne=True, trigger=trigger, yielded=f.stale, after_release=True
             )
 
-    def _promote(self, f: _Flight, now: float) -> None:
+    def _promote(self, f: _Flight, now: float, trigger: float) -> None:
         # The next task is on board: the vehicle is already on its way.
         a, b = self._notice(f.task), self._notice(f.next_task)
         leg = math.hypot(b.x_km - a.x_km, b.y_km - a.y_km) if a and b else 0.0
@@ -587,7 +622,9 @@ class Agent:
             self.task, self.claim_stamp = f.next_task, self.next_stamp
             self.next_task, self.next_stamp = None, 0
             f.task, f.next_task = self.task, None
-            f.confirmed = f.low_seen = f.lead_tried = False
+            f.confirmed = f.lead_tried = False
+            # The report that settled the task may settle the next one too.
+            f.watch_task(max(trigger, f.since), self.cfg.confirm_by_progress)
             f.earliest_release_min = now + 0.5 * leg / self.cfg.speed_km_min
             self._publish()
         self.release_gaps_s.append(0.0)
@@ -680,18 +717,18 @@ class Agent:
 
     # ------------------------------------------------------------------ at the depot
     def _idle(self, t, now: float) -> None:
+        if time.monotonic() < self._retry_at:
+            return
         since = self._ground_since if self._ground_since is not None else now
-        refilled = (
-            now - since >= self.cfg.turnaround_min - 1e-9
-            and t.battery_fraction is not None
-            and t.battery_fraction >= 0.995
-        )
-        if self.payload < self.cfg.capacity:
-            if not refilled:
+        if self.payload < self.cfg.capacity or self._flown:
+            if now - since < self.cfg.turnaround_min - 1e-9:
                 return
+            what = turn_around(self.vehicle, self.cfg.battery_swap)
+            self._flown = False
             self.payload = self.cfg.capacity
+            t = self.telemetry = self.vehicle.telemetry
             self._stop_here(t, now, None, delivered=False, conflict=False)
-            self._log("refilled at the depot")
+            self._log(f"refilled at the depot: {what}")
             self._idle_version = None
         _, _, tasks = self.view.snapshot()
         released = sum(1 for n in tasks.values() if n.release_min <= now)
@@ -839,7 +876,9 @@ class Agent:
             autopilot=self._autopilot(),
             depot=self._depot_ll(),
             position=(float(here[0]), float(here[1])),
-            on_ground=not airborne,
+            # What the vehicle says, not what the agent expects: a mission that may
+            # start on the ground begins with a take-off.
+            on_ground=not (airborne and self.vehicle.telemetry.airborne),
             profile=self.cfg.profile,
         )
 
@@ -906,15 +945,19 @@ class Agent:
     def _depot_ll(self) -> tuple[float, float]:
         return (float(self.frame.lat), float(self.frame.lon))
 
-    def _old_release(self, old: _Flight | None, acked: float) -> tuple[str, float] | None:
-        """The old mission's report of its task's release, if it came before `acked`."""
-        if old is None or old.task is None or old.confirmed:
+    def _old_release(self, old: _Flight | None, stopped: float) -> tuple[str, float] | None:
+        """The old mission's report of its task's release, if it came before the old
+        mission stopped (`stopped`, see :class:`~uav_bridge.takeover.TakeoverReport`)."""
+        if old is None or old.task is None or old.confirmed or old.watch is None:
             return None
         self._drain()
-        rseq = old.release
-        for seq, at in self._inbox:
-            if old.acked_perf <= at < acked and seq >= rseq:
-                return ("item_reached" if seq == rseq else "later_item"), at
+        probe = replace(old.watch)
+        for kind, value, at in self._inbox:
+            if at >= stopped:
+                continue
+            hit = probe.reached(value, at) if kind == "reached" else probe.text(value, at)
+            if hit:
+                return probe.how, at
         return None
 
     def _fly(
@@ -929,35 +972,28 @@ class Agent:
         queued: int | None = None,
         after_release: bool = False,
     ):
-        """Upload `mission` for `task` (then `queued`, on board too) and start it."""
-        from uav_bridge.mission_items import same_mission
-        from uav_bridge.mission_protocol import MissionVerifyError
-        from uav_bridge.vehicle import VehicleError
+        """Make `mission` (for `task`, then `queued`, on board too) the one flown
+        (:func:`~uav_bridge.takeover.take_over`)."""
+        from uav_bridge.vehicle import ArmError, VehicleError
 
         old = self.flight
         race = None
+
+        def choose(stopped: float) -> int:
+            # A's waypoint; B's (the item after A's release) if A is done.
+            nonlocal race
+            race = self._old_release(old, stopped)
+            seq = mission.release_of(task)
+            return seq + 1 if race is not None else seq - 1
+
+        first = 1 if mission.autopilot == "ardupilot" else 0
         try:
-            # A lead upload is checked by read-back after the start: the start
-            # must follow the ACK at once when the release raced the upload.
-            sent = time.perf_counter()
-            self.vehicle.upload_mission(mission, verify=queued is None)
-            acked = time.perf_counter()
-            self._upload_s.append(acked - sent)
-            self.point_to_ack_ms.append((acked - trigger) * 1e3)
-            if queued is None:
-                self.vehicle.start_mission()
-            else:
-                race = self._old_release(old, acked)
-                # A's waypoint; B's (the item after A's release) if A is done.
-                seq = mission.release_of(task)
-                self._start_at(seq + 1 if race is not None else seq - 1)
-            started = time.perf_counter()
-            if queued is not None:
-                problem = same_mission(
-                    mission.items, self.vehicle.download_mission(), autopilot=mission.autopilot
-                )
-                if problem:
-                    raise MissionVerifyError(f"vehicle {self.id}: verify failed: {problem}")
+            report = take_over(
+                self.vehicle,
+                mission,
+                start_seq=mission.release_of(task) - 1 if queued is not None else first,
+                choose=choose if queued is not None else None,
+            )
         except VehicleError as exc:
             if race is not None:
                 self._deliver_raced(old, race, now)
@@ -965,40 +1001,38 @@ class Agent:
                 self._lose(now)
                 return
             back = [k for k in (task, queued) if k is not None]
-            self.rejections.append(f"vehicle {self.id}: {exc}")
-            self._log(f"mission refused ({exc}); task(s) {back} handed back; retired")
             self.task = self.next_task = None
             self.flight = None
+            if isinstance(exc, ArmError) and not self.vehicle.telemetry.airborne:
+                # Pre-arm checks that have not passed yet: shown, and tried again.
+                self._log(f"not ready to fly ({exc}); task(s) {back} handed back; will retry")
+                self.state = "idle"
+                self._retry_at = time.monotonic() + ARM_RETRY_S
+                self._idle_version = None
+                self._publish()
+                return
+            self.rejections.append(str(exc))
+            self._log(f"mission refused ({exc}); task(s) {back} handed back; retired")
             self.state, self.status = "retired", RETIRED
             self._publish()
             if self.telemetry is not None and not self._landed_at_depot(self.telemetry):
                 with contextlib.suppress(Exception):
                     self.vehicle.return_to_launch()
             return
+        self._upload_s.append(report.upload_s)
+        self.point_to_ack_ms.append((report.acked - trigger) * 1e3)
         if after_release and task is not None:
-            self.release_gaps_s.append((started - trigger) * self.clock.speedup)
+            self.release_gaps_s.append((report.started - trigger) * self.clock.speedup)
+        self._flown = True
         # The release cannot come sooner than half the flight there (old reports aside).
         earliest = now + 0.5 * d / self.cfg.speed_km_min
-        self.flight = _Flight(mission, task, earliest, acked, next_task=queued)
+        self.flight = _Flight(mission, task, earliest, report.old_stopped, next_task=queued)
+        self.flight.watch_task(report.old_stopped, self.cfg.confirm_by_progress)
         self.state = "to_task" if task is not None else "returning"
         if queued is not None:
             self.lead_decisions += 1
             if race is not None:
                 self._deliver_raced(old, race, now)
-
-    def _start_at(self, seq: int) -> None:
-        """Start the mission just uploaded at item `seq`, whatever the vehicle kept.
-
-        A new mission in flight starts from its first item on PX4 and keeps the
-        index of the old one on ArduPilot; either way the vehicle must fly on
-        at `seq`. PX4 takes it as MISSION_START's first item; ArduPilot refuses
-        a first item there and takes MAV_CMD_DO_SET_MISSION_CURRENT instead.
-        """
-        if self._autopilot() == "ardupilot":
-            self.vehicle.set_current_item(seq)
-            self.vehicle.start_mission()
-        else:
-            self.vehicle.start_mission(first=seq)
 
     def _deliver_raced(self, old: _Flight, race: tuple[str, float], now: float) -> None:
         """The old mission released its task during the upload: that report counts."""

@@ -62,6 +62,8 @@ class LiveOptions:
     lead_min : float
         Mission minutes before reaching its task at which an agent decides and
         uploads its next one (0: at the release item).
+    battery_swap : {"command", "wait"}
+        How a landed vehicle's battery comes back (:mod:`uav_bridge.turnaround`).
     """
 
     speedup: float = 1.0
@@ -76,6 +78,7 @@ class LiveOptions:
     progress_s: float = 1.0
     confirm_by_progress: bool = True
     lead_min: float = 0.0
+    battery_swap: str = "command"
 
 
 @dataclass
@@ -100,8 +103,9 @@ class LiveResult:
         lines.append(
             f"    ended: {lv['ended']} at {lv['mission_min']:.1f} mission min; "
             f"deliveries confirmed by MISSION_ITEM_REACHED of the release item "
-            f"{lv['confirmed']['item_reached']}, of a later item {lv['confirmed']['later_item']}, "
-            f"by MISSION_CURRENT {lv['confirmed']['progress']}"
+            f"{lv['confirmed']['item_reached']}, by the vehicle's gripper report "
+            f"{lv['confirmed']['gripper']}, by MISSION_ITEM_REACHED of a later item "
+            f"{lv['confirmed']['later_item']}, by MISSION_CURRENT {lv['confirmed']['progress']}"
         )
         ack = lv["point_to_ack_ms"]
         lines.append(
@@ -260,6 +264,7 @@ def run_live(
         confirm_by_progress=opts.confirm_by_progress,
         seed=opts.seed,
         lead_min=opts.lead_min,
+        battery_swap=opts.battery_swap,
     )
     model = RangeModel(full_range_km=fleet.full_range, reserve_km=opts.reserve_km)
     agents = []
@@ -300,6 +305,9 @@ def run_live(
             )
             if now >= scenario.horizon and everyone_home:
                 ended = "horizon"
+                break
+            if everyone_home and not any(a.state not in ("lost", "retired") for a in agents):
+                ended = "no vehicles"  # every vehicle refused or was lost: nobody to fly
                 break
             if (
                 unresolved == 0
@@ -449,7 +457,7 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
         "rejected": [r for a in agents for r in a.rejections],
         "confirmed": {
             k: sum(a.confirmations[k] for a in agents)
-            for k in ("item_reached", "later_item", "progress")
+            for k in ("item_reached", "gripper", "later_item", "progress")
         },
         "yields": sum(a.yields for a in agents),
         "lead_min": opts.lead_min,

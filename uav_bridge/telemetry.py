@@ -101,6 +101,15 @@ class Telemetry:
     lost: bool = False
     last_statustext: str | None = None
 
+    @property
+    def airborne(self) -> bool:
+        """In the air, by EXTENDED_SYS_STATE; without it, armed and above 1 m over home."""
+        if self.landed_state in ("in_air", "takeoff", "landing"):
+            return True
+        if self.landed_state == "on_ground":
+            return False
+        return self.armed and (self.relative_alt_m or 0.0) > 1.0
+
     def position_km(self, frame) -> tuple[float, float] | None:
         """Position in the allocator's depot-centred frame (km), or None if unknown.
 

@@ -130,6 +130,7 @@ class Vehicle:
         )
         self.reached: queue.Queue[int] = queue.Queue()
         self._reached_callbacks: list[Callable[[int], None]] = []
+        self._text_callbacks: list[Callable[[str], None]] = []
         self._statustexts: deque[str] = deque(maxlen=100)
         self._transfer: Transfer | None = None
         self._transfer_lock = threading.Lock()
@@ -172,7 +173,10 @@ class Vehicle:
                 waiter.event.set()
         elif kind == "STATUSTEXT":
             text = msg.text.decode() if isinstance(msg.text, bytes) else msg.text
-            self._statustexts.append(text.rstrip("\x00"))
+            text = text.rstrip("\x00")
+            self._statustexts.append(text)
+            for callback in list(self._text_callbacks):
+                callback(text)
 
     def _on_discovered(self) -> None:
         rates = self.connection.stream_rates
@@ -238,6 +242,10 @@ class Vehicle:
     def on_item_reached(self, callback: Callable[[int], None]) -> None:
         """Call `callback(seq)` on the reader thread for each MISSION_ITEM_REACHED."""
         self._reached_callbacks.append(callback)
+
+    def on_statustext(self, callback: Callable[[str], None]) -> None:
+        """Call `callback(text)` on the reader thread for each STATUSTEXT."""
+        self._text_callbacks.append(callback)
 
     # ------------------------------------------------------------------ missions
     def _attach(self, transfer: Transfer | None) -> None:
@@ -362,17 +370,56 @@ class Vehicle:
         args = [float(p) for p in params] + [0.0] * (7 - len(params))
         if len(args) != 7:
             raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
+        return self._exchange(
+            command,
+            lambda confirmation: mavlink.MAVLink_command_long_message(
+                self.sysid, self.compid, command, min(confirmation, 255), *args
+            ),
+            timeout,
+            retries,
+            check,
+        )
+
+    def command_int(
+        self,
+        command: int,
+        frame: int,
+        params: Sequence[float],
+        lat: float,
+        lon: float,
+        alt: float,
+        *,
+        timeout: float = COMMAND_TIMEOUT_S,
+        retries: int = RETRIES,
+        check: bool = True,
+    ) -> int:
+        """Send COMMAND_INT (a position in degrees, sent as degrees x 10^7) and wait
+        for its COMMAND_ACK, as :meth:`command` does."""
+        p = [float(v) for v in params] + [0.0] * (4 - len(params))
+        if len(p) != 4:
+            raise ValueError(f"COMMAND_INT takes at most 4 params, got {len(params)}")
+        x, y = round(lat * 1e7), round(lon * 1e7)
+        return self._exchange(
+            command,
+            # COMMAND_INT has no confirmation field: a re-send is the same message.
+            lambda _confirmation: mavlink.MAVLink_command_int_message(
+                self.sysid, self.compid, frame, command, 0, 0, *p, x, y, float(alt)
+            ),
+            timeout,
+            retries,
+            check,
+        )
+
+    def _exchange(
+        self, command: int, make: Callable[[int], object], timeout, retries, check
+    ) -> int:
         with self._command_lock:  # COMMAND_ACK names only the command
             waiter = _AckWaiter()
             with self._acks_lock:
                 self._acks[command] = waiter
             try:
                 for confirmation in range(retries + 1):
-                    self.send(
-                        mavlink.MAVLink_command_long_message(
-                            self.sysid, self.compid, command, min(confirmation, 255), *args
-                        )
-                    )
+                    self.send(make(confirmation))
                     if waiter.event.wait(timeout):
                         break
                 else:
@@ -477,6 +524,37 @@ class Vehicle:
         The vehicle goes straight there, skipping the items before it.
         """
         self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
+
+    def wait_mission_current(self, seq: int, timeout: float) -> bool:
+        """Wait until MISSION_CURRENT reports item `seq`; False if it did not in `timeout`."""
+        deadline = time.monotonic() + timeout
+        while self.tracker.snapshot().mission_current != seq:
+            if time.monotonic() > deadline:
+                return False
+            time.sleep(0.02)
+        return True
+
+    def reposition(self, lat: float, lon: float, relative_alt_m: float) -> None:
+        """Fly to a point now (COMMAND_INT MAV_CMD_DO_REPOSITION), switching to the
+        autopilot's guided mode (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE): a mission in
+        progress stops, so that none of its items runs from here on."""
+        self.command_int(
+            mavlink.MAV_CMD_DO_REPOSITION,
+            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            (-1.0, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, float("nan")),
+            lat,
+            lon,
+            relative_alt_m,
+        )
+
+    def reset_battery(self, percent: float = 100.0) -> None:
+        """Tell the autopilot its batteries are charged to `percent` (MAV_CMD_BATTERY_RESET,
+        all batteries): a battery swap, in simulation, or after a swap its monitor does not see."""
+        self.command(mavlink.MAV_CMD_BATTERY_RESET, 255, percent)
+
+    def gripper(self, action: int, instance: int = 1) -> None:
+        """MAV_CMD_DO_GRIPPER now: ``GRIPPER_ACTION_RELEASE`` or ``GRIPPER_ACTION_GRAB``."""
+        self.command(mavlink.MAV_CMD_DO_GRIPPER, instance, action)
 
     def return_to_launch(self) -> None:
         """Fly home and land (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""

@@ -1,0 +1,147 @@
+"""A new mission takes over: upload and start it the way each autopilot needs.
+
+The bridge replaces a vehicle's mission at every decision, often while it flies
+one. How a new mission takes over differs between the autopilots, and the naive
+way (upload, then start) is wrong on ArduPilot:
+
+- **ArduPilot, flying in AUTO.** Seen on ArduCopter SITL: the upload is not
+  atomic and keeps the current index; each item written at that index restarts
+  ("Auto mission changed, restarted command"), so a DO_GRIPPER landing there
+  runs (a kit drops on the way) and the vehicle flies on through the wrong
+  items. So :func:`take_over` diverts first: COMMAND_INT DO_REPOSITION to the
+  new mission's first target with the change-mode flag, which switches to
+  GUIDED and stops the mission, so no item of either mission runs; then it
+  uploads, verifies, sets the first new item current (DO_SET_MISSION_CURRENT,
+  checked by MISSION_CURRENT) and switches to AUTO, which resumes exactly there.
+- **ArduPilot, on the ground.** It arms only in a mode with a position estimate
+  (GUIDED), refusing with "PreArm: ..." and COMMAND_ACK FAILED before it; AUTO
+  needs a NAV_TAKEOFF first; MISSION_START resumes a stopped mission at its old
+  index. So: upload, verify, DO_SET_MISSION_CURRENT(1), GUIDED, arm (retried
+  while the pre-arm checks refuse), MISSION_START.
+- **PX4, flying.** An upload is atomic (swapped at the final MISSION_ACK); in
+  flight the new mission restarts from its first item. So: upload, then
+  MISSION_START with the first item to fly.
+- **PX4, on the ground.** It arms in any mode; arming in AUTO.MISSION starts the
+  mission at once. So: upload, verify, arm, MISSION_START.
+
+The report says when the old mission stopped running items
+(:attr:`TakeoverReport.old_stopped`): a report of an item reached that arrived
+before it belongs to the old mission, one after it to the new.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+from uav_bridge.mission_items import Mission, same_mission
+from uav_bridge.mission_protocol import MissionVerifyError
+
+__all__ = ["TakeoverReport", "take_over"]
+
+#: Wall seconds to wait for MISSION_CURRENT to show the item set as current.
+CURRENT_TIMEOUT_S = 3.0
+
+
+@dataclass(frozen=True)
+class TakeoverReport:
+    """When each step of a take-over was acknowledged (``time.perf_counter()``).
+
+    Attributes
+    ----------
+    old_stopped : float
+        From here on no item of the old mission runs (ArduPilot: the divert's
+        ACK; PX4: the upload's ACK, which swaps the mission at once).
+    acked : float
+        The upload's final MISSION_ACK (read-back included when verified before the start).
+    started : float
+        The start acknowledged: the vehicle flies the new mission from `seq`.
+    seq : int
+        The item it was started at.
+    upload_s : float
+        Seconds the upload took.
+    """
+
+    old_stopped: float
+    acked: float
+    started: float
+    seq: int
+    upload_s: float
+
+
+def take_over(
+    vehicle,
+    mission: Mission,
+    *,
+    start_seq: int,
+    choose: Callable[[float], int] | None = None,
+    verify: bool = True,
+    arm_timeout: float = 30.0,
+) -> TakeoverReport:
+    """Make `mission` the one `vehicle` flies, from item `start_seq`.
+
+    Parameters
+    ----------
+    vehicle : uav_bridge.Vehicle
+    mission : Mission
+        Built for the vehicle's autopilot (a take-off first when on the ground).
+    start_seq : int
+        The first item to fly (a NAV item with a position when in flight).
+    choose : callable, optional
+        ``choose(old_stopped) -> seq``, called once the old mission has stopped
+        and the new one is on board, to change the item started at (the old
+        mission may have finished a task in the meantime).
+    verify : bool, default True
+        Read the mission back and compare (what the autopilot keeps, see
+        :func:`~uav_bridge.mission_items.same_mission`). On PX4 in flight with
+        `choose`, after the start, so that the start follows the ACK at once.
+    arm_timeout : float
+        Seconds to keep retrying arming while pre-arm checks refuse.
+
+    Raises
+    ------
+    MissionError, CommandError, TimeoutError
+        As :meth:`~uav_bridge.Vehicle.upload_mission` and :meth:`~uav_bridge.Vehicle.command`.
+    """
+    flying = vehicle.telemetry.airborne
+    ardupilot = mission.autopilot == "ardupilot"
+    if not 0 <= start_seq < len(mission):
+        raise ValueError(f"start_seq {start_seq} is not an item of a {len(mission)}-item mission")
+    old_stopped = None
+    if ardupilot and flying:
+        target = mission.items[start_seq]
+        vehicle.reposition(target.lat, target.lon, target.z)
+        old_stopped = time.perf_counter()
+    verify_after = verify and flying and not ardupilot and choose is not None
+    sent = time.perf_counter()
+    vehicle.upload_mission(mission, verify=verify and not verify_after)
+    acked = time.perf_counter()
+    if old_stopped is None:
+        old_stopped = acked
+    seq = choose(old_stopped) if choose is not None else start_seq
+    if ardupilot:
+        if not flying:
+            seq = max(seq, 1)
+        vehicle.set_current_item(seq)
+        if not vehicle.wait_mission_current(seq, CURRENT_TIMEOUT_S):
+            raise TimeoutError(
+                f"vehicle {vehicle.sysid}: MISSION_CURRENT does not show item {seq} "
+                f"{CURRENT_TIMEOUT_S:g} s after DO_SET_MISSION_CURRENT"
+            )
+        if flying:
+            vehicle.set_mode("AUTO")
+        else:
+            vehicle.start_mission(arm_timeout=arm_timeout)
+    elif flying:
+        vehicle.start_mission(first=seq, arm=False)
+    else:
+        vehicle.start_mission(first=seq, arm_timeout=arm_timeout)
+    started = time.perf_counter()
+    if verify_after:
+        problem = same_mission(
+            mission.items, vehicle.download_mission(), autopilot=mission.autopilot
+        )
+        if problem:
+            raise MissionVerifyError(f"vehicle {vehicle.sysid}: verify failed: {problem}")
+    return TakeoverReport(old_stopped, acked, started, seq, acked - sent)
