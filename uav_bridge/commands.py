@@ -163,6 +163,8 @@ def _common(p: argparse.ArgumentParser, *, many: bool = False) -> None:
             "vehicle link: udpin:HOST:PORT, udpout:HOST:PORT, tcp:HOST:PORT, "
             "/dev/ttyUSB0,57600, or the MAVSDK forms udpin://, udpout://, tcpout://, serial://"
             + (" (repeat for several links)" if many else "")
+            + "; udpout sends from local port PORT+6000 (PX4 answers only the first port "
+            "it heard), or udpout:HOST:PORT?bind=LOCAL"
         ),
     )
     p.add_argument(

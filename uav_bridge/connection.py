@@ -21,6 +21,12 @@ serial port               ``/dev/ttyUSB0,57600``         ``serial:///dev/ttyUSB0
 
 ``udp:`` / ``udp://`` mean ``udpin`` (as in both libraries) and ``tcp://``
 means a TCP client (MAVSDK 1.x spelling).
+
+``udpout`` sends from a fixed local port, remote + 6000 by default (18570 ->
+24570), as PX4 answers only the first ip:port that talked to a link, for the
+whole run. ``udpout:HOST:PORT?bind=LOCAL`` picks it, ``?bind=0`` any free port.
+A default port that is taken gives a warning and a free port; a taken ``bind``
+is an error. See :mod:`uav_bridge.autopilot_habits`.
 """
 
 from __future__ import annotations
@@ -34,10 +40,11 @@ import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from uav_bridge.autopilot_habits import udpout_bind_port
 from uav_bridge.battery import RangeModel
 from uav_bridge.vehicle import Vehicle
 
@@ -67,6 +74,9 @@ class Endpoint:
         binds a free port (see :attr:`Link.local_address`).
     device, baud : str, int
         Serial device and baud rate (serial only).
+    bind : int or None
+        ``udpout`` only: the local port to send from (``?bind=PORT``); 0 any
+        free port; None the default, :func:`~uav_bridge.autopilot_habits.udpout_bind_port`.
     """
 
     kind: str
@@ -74,22 +84,24 @@ class Endpoint:
     port: int = 0
     device: str = ""
     baud: int = 0
+    bind: int | None = None
 
     def pymavlink_url(self) -> str:
-        """The same endpoint in pymavlink's ``mavlink_connection`` form."""
+        """The same endpoint in pymavlink's ``mavlink_connection`` form (without ``bind``)."""
         if self.kind == "serial":
             return f"{self.device},{self.baud}"
         return f"{self.kind}:{self.host}:{self.port}"
 
     def mavsdk_url(self) -> str:
-        """The same endpoint in MAVSDK's ``add_any_connection`` form."""
+        """The same endpoint in MAVSDK's ``add_any_connection`` form (without ``bind``)."""
         if self.kind == "serial":
             return f"serial://{self.device}:{self.baud}"
         kind = "tcpout" if self.kind == "tcp" else self.kind
         return f"{kind}://{self.host}:{self.port}"
 
     def __str__(self) -> str:
-        return self.pymavlink_url()
+        bind = "" if self.bind is None else f"?bind={self.bind}"
+        return self.pymavlink_url() + bind
 
 
 def _host_port(text: str, url: str) -> tuple[str, int]:
@@ -116,6 +128,19 @@ def _baud(text: str, url: str) -> int:
     return baud
 
 
+def _bind_option(query: str, url: str) -> int:
+    name, sep, value = query.partition("=")
+    if name != "bind" or not sep:
+        raise ValueError(f"connection {url!r}: unknown option {query!r} (udpout takes ?bind=PORT)")
+    try:
+        port = int(value)
+    except ValueError:
+        raise ValueError(f"connection {url!r}: bind port {value!r} is not a number") from None
+    if not 0 <= port <= 65535:
+        raise ValueError(f"connection {url!r}: bind port {port} is outside 0..65535")
+    return port
+
+
 def parse_url(url: str) -> Endpoint:
     """Parse a connection URL in pymavlink or MAVSDK form (see the module docs).
 
@@ -124,9 +149,18 @@ def parse_url(url: str) -> Endpoint:
     ValueError
         Naming the URL and what is wrong with it.
     """
-    text = url.strip()
+    text, _, query = url.strip().partition("?")
     if not text:
         raise ValueError("connection URL is empty")
+    endpoint = _parse_address(text, url)
+    if not query:
+        return endpoint
+    if endpoint.kind != "udpout":
+        raise ValueError(f"connection {url!r}: ?{query} is only for udpout links")
+    return replace(endpoint, bind=_bind_option(query, url))
+
+
+def _parse_address(text: str, url: str) -> Endpoint:
     mavsdk_form = re.match(r"^([a-z]+)://(.*)$", text)
     if mavsdk_form:
         scheme, rest = mavsdk_form.groups()
@@ -171,10 +205,25 @@ class _UdpTransport:
         else:
             dest = (socket.gethostbyname(endpoint.host), endpoint.port)
             # Bind to the interface the peer is reached on, never wider.
-            self.sock.bind(("127.0.0.1" if dest[0].startswith("127.") else "", 0))
+            self._bind_udpout("127.0.0.1" if dest[0].startswith("127.") else "", endpoint)
             self.peers.append(dest)
         self.local_address = self.sock.getsockname()
         self.sock.setblocking(False)
+
+    def _bind_udpout(self, host: str, endpoint: Endpoint) -> None:
+        # A fixed port, so that PX4's peer lock still matches after a reconnect.
+        # No SO_REUSEADDR: a closed UDP port is free again at once, and with it a
+        # second ground station would silently take the first one's datagrams.
+        port = udpout_bind_port(endpoint.port) if endpoint.bind is None else endpoint.bind
+        try:
+            self.sock.bind((host, port))
+        except OSError as exc:
+            where = f"udpout:{endpoint.host}:{endpoint.port}: local port {port}"
+            if endpoint.bind is not None:
+                self.sock.close()
+                raise OSError(f"{where}: {exc.strerror} (?bind=0 picks a free one)") from None
+            log.warning(f"{where} is taken; from a free one a locked PX4 will not answer")
+            self.sock.bind((host, 0))
 
     def recv(self, timeout: float) -> list[tuple[bytes, object]]:
         ready, _, _ = select.select([self.sock], [], [], timeout)

@@ -226,7 +226,7 @@ def _add_run(sub) -> None:
         required=True,
         metavar="URL",
         help="a vehicle link (udpin:HOST:PORT, udpout://..., tcp:HOST:PORT, /dev/ttyUSB0,57600); "
-        "repeat for more",
+        "repeat for more; udpout sends from local port PORT+6000, or ?bind=LOCAL",
     )
     p.add_argument(
         "--tasks",
