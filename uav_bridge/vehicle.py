@@ -26,6 +26,7 @@ from dataclasses import dataclass
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from uav_bridge.autopilot_habits import COMMAND_PROGRESS_TIMEOUT_S
 from uav_bridge.battery import RangeModel
 from uav_bridge.mission_items import Mission, MissionItem, same_mission
 from uav_bridge.mission_protocol import (
@@ -94,8 +95,21 @@ def _command_name(command: int) -> str:
 
 class _AckWaiter:
     def __init__(self) -> None:
-        self.event = threading.Event()
+        self.event = threading.Event()  # set by the final ACK
         self.result: int | None = None
+        self.progress_at: float | None = None  # monotonic time of the last IN_PROGRESS
+
+    def wait(self, timeout: float, progress_timeout: float) -> bool:
+        """Wait for the final ACK: `timeout`, then on while IN_PROGRESS is fresh."""
+        if self.event.wait(timeout):
+            return True
+        while self.progress_at is not None:
+            left = self.progress_at + progress_timeout - time.monotonic()
+            if left <= 0:
+                return False
+            if self.event.wait(left):
+                return True
+        return False
 
 
 class Vehicle:
@@ -108,7 +122,8 @@ class Vehicle:
     autopilot : str
         ``"px4"``, ``"ardupilot"`` or ``"generic"`` (from HEARTBEAT).
     reached : queue.Queue of int
-        Sequence numbers from MISSION_ITEM_REACHED, as they arrive.
+        Sequence numbers from MISSION_ITEM_REACHED, as they arrive, without
+        PX4's repeats (see :mod:`uav_bridge.autopilot_habits`).
     """
 
     def __init__(self, connection, link, peer, heartbeat) -> None:
@@ -129,6 +144,7 @@ class Vehicle:
             lost_timeout=connection.lost_timeout,
         )
         self.reached: queue.Queue[int] = queue.Queue()
+        self._last_reached: int | None = None  # since the last upload or clear
         self._reached_callbacks: list[Callable[[int], None]] = []
         self._statustexts: deque[str] = deque(maxlen=100)
         self._transfer: Transfer | None = None
@@ -160,6 +176,9 @@ class Vehicle:
         if transfer is not None:
             transfer.on_message(msg)
         if kind == "MISSION_ITEM_REACHED":
+            if msg.seq == self._last_reached:
+                return  # PX4 sends each report 11 times
+            self._last_reached = msg.seq
             self.reached.put(msg.seq)
             for callback in list(self._reached_callbacks):
                 callback(msg.seq)
@@ -167,7 +186,11 @@ class Vehicle:
             if getattr(msg, "target_system", 0) not in (0, self._own_ids[0]):
                 return
             waiter = self._acks.get(msg.command)
-            if waiter is not None and msg.result != mavlink.MAV_RESULT_IN_PROGRESS:
+            if waiter is None:
+                return
+            if msg.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                waiter.progress_at = time.monotonic()
+            else:
                 waiter.result = msg.result
                 waiter.event.set()
         elif kind == "STATUSTEXT":
@@ -236,7 +259,8 @@ class Vehicle:
         return list(self._statustexts)
 
     def on_item_reached(self, callback: Callable[[int], None]) -> None:
-        """Call `callback(seq)` on the reader thread for each MISSION_ITEM_REACHED."""
+        """Call `callback(seq)` on the reader thread for each MISSION_ITEM_REACHED
+        (PX4's repeats dropped, as for :attr:`reached`)."""
         self._reached_callbacks.append(callback)
 
     # ------------------------------------------------------------------ missions
@@ -310,6 +334,7 @@ class Vehicle:
                     raise MissionVerifyError(f"vehicle {self.sysid}: verify failed: {problem}")
             if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
                 self.tracker.reset_mission(len(items))
+                self._last_reached = None
         return UploadReport(len(items), int(resends), time.perf_counter() - start, verify)
 
     def download_mission(
@@ -338,6 +363,7 @@ class Vehicle:
         with self._transfer_lock:
             run_transfer(Clear(self, **kw), self._attach)
             self.tracker.reset_mission(0)
+            self._last_reached = None
 
     # ------------------------------------------------------------------ commands
     def command(
@@ -347,17 +373,22 @@ class Vehicle:
         timeout: float = COMMAND_TIMEOUT_S,
         retries: int = RETRIES,
         check: bool = True,
+        progress_timeout: float = COMMAND_PROGRESS_TIMEOUT_S,
     ) -> int:
         """Send COMMAND_LONG and wait for its COMMAND_ACK; return the MAV_RESULT.
 
         Re-sent with an increasing ``confirmation`` until answered (command
-        protocol). With `check`, a result other than ACCEPTED raises
-        :class:`CommandError` naming it.
+        protocol). An IN_PROGRESS ACK (PX4's gripper) is an answer: no more
+        re-sends (they would start the action again), and the wait goes on
+        until `progress_timeout` seconds after the last IN_PROGRESS; the final
+        ACK that follows is the result. With `check`, a result other than
+        ACCEPTED raises :class:`CommandError` naming it.
 
         Raises
         ------
         TimeoutError
-            No COMMAND_ACK after `retries` re-sends.
+            No COMMAND_ACK after `retries` re-sends, or no final one within
+            `progress_timeout` of an IN_PROGRESS.
         """
         args = [float(p) for p in params] + [0.0] * (7 - len(params))
         if len(args) != 7:
@@ -373,8 +404,17 @@ class Vehicle:
                             self.sysid, self.compid, command, min(confirmation, 255), *args
                         )
                     )
-                    if waiter.event.wait(timeout):
+                    if waiter.wait(timeout, progress_timeout):
                         break
+                    if waiter.progress_at is not None:
+                        # Answered with IN_PROGRESS (maybe just now): a re-send would
+                        # start the action again, so only wait out the progress.
+                        if waiter.wait(0.0, progress_timeout):
+                            break
+                        raise TimeoutError(
+                            f"vehicle {self.sysid}: {_command_name(command)} IN_PROGRESS, "
+                            f"but no final COMMAND_ACK within {progress_timeout:g} s"
+                        )
                 else:
                     raise TimeoutError(
                         f"vehicle {self.sysid}: no COMMAND_ACK for {_command_name(command)} "
