@@ -16,7 +16,9 @@ where the remaining fraction ``f`` comes, in order of preference, from
 4. BATTERY_STATUS.current_consumed (mAh) against the pack's ``capacity_mah``.
 
 MAVLink marks unknown values with -1; those are skipped, and when no source is
-known the range is unknown (``None``), never guessed.
+known the range is unknown (``None``), never guessed. The telemetry tracker
+stops offering SYS_STATUS once BATTERY_STATUS has reported a percentage, since
+PX4 rounds the two differently (50 vs 51) and the range would flip between them.
 """
 
 from __future__ import annotations

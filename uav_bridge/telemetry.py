@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from uav_bridge.autopilot_habits import NO_MISSION_TOTAL
 from uav_bridge.battery import RangeModel, remaining_fraction
 
 __all__ = ["Telemetry", "TelemetryTracker", "autopilot_name"]
@@ -63,9 +64,11 @@ class Telemetry:
         ``l^r`` from the vehicle's :class:`~uav_bridge.battery.RangeModel`.
     voltage_v : float or None
     mission_current : int or None
-        Sequence number of the mission item being flown (MISSION_CURRENT).
+        Sequence number of the mission item being flown (MISSION_CURRENT);
+        None while the vehicle has no mission.
     mission_total : int or None
-        Number of items in the vehicle's mission, when it reports it.
+        Number of items in the vehicle's mission, when it reports it; 0 for
+        none (PX4's MISSION_CURRENT.total 65535, mission_state NO_MISSION).
     items_reached : tuple of int
         Sequence numbers reported by MISSION_ITEM_REACHED since the last upload.
     home : (lat, lon, alt_m) or None
@@ -166,9 +169,12 @@ class TelemetryTracker:
             state = dict(self._state)
             reached = tuple(self._reached)
             battery = dict(self._battery)
+        # One source for the percentage: PX4 rounds BATTERY_STATUS's and ceils
+        # SYS_STATUS's (50 vs 51), so mixing them would make the range flip.
+        by_status = battery.get("status_percent_seen", False)
         fraction = remaining_fraction(
             percent=battery.get("percent"),
-            sys_percent=battery.get("sys_percent"),
+            sys_percent=None if by_status else battery.get("sys_percent"),
             energy_consumed_hj=battery.get("energy_hj"),
             charge_consumed_mah=battery.get("charge_mah"),
             capacity_wh=self.range_model.capacity_wh,
@@ -213,6 +219,8 @@ def _battery_status(t: TelemetryTracker, msg, now: float) -> None:
     if msg.id != 0 and "percent" in t._battery:
         return  # the first battery speaks for the vehicle
     t._battery["percent"] = msg.battery_remaining
+    if msg.battery_remaining >= 0:
+        t._battery["status_percent_seen"] = True
     t._battery["energy_hj"] = msg.energy_consumed
     t._battery["charge_mah"] = msg.current_consumed
     cells = [v for v in msg.voltages if v != 65535]
@@ -227,9 +235,16 @@ def _sys_status(t: TelemetryTracker, msg, now: float) -> None:
 
 
 def _mission_current(t: TelemetryTracker, msg, now: float) -> None:
+    total = getattr(msg, "total", 0)  # 0: a MAVLink 1 message, without the field
+    if total == NO_MISSION_TOTAL or (
+        getattr(msg, "mission_state", 0) == mavlink.MISSION_STATE_NO_MISSION
+    ):
+        # PX4 without a mission: not a 65535-item one, and seq 0 means nothing.
+        t._state["mission_total"] = 0
+        t._state["mission_current"] = None
+        return
     t._state["mission_current"] = msg.seq
-    total = getattr(msg, "total", 0)
-    if total and total != 65535:
+    if total:
         t._state["mission_total"] = total
 
 
