@@ -7,10 +7,12 @@ commands and flies its mission kinematically, with a battery and a payload.
 Imports pymavlink only; never the allocator, the mission layer or the bridge.
 
 Endpoints follow PX4 multi-vehicle SITL: vehicle k *sends* to UDP
-127.0.0.1:(base + k - 1) and answers whoever talks to it, so a client *listens*
-there: ``udpin:127.0.0.1:PORT`` (pymavlink) or ``udpin://127.0.0.1:PORT``
-(MAVSDK). With ``base_port=0`` (the default) free ports are picked, so tests
-can run in parallel.
+127.0.0.1:(base + k - 1), so a client *listens* there: ``udpin:127.0.0.1:PORT``
+(pymavlink) or ``udpin://127.0.0.1:PORT`` (MAVSDK). A client may also send to
+the vehicle's own address (``udpout``); a PX4 vehicle then answers only the
+first address that talked to it, for the whole run (PX4's peer lock), an
+ArduPilot one whoever talks to it. With ``base_port=0`` (the default) free
+ports are picked, so tests can run in parallel.
 
 Example
 -------
@@ -57,7 +59,9 @@ delay and its auto-disarm delay (a client's reactions do not speed up).
 Behaviour on the wire (details in each module)
 ----------------------------------------------
 - :mod:`sim_stub.flavour`: PX4 vs ArduCopter (modes, home at seq 0, legacy
-  MISSION_REQUEST, frames on download, streams off until asked, arming checks).
+  MISSION_REQUEST, frames on download, streams off until asked, arming checks,
+  PX4's peer lock, repeated MISSION_ITEM_REACHED, IN_PROGRESS gripper ACK,
+  battery rounding, MISSION_CURRENT total 65535 without a mission).
 - :mod:`sim_stub.mission_protocol`: upload / download / clear / errors.
 - :mod:`sim_stub.commands`: COMMAND_LONG / COMMAND_INT and their refusals.
 - :mod:`sim_stub.flight`: kinematics and mission execution.

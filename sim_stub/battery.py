@@ -15,6 +15,7 @@ fall back on current or energy consumed when the percentage is unknown.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 __all__ = ["Battery", "BatteryPack"]
@@ -34,12 +35,18 @@ class BatteryPack:
         Charge of a full battery, for current_consumed (mAh).
     cells : int
         Series cells, for the voltage curve (4.2 V full, 3.5 V empty per cell).
+    min_remaining : float
+        Flying never drains the charge below this fraction (0: it empties).
+        PX4 SITL's simulated battery stops at SIM_BAT_MIN_PCT, 50 %:
+        ``BatteryPack(hover_endurance_s=60, min_remaining=0.5)`` is close to
+        it (SITL drains 100 % per SIM_BAT_DRAIN = 60 s while armed).
     """
 
     full_range_m: float = 140_000.0
     hover_endurance_s: float = 140_000.0 / (40.0 / 3.6)
     capacity_mah: float = 22_000.0
     cells: int = 6
+    min_remaining: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("full_range_m", "hover_endurance_s", "capacity_mah"):
@@ -48,6 +55,8 @@ class BatteryPack:
                 raise ValueError(f"battery: {name} must be positive, got {value}")
         if self.cells < 1:
             raise ValueError(f"battery: cells must be at least 1, got {self.cells}")
+        if not 0.0 <= self.min_remaining < 1.0:
+            raise ValueError(f"battery: min_remaining must be in [0, 1), got {self.min_remaining}")
 
     @property
     def nominal_voltage(self) -> float:
@@ -81,15 +90,22 @@ class Battery:
     def range_left_m(self) -> float:
         return self.remaining * self.pack.full_range_m
 
+    def _drain(self, fraction: float) -> None:
+        floor = self.pack.min_remaining
+        if not floor:
+            self.used += fraction
+        elif self.used < 1.0 - floor:  # a forced lower charge stays where it was set
+            self.used = min(self.used + fraction, 1.0 - floor)
+
     def fly(self, metres: float) -> None:
         """Charge a horizontal flight of `metres`."""
-        self.used += metres / self.pack.full_range_m
+        self._drain(metres / self.pack.full_range_m)
         self.distance_m += metres
         self.total_distance_m += metres
 
     def hover(self, seconds: float) -> None:
         """Charge `seconds` airborne without horizontal motion."""
-        self.used += seconds / self.pack.hover_endurance_s
+        self._drain(seconds / self.pack.hover_endurance_s)
 
     def note_rate(self, used_before: float, seconds: float) -> None:
         """Remember the drain rate over the last step (for current_battery)."""
@@ -114,6 +130,15 @@ class Battery:
     def percent(self) -> int:
         """battery_remaining (%), rounded down like autopilots do."""
         return int(self.remaining * 100.0)
+
+    def percent_as(self, rounding: str) -> int:
+        """battery_remaining (%) made an integer by ``"floor"``, ``"round"`` or ``"ceil"``."""
+        value = round(self.remaining * 100.0, 9)  # 50.2, not 50.20000000000001
+        if rounding == "round":
+            return math.floor(value + 0.5)  # C's roundf, as PX4: halves away from zero
+        if rounding == "ceil":
+            return math.ceil(value)
+        return int(value)
 
     @property
     def voltage_v(self) -> float:

@@ -7,6 +7,9 @@ other position modes; STATUSTEXT "PreArm: Need Position Estimate"),
 disarming in flight, taking off disarmed, MISSION_START with no mission (and,
 on ArduPilot, while disarmed), releasing a kit with none left, unknown modes,
 and commands the stub does not implement (MAV_RESULT_UNSUPPORTED).
+A PX4 DO_GRIPPER that moves the gripper is answered IN_PROGRESS, then ACCEPTED
+``Flavour.gripper_delay_s`` simulated seconds later, and a DO_GRIPPER in
+between TEMPORARILY_REJECTED, as PX4 SITL does.
 """
 
 from __future__ import annotations
@@ -22,9 +25,10 @@ from sim_stub.flavour import Behaviour
 if TYPE_CHECKING:
     from sim_stub.vehicle import Vehicle
 
-__all__ = ["Command", "handle_command"]
+__all__ = ["Command", "Later", "handle_command"]
 
 ACCEPTED = mavlink.MAV_RESULT_ACCEPTED
+IN_PROGRESS = mavlink.MAV_RESULT_IN_PROGRESS
 DENIED = mavlink.MAV_RESULT_DENIED
 FAILED = mavlink.MAV_RESULT_FAILED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
@@ -59,6 +63,14 @@ class Command:
         return cls(int(msg.command), tuple(float(p) for p in params))
 
 
+@dataclass(frozen=True)
+class Later:
+    """A handler's final result, due `sim_s` simulated seconds after IN_PROGRESS."""
+
+    result: int
+    sim_s: float
+
+
 def _int(value: float, default: int = 0) -> int:
     """A command param as an integer; NaN (MAVSDK's "unused") gives `default`."""
     return int(value) if math.isfinite(value) and abs(value) < 2**31 else default
@@ -77,12 +89,13 @@ def handle_command(v: Vehicle, msg, now: float) -> None:
         except Exception:
             # A command this stub cannot make sense of is refused, never left unanswered.
             result = FAILED
-    v.send(
-        v.mav.command_ack_encode(
-            cmd.command, result, 0, 0, msg.get_srcSystem(), msg.get_srcComponent()
-        )
-    )
-    if after is not None:
+    sender = (msg.get_srcSystem(), msg.get_srcComponent())
+    # PX4 marks IN_PROGRESS with progress 255 ("unknown"), as seen on SITL.
+    progress = 255 if result == IN_PROGRESS else 0
+    v.send(v.mav.command_ack_encode(cmd.command, result, progress, 0, *sender))
+    if isinstance(after, Later):
+        v.ack_later(after.sim_s, cmd.command, after.result, sender)
+    elif after is not None:
         after()
 
 
@@ -176,14 +189,24 @@ def _set_mode(v: Vehicle, c: Command, now: float):
 
 
 def _gripper(v: Vehicle, c: Command, now: float):
+    # Every RELEASE drops one kit (the stub's gripper is a dispenser); the
+    # ACKs follow PX4: IN_PROGRESS then ACCEPTED when the gripper moves,
+    # one ACCEPTED when it is already open (RELEASE) or closed (GRAB), and
+    # TEMPORARILY_REJECTED for one that comes while the gripper moves.
+    if v.ack_pending(mavlink.MAV_CMD_DO_GRIPPER):
+        return TEMPORARILY_REJECTED, None
     action = c.params[1]
     if action == mavlink.GRIPPER_ACTION_RELEASE:
         if not v.flight.release(None):
             return FAILED, None
-        return ACCEPTED, None
-    if action == mavlink.GRIPPER_ACTION_GRAB:
-        return ACCEPTED, None
-    return DENIED, None
+        moves, v.gripper_open = not v.gripper_open, True
+    elif action == mavlink.GRIPPER_ACTION_GRAB:
+        moves, v.gripper_open = v.gripper_open, False
+    else:
+        return DENIED, None
+    if moves and v.flavour.gripper_delay_s > 0:
+        return IN_PROGRESS, Later(ACCEPTED, v.flavour.gripper_delay_s)
+    return ACCEPTED, None
 
 
 def _set_current(v: Vehicle, c: Command, now: float):

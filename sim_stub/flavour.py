@@ -3,7 +3,8 @@
 A vehicle's behaviour (hold, fly the mission, return, land, take off) is the same
 for both flavours; what differs is how a mode is spelled in HEARTBEAT.custom_mode
 and DO_SET_MODE, and a handful of protocol habits (home at mission seq 0, legacy
-MISSION_REQUEST, streams off until asked, arming checks). This module holds those
+MISSION_REQUEST, streams off until asked, arming checks, PX4's UDP peer lock,
+repeated MISSION_ITEM_REACHED, two-step gripper ACK, battery rounding). This module holds those
 differences as data so that the rest of the stub never branches on a name.
 """
 
@@ -107,6 +108,22 @@ class Flavour:
         MAV_RESULT of a command refused by a check (PX4: DENIED, ArduPilot: FAILED).
     mission_start_needs_arm : bool
         ArduPilot refuses MISSION_START while disarmed; PX4 accepts it.
+    locks_first_peer : bool
+        PX4 answers only the first address that talks to its UDP link, for the
+        whole run (it still executes what others send).
+    reached_repeats : int
+        PX4 sends each MISSION_ITEM_REACHED this many more times, 1 s apart
+        (wall-clock here, like the telemetry rates), until the next item is
+        reached or a mission is loaded.
+    gripper_delay_s : float
+        PX4 answers a DO_GRIPPER command that moves the gripper with
+        COMMAND_ACK IN_PROGRESS, then ACCEPTED this many simulated seconds
+        later (0: one ACK at once).
+    no_mission_total : int
+        MISSION_CURRENT.total while there is no mission (PX4: 65535).
+    battery_status_rounding, sys_status_rounding : {"floor", "round", "ceil"}
+        How battery_remaining (%) is made an integer in BATTERY_STATUS and in
+        SYS_STATUS (PX4 rounds one and ceils the other: 50 vs 51).
     """
 
     name: str
@@ -124,6 +141,12 @@ class Flavour:
     takeoff_alt_is_amsl: bool = False
     refusal_result: int = mavlink.MAV_RESULT_DENIED
     mission_start_needs_arm: bool = False
+    locks_first_peer: bool = False
+    reached_repeats: int = 0
+    gripper_delay_s: float = 0.0
+    no_mission_total: int = 0
+    battery_status_rounding: str = "floor"
+    sys_status_rounding: str = "floor"
 
     @property
     def first_item(self) -> int:
@@ -163,6 +186,13 @@ PX4 = Flavour(
     plain_frames=False,
     streams_by_default=True,
     takeoff_alt_is_amsl=True,
+    # The habits below were seen on PX4 SITL (see uav_bridge.autopilot_habits).
+    locks_first_peer=True,
+    reached_repeats=10,
+    gripper_delay_s=1.0,
+    no_mission_total=65535,
+    battery_status_rounding="round",
+    sys_status_rounding="ceil",
 )
 
 ARDUPILOT = Flavour(

@@ -1,7 +1,10 @@
 """A vehicle's UDP link, with the faults a radio link has.
 
 Like PX4 SITL, a vehicle sends to a fixed address (127.0.0.1:base+k, where the
-client listens with ``udpin``) and also answers every address that talks to it.
+client listens with ``udpin``). With `lock_first_peer` (PX4) the first address
+that talks to it becomes the only one it sends to, for the whole run, as on
+PX4 SITL; otherwise it also answers every address that talks to it. What
+arrives from any address is handled either way.
 Faults, each settable at run time: packet loss per direction (independent per
 datagram, from a seeded generator), added one-way latency, corrupted outgoing
 frames (one byte flipped, so that a client's CRC check rejects them), and
@@ -71,6 +74,8 @@ class Link:
         Runs ``fn(now)`` at wall-clock time ``due`` (the swarm's timer queue).
     deliver : callable(bytes, addr, now)
         Hands a received datagram to the vehicle.
+    lock_first_peer : bool
+        Send only to the first address heard (PX4's peer lock).
     """
 
     def __init__(
@@ -81,6 +86,8 @@ class Link:
         schedule: Callable[[float, Callable[[float], None]], None],
         deliver: Callable[[bytes, tuple, float], None],
         faults: LinkFaults | None = None,
+        *,
+        lock_first_peer: bool = False,
     ) -> None:
         self.sock = sock
         self.target = target
@@ -89,6 +96,8 @@ class Link:
         self.deliver = deliver
         self.faults = faults or LinkFaults()
         self.peers: dict[tuple, float] = {}
+        self.lock_first_peer = lock_first_peer
+        self.locked_peer: tuple | None = None
         self.sent = self.lost_out = self.received = self.lost_in = self.corrupted = 0
 
     # Outgoing ----------------------------------------------------------------------
@@ -110,6 +119,8 @@ class Link:
                 self._sendto(data, addr)
 
     def _destinations(self, now: float) -> list[tuple]:
+        if self.lock_first_peer:
+            return [self.locked_peer or self.target]
         stale = [a for a, seen in self.peers.items() if now - seen > _PEER_TTL_S]
         for a in stale:
             del self.peers[a]
@@ -156,6 +167,8 @@ class Link:
             self.lost_in += 1
             return
         self.received += 1
+        if self.lock_first_peer and self.locked_peer is None:
+            self.locked_peer = addr
         if addr not in self.peers and len(self.peers) >= _MAX_PEERS:
             oldest = min(self.peers, key=self.peers.get)
             del self.peers[oldest]

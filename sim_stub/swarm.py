@@ -87,6 +87,12 @@ class VehicleHandle:
         return self._v.link.sock.getsockname()
 
     @property
+    def locked_peer(self) -> tuple[str, int] | None:
+        """PX4 flavour: the one address the vehicle sends to, once one talked to it."""
+        with self._swarm._lock:
+            return self._v.link.locked_peer
+
+    @property
     def url(self) -> str:
         """pymavlink connection string for a client: ``udpin:127.0.0.1:PORT``."""
         return f"udpin:{LOOPBACK}:{self.port}"
@@ -306,6 +312,7 @@ class Swarm:
                     self._schedule,
                     v.on_datagram,
                     LinkFaults(**vars(faults)),
+                    lock_first_peer=flavour.locks_first_peer,
                 )
                 if sysid in dropouts:
                     v.dropout_at_sim = float(dropouts[sysid])

@@ -142,7 +142,7 @@ class Vehicle:
             self.mav,
             self.send,
             self._home,
-            self.flight.load_mission,
+            self._load_mission,
             max_items=config.max_items,
         )
         self.dropout_at_sim: float | None = None
@@ -150,11 +150,18 @@ class Vehicle:
         self.texts: list[tuple[float, int, str]] = []  # (sim time, severity, text) sent
         self._armed_on_ground_since: float | None = None
         self._position_announced = False
+        self._reached_copies: tuple[int, int, float] | None = None  # seq, left, next wall time
+        self._acks_due: list[tuple[float, int, int, int, int]] = []  # sim time, cmd, result, ids
+        self.gripper_open = False  # PX4 SITL boots grabbed: a first GRAB is ACCEPTED at once
 
     def _new_parser(self) -> mavlink.MAVLink:
         parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
         parser.robust_parsing = True
         return parser
+
+    def _load_mission(self, items: list[MissionItem]) -> None:
+        self._reached_copies = None  # PX4 stops repeating once the mission changes
+        self.flight.load_mission(items)
 
     def _home(self) -> tuple[float, float, float]:
         lat, lon = self.flight.home_lat_lon
@@ -229,6 +236,7 @@ class Vehicle:
         self.last_tick = now
         self.flight.advance(dt * self.speedup)
         self._send_events()
+        self._send_later(now)
         self._timers(now)
         self.missions.tick(now)
         for msg_id in self.streams.due(now):
@@ -260,6 +268,8 @@ class Vehicle:
             if kind == "reached":
                 self.send(self.mav.mission_item_reached_encode(ev[1]))
                 self.send_mission_current()
+                if self.flavour.reached_repeats:
+                    self._reached_copies = (ev[1], self.flavour.reached_repeats, self.now + 1.0)
             elif kind == "text":
                 self.statustext(ev[1], ev[2])
             elif kind == "released":
@@ -269,6 +279,29 @@ class Vehicle:
                 )
             elif kind == "landed":
                 self.send_message(st.EXTENDED_SYS_STATE)
+
+    def ack_later(self, sim_delay_s: float, command: int, result: int, target: tuple) -> None:
+        """Send COMMAND_ACK `result` for `command` to `target` (sysid, compid) after
+        `sim_delay_s` simulated seconds (PX4's final ACK after IN_PROGRESS)."""
+        due = self.flight.sim_time + sim_delay_s
+        self._acks_due.append((due, command, result, *target))
+
+    def ack_pending(self, command: int) -> bool:
+        """A final COMMAND_ACK for `command` is still to come."""
+        return any(a[1] == command for a in self._acks_due)
+
+    def _send_later(self, now: float) -> None:
+        copies = self._reached_copies
+        if copies is not None and now >= copies[2]:
+            seq, left, due = copies
+            self.send(self.mav.mission_item_reached_encode(seq))
+            self._reached_copies = (seq, left - 1, due + 1.0) if left > 1 else None
+        if self._acks_due:
+            t = self.flight.sim_time
+            due = [a for a in self._acks_due if a[0] <= t]
+            self._acks_due = [a for a in self._acks_due if a[0] > t]
+            for _, command, result, sysid, compid in due:
+                self.send(self.mav.command_ack_encode(command, result, 0, 0, sysid, compid))
 
     # Output ----------------------------------------------------------------------------
 
@@ -321,7 +354,7 @@ class Vehicle:
                 200,
                 round(bat.voltage_v * 1000),
                 round(bat.current_a * 100),
-                bat.percent,
+                bat.percent_as(self.flavour.sys_status_rounding),
                 0,
                 0,
                 0,
@@ -383,14 +416,15 @@ class Vehicle:
         in_mission = 1 if f.behaviour is Behaviour.MISSION else 2
         # At the end the current item stays the last one, as on PX4 and ArduPilot.
         seq = min(f.current, max(self.flavour.first_item, total - 1)) if total else 0
-        self.send(self.mav.mission_current_encode(seq, total, state, in_mission))
+        wire_total = total or self.flavour.no_mission_total
+        self.send(self.mav.mission_current_encode(seq, wire_total, state, in_mission))
 
     def send_battery(self) -> None:
         bat = self.flight.battery
         cells = min(self.config.battery.cells, 10)
         cell_mv = round(bat.voltage_v / self.config.battery.cells * 1000)
         voltages = [cell_mv] * cells + [65535] * (10 - cells)
-        pct = bat.percent
+        pct = bat.percent_as(self.flavour.battery_status_rounding)
         if pct <= 0:
             charge = mavlink.MAV_BATTERY_CHARGE_STATE_EMERGENCY
         elif pct < 10:

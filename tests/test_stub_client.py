@@ -108,11 +108,24 @@ class Client:
         return hb
 
     def command(self, command: int, *params: float, timeout: float = 1.0, tries: int = 5):
-        """COMMAND_LONG with retries; the COMMAND_ACK result (None if never acked)."""
+        """COMMAND_LONG with retries; the final COMMAND_ACK result (None if never acked).
+
+        After IN_PROGRESS (PX4's gripper) it waits for the final ACK without
+        re-sending, which would start the action again.
+        """
         p = [*params, *[0.0] * (7 - len(params))]
         for attempt in range(tries):
             self.mav.command_long_send(self.target, 1, command, attempt, *p)
             ack = self.recv("COMMAND_ACK", timeout, cond=lambda m: m.command == command)
+            if ack is not None and ack.result == mavlink.MAV_RESULT_IN_PROGRESS:
+                ack = self.recv(
+                    "COMMAND_ACK",
+                    10.0,
+                    cond=lambda m: (
+                        m.command == command and m.result != mavlink.MAV_RESULT_IN_PROGRESS
+                    ),
+                )
+                return None if ack is None else ack.result
             if ack is not None:
                 return ack.result
         return None

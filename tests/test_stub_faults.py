@@ -87,6 +87,9 @@ def test_corrupted_outgoing_frames_fail_the_crc_but_the_rest_get_through(vehicle
 
 def test_garbage_input_never_crashes_the_vehicle(vehicle):
     swarm, c = vehicle
+    # The client talks first: a PX4 vehicle answers only the first address it hears.
+    c.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+    assert swarm.wait_until(lambda s: s.vehicle(1).locked_peer is not None, 2)
     rng = random.Random(3)
     sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
     sock.bind(("127.0.0.1", 0))

@@ -72,7 +72,8 @@ def test_wire_reports_items_reached_in_order_and_mode_and_landed_state(vehicle):
         if m is None:
             continue
         if m.get_type() == "MISSION_ITEM_REACHED":
-            seqs.append(m.seq)
+            if not seqs or seqs[-1] != m.seq:  # PX4 repeats each report 10 times
+                seqs.append(m.seq)
         elif m.get_type() == "HEARTBEAT" and m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED:
             modes.add(mavutil.mode_string_v10(m))
         elif m.get_type() == "EXTENDED_SYS_STATE":
@@ -125,14 +126,16 @@ def test_battery_drains_with_distance_plus_hover_and_the_wire_agrees(vehicle):
     assert state.battery_remaining == pytest.approx(1 - expected, abs=1e-4)
     c.flush()
     bat = c.recv("BATTERY_STATUS")
-    assert bat.battery_remaining == math.floor(100 * (1 - state.energy_used))
+    # PX4 rounds BATTERY_STATUS's percentage and ceils SYS_STATUS's (seen on SITL).
+    percent = 100 * (1 - state.energy_used)
+    assert bat.battery_remaining == math.floor(percent + 0.5)
     assert bat.current_consumed == pytest.approx(state.energy_used * pack.capacity_mah, abs=1)
     assert bat.energy_consumed == pytest.approx(state.energy_used * pack.capacity_j / 100, abs=1)
     assert bat.time_remaining == pytest.approx(
         (1 - state.energy_used) * pack.full_range_m / CRUISE, abs=2
     )
     sys_status = c.recv("SYS_STATUS")
-    assert sys_status.battery_remaining == bat.battery_remaining
+    assert sys_status.battery_remaining == math.ceil(percent)
 
 
 @pytest.mark.parametrize("vehicle", [{"config": VehicleConfig(turnaround_s=120)}], indirect=True)
