@@ -255,8 +255,15 @@ def start_px4(
     """Start `count` PX4 SIH instances, each with its own run folder under `root`.
 
     ``url`` is the GCS link as ``udpout`` to 18570+N (the first peer that talks
-    to a PX4 UDP link is the one it answers for the whole run);
-    ``observer_url`` the API link (udpout to 14580+N). sysid is N+1.
+    to a PX4 UDP link is the one it answers for the whole run; the bridge's
+    ``udpout`` sends from the fixed port 24570+N, so reconnecting works);
+    ``observer_url`` the API link (udpout to 14580+N, sent from 20580+N).
+    sysid is N+1.
+
+    `speedup` is PX4_SIM_SPEED_FACTOR: SIH (lockstep) runs faster than the wall
+    clock, measured by ATTITUDE/SYSTEM_TIME.time_boot_ms against wall time on
+    2 shared cores: 4.7x at 5 (~35 % of a core), 9.2x at 10, 16x at 20 (1.5
+    cores). Everything in the vehicle scales with it (repeats, timeouts).
     """
     require_px4()
     out: list[SitlVehicle] = []
