@@ -18,8 +18,8 @@ UDP peer lock              each UDP link answers only the first         ``udpout
                            are still executed, answers go to the
                            locked peer only.
 MISSION_ITEM_REACHED x11   once on reaching, then 10 repeats at 1 Hz    ``Vehicle.reached`` and the
-                           (simulated time), until the next item is     callbacks drop a repeat of
-                           reached or a new mission is uploaded.        the last seq (see below);
+                           (simulated time); per PX4's source it stops  callbacks drop a repeat of
+                           at the next item reached or a new mission.   the last seq (see below);
                                                                         ``items_reached`` is a set.
 COMMAND_ACK x2             DO_GRIPPER that moves the gripper:           ``Vehicle.command`` waits
                            IN_PROGRESS (progress 255), then ACCEPTED    on after IN_PROGRESS, up to
@@ -35,16 +35,21 @@ current_battery = -100     SITL's battery reports -1 A, not the         unused b
 no mission                 MISSION_CURRENT total 65535, mission_state   :data:`NO_MISSION_TOTAL`
                            1 (NO_MISSION) before any upload.            -> ``mission_total`` 0 and
                                                                         ``mission_current`` None.
-version 0.0.0              AUTOPILOT_VERSION of an untagged build.      unused by the bridge.
+version 0.0.0              AUTOPILOT_VERSION.flight_sw_version 0xff     unused by the bridge.
+                           (0.0.0, official) from an untagged build.
 arm starts the mission     arming in AUTO.MISSION takes off at once;    ``start_mission`` arms,
-                           after the last item it hovers, armed, in     then MISSION_START(0)
-                           AUTO.LOITER (a final LAND lands and          (harmless: item 0 is the
-                           disarms).                                    one being flown).
+                           after a last waypoint it hovers, armed, in   then MISSION_START(0)
+                           AUTO.LOITER ("Mission finished,              (harmless: item 0 is the
+                           loitering").                                 one being flown).
 =========================  ===========================================  ==========================
 
-ArduPilot (TCP in the tests, so no peer lock; readback is
-:mod:`uav_bridge.readback`'s business): one MISSION_ITEM_REACHED per navigation
-item, one COMMAND_ACK per command, mission item 0 is home.
+PX4_SIM_SPEED_FACTOR=K runs SIH K times faster (4.7x measured at 5) and scales
+all of the above: the repeats come K per wall second, the gripper's final ACK
+1/K s later.
+
+ArduPilot SITL (TCP in the tests, so no peer lock): MISSION_ITEM_REACHED for
+navigation items only, item 0 is home (``shared/sitl/README.md``); mission
+readback is ``uav_bridge.readback``'s business.
 
 Repeated MISSION_ITEM_REACHED
 -----------------------------
