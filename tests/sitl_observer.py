@@ -1,9 +1,10 @@
-"""An independent observer of a SITL vehicle: where each gripper release happened.
+"""An independent observer of a SITL vehicle: where it flew, where it released.
 
-It listens on the vehicle's second MAVLink port with its own pymavlink
-connection (nothing of uav_bridge), asks for its own position stream there, and
-records every release the vehicle announces ("Gripper Released", ArduCopter's
-ModeAuto::do_gripper) with the position last reported before it.
+It listens on the vehicle's second MAVLink link (ArduPilot serial1, PX4's API
+link) with its own pymavlink connection (nothing of uav_bridge), asks for its
+own position stream there, and records the track and every release the vehicle
+announces ("Gripper Released", ArduCopter's ModeAuto::do_gripper; PX4 announces
+none) with the position last reported before it.
 """
 
 from __future__ import annotations
@@ -32,11 +33,11 @@ class Observer:
     texts: list[str] = field(default_factory=list)
     position: tuple[float, float, float] | None = None
     max_rel_alt_m: float = 0.0
+    track: list[tuple[float, float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
-        host_port = self.url.split(":", 1)[1]
         self._conn = mavutil.mavlink_connection(
-            f"tcp:{host_port}", source_system=250, source_component=191, autoreconnect=True
+            self.url, source_system=250, source_component=191, autoreconnect=True
         )
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
@@ -66,11 +67,17 @@ class Observer:
             if kind == "GLOBAL_POSITION_INT":
                 self.position = (msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1e3)
                 self.max_rel_alt_m = max(self.max_rel_alt_m, msg.relative_alt / 1e3)
+                self.track.append(self.position)
             elif kind == "STATUSTEXT":
                 text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else msg.text.decode()
                 self.texts.append(text)
                 if text.strip().lower() == "gripper released" and self.position is not None:
                     self.releases.append(Release(*self.position, time.monotonic()))
+
+    def closest(self, lat: float, lon: float, *, below_m: float) -> float:
+        """Metres between (lat, lon) and the nearest point of the track flown below `below_m`."""
+        near = [metres(lat, lon, a, b) for a, b, alt in self.track if alt <= below_m]
+        return min(near, default=math.inf)
 
     def close(self) -> None:
         self._stop.set()

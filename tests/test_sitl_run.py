@@ -1,9 +1,11 @@
-"""``mrta run`` flies two real ArduCopter SITL vehicles through a victims file.
+"""``mrta run`` flies real SITL vehicles (ArduCopter, PX4 SIH, and both together)
+through a victims file.
 
-An independent observer on each vehicle's second port (its own pymavlink link)
-records every gripper release with the vehicle's position: every delivery that
-``mrta run`` counts must be a release within 25 m of that victim, and no release
-may happen anywhere else.
+An independent observer on each vehicle's second link (its own pymavlink
+connection: ArduPilot serial1, PX4's API link) records the track and every
+gripper release the vehicle announces: every delivery that ``mrta run`` counts
+must be a victim reached at delivery height, on ArduPilot a release within 25 m
+of that victim, and no ArduPilot release may happen anywhere else.
 """
 
 from __future__ import annotations
@@ -21,6 +23,8 @@ from tests.sitl_observer import Observer, metres
 pytestmark = pytest.mark.slow
 
 SPEEDUP = 10.0
+#: PX4 SIH runs 4.7 times real time at PX4_SIM_SPEED_FACTOR=5 (measured on 2 cores).
+PX4_SPEEDUP = 5.0
 #: Victims around home: (north m, east m).
 OFFSETS = [(180, 0), (0, 200), (-160, 60), (120, -150), (-90, -180), (220, 160)]
 
@@ -34,54 +38,91 @@ def _victims() -> list[tuple[int, float, float]]:
     ]
 
 
-def test_two_arducopters_deliver_every_victim_and_each_delivery_is_a_real_release(tmp_path):
-    victims = _victims()
+def _fly(vehicles, victims, tmp_path, speedup: float) -> tuple[dict, list[Observer]]:
+    """`mrta run` (as a user types it) over `vehicles`; the independent observers' records."""
     tasks = tmp_path / "victims.csv"
     tasks.write_text(
         "id,lat,lon,deadline_min\n"
         + "".join(f"{i},{lat:.7f},{lon:.7f},90\n" for i, lat, lon in victims)
     )
-    with sitl("ardupilot", 2, speedup=SPEEDUP) as vehicles:
-        observers = [Observer(v.observer_url, v.sysid) for v in vehicles]
-        try:
-            cmd = [sys.executable, "-m", "uav_bridge.cli", "run"]
-            for v in vehicles:
-                cmd += ["--connect", v.url]
-            cmd += [
-                "--tasks", str(tasks),
-                "--speedup", f"{SPEEDUP:g}",
-                "--speed", "36",  # ArduCopter's WPNAV_SPEED default, 10 m/s
-                "--range", "3",  # the SITL battery: about 6.5 minutes of flight
-                "--reserve", "0.5",
-                "--payload", "2",  # a return to the depot (battery swap) per two victims
-                "--wait", "30",
-                "--timeout", "420",
-                "--json", "--quiet",
-            ]  # fmt: skip
-            proc = subprocess.run(cmd, capture_output=True, text=True, timeout=480)
-        finally:
-            for o in observers:
-                o.close()
-        logs = "\n".join(v.log_tail(15) for v in vehicles)
+    observers = [Observer(v.observer_url, v.sysid) for v in vehicles]
+    try:
+        cmd = [sys.executable, "-m", "uav_bridge.cli", "run"]
+        for v in vehicles:
+            cmd += ["--connect", v.url]
+        cmd += [
+            "--tasks", str(tasks),
+            "--speedup", f"{speedup:g}",
+            "--speed", "36",  # ArduCopter's WPNAV_SPEED default, 10 m/s
+            "--range", "3",  # the SITL battery: about 6.5 minutes of flight
+            "--reserve", "0.5",
+            "--payload", "2",  # a return to the depot (battery swap) per two victims
+            "--wait", "30",
+            "--timeout", "420",
+            "--json", "--quiet",
+        ]  # fmt: skip
+        proc = subprocess.run(cmd, capture_output=True, text=True, timeout=480)
+    finally:
+        for o in observers:
+            o.close()
+    logs = "\n".join(v.log_tail(15) for v in vehicles)
     assert proc.returncode == 0, f"{proc.stderr[-3000:]}\n{logs}"
-    out = json.loads(proc.stdout)
+    return json.loads(proc.stdout), observers
+
+
+def _check(out: dict, observers: list[Observer], vehicles, victims) -> None:
     live = out["live"]
     assert live["ended"] == "complete"
     assert out["tasks_done"] == len(victims), live
     where = {i: (lat, lon) for i, lat, lon in victims}
     by_sysid = {o.sysid: o for o in observers}
+    kind = {v.sysid: v.autopilot for v in vehicles}
     for route, row in zip(out["routes"], live["vehicles"], strict=True):
         obs = by_sysid[row["vehicle"]]
         delivered = [s["task"] for s in route if s["task"] is not None and s["delivered"]]
         assert obs.max_rel_alt_m > 5.0
-        # Every delivery counted is a release within 25 m of that victim ...
         for tid in delivered:
+            # Every delivery counted is a victim really reached, at delivery height ...
             lat, lon = where[tid]
-            near = [metres(lat, lon, r.lat, r.lon) for r in obs.releases]
-            assert near and min(near) <= 25.0, (row["vehicle"], tid, near, obs.texts[-20:])
-        # ... and the vehicle released nowhere else, and never twice.
-        for r in obs.releases:
-            d = min(metres(*where[t], r.lat, r.lon) for t in delivered) if delivered else math.inf
-            assert d <= 25.0, (row["vehicle"], r, delivered)
-        assert len(obs.releases) == len(delivered), (row["vehicle"], obs.releases, delivered)
+            assert obs.closest(lat, lon, below_m=15.0) <= 25.0, (row["vehicle"], tid)
+            if kind[row["vehicle"]] == "ardupilot":
+                # ... and a release the vehicle announced within 25 m of it.
+                near = [metres(lat, lon, r.lat, r.lon) for r in obs.releases]
+                assert near and min(near) <= 25.0, (row["vehicle"], tid, near, obs.texts[-20:])
+        if kind[row["vehicle"]] == "ardupilot":
+            # The vehicle released nowhere else, and never twice.
+            for r in obs.releases:
+                d = min((metres(*where[t], r.lat, r.lon) for t in delivered), default=math.inf)
+                assert d <= 25.0, (row["vehicle"], r, delivered)
+            assert len(obs.releases) == len(delivered), (row["vehicle"], obs.releases, delivered)
+
+
+def test_two_arducopters_deliver_every_victim_and_each_delivery_is_a_real_release(tmp_path):
+    victims = _victims()
+    with sitl("ardupilot", 2, speedup=SPEEDUP) as vehicles:
+        out, observers = _fly(vehicles, victims, tmp_path, SPEEDUP)
+    _check(out, observers, vehicles, victims)
     assert sum(len(o.releases) for o in observers) == len(victims)
+    assert out["live"]["confirmed"]["gripper"] == len(victims)
+
+
+def test_two_px4_deliver_every_victim_reached(tmp_path):
+    victims = _victims()[:4]
+    with sitl("px4", 2, speedup=PX4_SPEEDUP) as vehicles:
+        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
+    _check(out, observers, vehicles, victims)
+    assert out["live"]["confirmed"]["item_reached"] == len(victims)
+
+
+def test_a_mixed_fleet_of_arducopter_and_px4_delivers_every_victim(tmp_path):
+    victims = _victims()[:4]
+    with (
+        sitl("ardupilot", 1, speedup=PX4_SPEEDUP, first_sysid=11) as ap,
+        sitl("px4", 1, speedup=PX4_SPEEDUP) as px4,
+    ):
+        vehicles = ap + px4
+        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
+    _check(out, observers, vehicles, victims)
+    by_kind = {v.autopilot: v.sysid for v in vehicles}
+    served = {row["vehicle"]: row["delivered"] for row in out["live"]["vehicles"]}
+    assert served[by_kind["ardupilot"]] > 0 and served[by_kind["px4"]] > 0

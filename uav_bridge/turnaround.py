@@ -46,7 +46,7 @@ def turn_around(vehicle, mode: str = "command") -> str:
     str
         What happened, for the event log (e.g. ``"battery 56% -> 100%"``).
     """
-    from uav_bridge.vehicle import VehicleError
+    from uav_bridge.vehicle import CommandError, VehicleError, _result_name
 
     if mode not in SWAP_MODES:
         raise ValueError(f"battery swap mode must be one of {SWAP_MODES}, got {mode!r}")
@@ -56,7 +56,8 @@ def turn_around(vehicle, mode: str = "command") -> str:
         try:
             vehicle.reset_battery(100.0)
         except VehicleError as exc:
-            note = f" (BATTERY_RESET not taken: {exc}; flying with the battery reported)"
+            why = _result_name(exc.result) if isinstance(exc, CommandError) else "no answer"
+            note = f" (BATTERY_RESET not taken: {why}; flying with the battery reported)"
         else:
             deadline = time.monotonic() + REPORT_TIMEOUT_S
             while time.monotonic() < deadline:
