@@ -13,9 +13,10 @@ The two autopilots differ in ways that matter here:
 * ArduPilot keeps the home position at seq 0 of every mission (it overwrites
   whatever is uploaded there); PX4 has no home item, so seq 0 is the first
   real item.
-* On download ArduPilot returns other frames than those uploaded (the non-INT
-  spelling, and frame 0 or 2 for commands that have no position) and stores
-  altitudes in centimetres; :func:`same_item` compares with that in mind.
+* On download neither returns exactly what was uploaded (ArduPilot: other
+  frames, unused params 0, integers, centimetres; PX4: INT frames, unused
+  params 0, wrapped yaw); :func:`same_mission` compares what each keeps
+  (:mod:`uav_bridge.readback`).
 """
 
 from __future__ import annotations
@@ -26,6 +27,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from uav_bridge.readback import READBACK, item_difference, mission_difference
 
 __all__ = [
     "FlightProfile",
@@ -145,20 +148,12 @@ class MissionItem:
 
 def _close(a: float, b: float, tol: float) -> bool:
     if math.isnan(a) or math.isnan(b):
-        # Autopilots store "unset" either as NaN or as 0.
+        # Without an autopilot to ask, "unset" may be spelled NaN or 0.
         return (math.isnan(a) or a == 0) and (math.isnan(b) or b == 0)
     return abs(a - b) <= tol + 1e-6 * max(abs(a), abs(b))
 
 
-def same_item(sent: MissionItem, got: MissionItem, *, tol: float = 1e-3) -> bool:
-    """Whether a downloaded item is the one uploaded, up to autopilot re-encoding.
-
-    Frames compare by meaning (GLOBAL_RELATIVE_ALT_INT equals GLOBAL_RELATIVE_ALT);
-    the frame of commands without a position is ignored; params compare within
-    `tol` (float32 on the wire) and `z` within 1 cm (ArduPilot keeps centimetres);
-    latitude and longitude must match to 1e-7 degrees; `current` is the vehicle's
-    business and is not compared.
-    """
+def _same_encoding(sent: MissionItem, got: MissionItem, tol: float) -> bool:
     if (sent.seq, sent.command, sent.mission_type) != (got.seq, got.command, got.mission_type):
         return False
     if bool(sent.autocontinue) != bool(got.autocontinue):
@@ -173,18 +168,42 @@ def same_item(sent: MissionItem, got: MissionItem, *, tol: float = 1e-3) -> bool
     return abs(sent.x - got.x) <= 1 and abs(sent.y - got.y) <= 1 and _close(sent.z, got.z, 0.011)
 
 
+def same_item(
+    sent: MissionItem, got: MissionItem, *, tol: float = 1e-3, autopilot: str | None = None
+) -> bool:
+    """Whether a downloaded item is the one uploaded, as the autopilot keeps it.
+
+    With `autopilot` (``"px4"`` or ``"ardupilot"``) the comparison follows that
+    autopilot's readback table (:func:`uav_bridge.readback.item_difference`):
+    only what it keeps is compared. Without one (a file round trip, or a
+    ``"generic"`` vehicle) every field is compared up to re-encoding: frames by
+    meaning (GLOBAL_RELATIVE_ALT_INT equals GLOBAL_RELATIVE_ALT), the frame of
+    commands without a position ignored, params within `tol` with NaN equal to
+    0, `z` within 1 cm and latitude/longitude to 1e-7 degrees; `current` is
+    never compared.
+    """
+    if autopilot in READBACK:
+        return item_difference(sent, got, autopilot, tol=tol) is None
+    return _same_encoding(sent, got, tol)
+
+
 def same_mission(
     sent: Sequence[MissionItem], got: Sequence[MissionItem], *, autopilot: str = "px4"
 ) -> str | None:
     """``None`` if `got` is `sent` item by item, else a description of the first difference.
 
-    With ``autopilot="ardupilot"`` seq 0 (home, which ArduPilot rewrites) is not compared.
+    The items are compared as `autopilot` keeps them
+    (:func:`uav_bridge.readback.mission_difference`); the description names the
+    item, its command and the field. With ``autopilot="ardupilot"`` seq 0
+    (home, which ArduPilot rewrites) is not compared. Any other autopilot name
+    (``"generic"``) compares every field, as :func:`same_item` does without one.
     """
+    if autopilot in READBACK:
+        return mission_difference(sent, got, autopilot)
     if len(sent) != len(got):
         return f"vehicle holds {len(got)} items, {len(sent)} were uploaded"
-    skip = 1 if autopilot == "ardupilot" else 0
-    for a, b in zip(sent[skip:], got[skip:], strict=True):
-        if not same_item(a, b):
+    for a, b in zip(sent, got, strict=True):
+        if not _same_encoding(a, b, 1e-3):
             return f"item {a.seq} differs: uploaded {a}, vehicle holds {b}"
     return None
 
