@@ -15,6 +15,8 @@ from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from sim_stub.readback import ARDUCOPTER_STORAGE, PX4_STORAGE, MissionStorage
+
 __all__ = ["ARDUPILOT", "PX4", "Behaviour", "Flavour", "flavour_named"]
 
 
@@ -86,9 +88,10 @@ class Flavour:
     legacy_item_request : bool
         ArduPilot asks for upload items with MISSION_REQUEST even when the client
         sends MISSION_ITEM_INT.
-    plain_frames : bool
-        ArduPilot stores GLOBAL*_INT frames as their non-INT twins, so a download
-        returns GLOBAL_RELATIVE_ALT for an item uploaded in GLOBAL_RELATIVE_ALT_INT.
+    mission_storage : MissionStorage
+        How mission items are stored, hence what a download hands back (frames,
+        params kept or dropped, centimetre altitudes) and which items are
+        refused (:mod:`sim_stub.readback`).
     streams_by_default : bool
         PX4 streams telemetry at once; ArduPilot only once a client asks with
         SET_MESSAGE_INTERVAL or REQUEST_DATA_STREAM (heartbeats always flow).
@@ -116,7 +119,7 @@ class Flavour:
     mode_for: dict[Behaviour, int]
     home_in_mission: bool
     legacy_item_request: bool
-    plain_frames: bool
+    mission_storage: MissionStorage
     streams_by_default: bool
     needs_position_to_arm: frozenset[Behaviour] = field(default_factory=frozenset)
     armable: frozenset[Behaviour] = field(default_factory=lambda: frozenset(Behaviour))
@@ -160,7 +163,7 @@ PX4 = Flavour(
     },
     home_in_mission=False,
     legacy_item_request=False,
-    plain_frames=False,
+    mission_storage=PX4_STORAGE,
     streams_by_default=True,
     takeoff_alt_is_amsl=True,
 )
@@ -180,7 +183,7 @@ ARDUPILOT = Flavour(
     },
     home_in_mission=True,
     legacy_item_request=True,
-    plain_frames=True,
+    mission_storage=ARDUCOPTER_STORAGE,
     streams_by_default=False,
     needs_position_to_arm=frozenset(
         {Behaviour.GUIDED, Behaviour.HOLD, Behaviour.MISSION, Behaviour.RTL}

@@ -208,7 +208,7 @@ class MissionServer:
             return
         item = MissionItem.from_message(msg)
         skip_check = self.flavour.home_in_mission and seq == 0  # replaced by home
-        result = mavlink.MAV_MISSION_ACCEPTED if skip_check else check_item(item)
+        result = mavlink.MAV_MISSION_ACCEPTED if skip_check else check_item(item, self.flavour)
         if result != mavlink.MAV_MISSION_ACCEPTED:
             self._ack(up.client, result)
             self._fail()

@@ -14,6 +14,7 @@ from dataclasses import dataclass, replace
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from sim_stub.flavour import Flavour
+from sim_stub.readback import float32
 
 __all__ = [
     "GLOBAL_FRAMES",
@@ -48,7 +49,7 @@ RELATIVE_FRAMES = frozenset(
 )
 SUPPORTED_FRAMES = GLOBAL_FRAMES | {mavlink.MAV_FRAME_MISSION}
 
-# Commands the stub can fly; any other is refused at upload with MAV_MISSION_UNSUPPORTED.
+# Commands the stub can fly.
 NAV_COMMANDS = frozenset(
     {
         mavlink.MAV_CMD_NAV_WAYPOINT,
@@ -63,6 +64,8 @@ SUPPORTED_COMMANDS = NAV_COMMANDS | {
     mavlink.MAV_CMD_DO_CHANGE_SPEED,
     mavlink.MAV_CMD_DO_GRIPPER,
 }
+# (Which of them a flavour accepts, and the ArduPilot flavour's DO_SET_SERVO,
+# stored but not flown, is in its mission storage: sim_stub.readback.)
 # Nav commands whose x/y must be a position (RTL has none; LAND may use 0,0 = here).
 _POSITIONAL = frozenset(
     {
@@ -71,12 +74,6 @@ _POSITIONAL = frozenset(
         mavlink.MAV_CMD_NAV_LOITER_TIME,
     }
 )
-
-_PLAIN_FRAME = {
-    mavlink.MAV_FRAME_GLOBAL_INT: mavlink.MAV_FRAME_GLOBAL,
-    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT: mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
-    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
-}
 
 
 @dataclass(frozen=True)
@@ -150,15 +147,37 @@ def _rounded(value: float) -> int:
     return round(value)
 
 
-def check_item(item: MissionItem) -> int:
-    """MAV_MISSION_RESULT for an uploaded item: MAV_MISSION_ACCEPTED or the error."""
+def check_item(item: MissionItem, flavour: Flavour) -> int:
+    """MAV_MISSION_RESULT for an uploaded item: MAV_MISSION_ACCEPTED or the error.
+
+    The flavour's mission storage decides which commands, frames and NaN params
+    the autopilot takes (:mod:`sim_stub.readback`); the checks after it are the
+    stub's own (positions it can fly to, hold times, gripper actions).
+    """
+    storage = flavour.mission_storage
     if item.frame not in SUPPORTED_FRAMES:
         return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
-    if item.command not in SUPPORTED_COMMANDS:
+    rule = storage.commands.get(item.command)
+    if rule is None:
+        return mavlink.MAV_MISSION_UNSUPPORTED
+    if storage.checks_nan:
+        for k, value in enumerate(_params(item), start=1):
+            if math.isinf(value) or (math.isnan(value) and k not in rule.nan_params):
+                return mavlink.MAV_MISSION_INVALID_PARAM1 + k - 1
+    allowed = storage.unpositioned_frames
+    unpositioned_ok = allowed is None or item.frame in allowed
+    if rule.positioned and item.frame not in storage.positioned_frames:
+        # PX4 parses an item by its frame first: a NAV command in MAV_FRAME_MISSION
+        # is an unknown mission-frame command, a terrain frame an unknown frame.
+        if unpositioned_ok:
+            return mavlink.MAV_MISSION_UNSUPPORTED
+        return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
+    if not rule.positioned and not unpositioned_ok:
         return mavlink.MAV_MISSION_UNSUPPORTED
     if item.command in NAV_COMMANDS and item.command != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
+        frame = storage.positioned_frames.get(item.frame, item.frame)
         needs_position = item.command in _POSITIONAL or item.x != 0 or item.y != 0
-        if item.frame not in GLOBAL_FRAMES:
+        if frame not in GLOBAL_FRAMES:
             if needs_position:
                 return mavlink.MAV_MISSION_UNSUPPORTED_FRAME
         elif needs_position:
@@ -176,11 +195,47 @@ def check_item(item: MissionItem) -> int:
     return mavlink.MAV_MISSION_ACCEPTED
 
 
+def _params(item: MissionItem) -> tuple[float, float, float, float]:
+    return (item.param1, item.param2, item.param3, item.param4)
+
+
 def stored_form(item: MissionItem, flavour: Flavour) -> MissionItem:
-    """The item as the autopilot keeps it (ArduPilot drops the INT frames)."""
-    if flavour.plain_frames and item.frame in _PLAIN_FRAME:
-        return replace(item, frame=_PLAIN_FRAME[item.frame])
-    return item
+    """The item as the autopilot keeps it, hence as a download hands it back.
+
+    `item` must have passed :func:`check_item` for `flavour`.
+    """
+    storage = flavour.mission_storage
+    rule = storage.commands[item.command]
+    p1, p2, p3, p4 = (f(v) for f, v in zip(rule.params, _params(item), strict=True))
+    if rule.positioned:
+        frame = storage.positioned_frames[item.frame]
+        x, y, z = item.x, item.y, _altitude(item.z, storage.altitude_cm)
+    else:
+        frame = item.frame if storage.unpositioned_frame is None else storage.unpositioned_frame
+        if storage.unpositioned_xyz:
+            x, y, z = round(float32(item.x)), round(float32(item.y)), float32(item.z)
+        else:
+            x, y, z = 0, 0, 0.0
+    return replace(
+        item,
+        frame=frame,
+        current=0,
+        autocontinue=item.autocontinue if storage.autocontinue_kept else 1,
+        param1=p1,
+        param2=p2,
+        param3=p3,
+        param4=p4,
+        x=x,
+        y=y,
+        z=z,
+    )
+
+
+def _altitude(z: float, in_cm: bool) -> float:
+    if not in_cm:
+        return float32(z)
+    # An int32 of centimetres, from float32 arithmetic, handed back as float32 metres.
+    return float32(int(float32(float32(z) * 100.0)) / 100.0)
 
 
 def home_item(lat: float, lon: float, alt_amsl: float) -> MissionItem:

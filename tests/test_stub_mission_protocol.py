@@ -96,8 +96,9 @@ def test_ardupilot_home_at_seq0_legacy_requests_and_plain_frames(ardupilot):
     home = got[0]
     assert (home.x, home.y) == (round(HOME[0] * 1e7), round(HOME[1] * 1e7))
     assert home.frame == mavlink.MAV_FRAME_GLOBAL and home.z == pytest.approx(488.0)
-    # GLOBAL_RELATIVE_ALT_INT comes back as GLOBAL_RELATIVE_ALT.
-    _same(got[1:], items[1:], frames=lambda f: {6: 3, 5: 0}.get(f, f), first=1)
+    # GLOBAL_RELATIVE_ALT_INT comes back as GLOBAL_RELATIVE_ALT, and DO_GRIPPER's
+    # MAV_FRAME_MISSION as 0, as on ArduCopter SITL.
+    _same(got[1:], items[1:], frames=lambda f: {6: 3, 5: 0, 2: 0}.get(f, f), first=1)
     assert swarm.state(1).current_seq == 1
 
 
