@@ -35,6 +35,7 @@ from uav_bridge.mission_protocol import (
     Clear,
     Download,
     MissionError,
+    MissionGenericError,
     MissionTimeoutError,
     MissionVerifyError,
     RttEstimator,
@@ -57,6 +58,11 @@ DEFAULT_STREAMS: dict[str, float] = {
 }
 
 COMMAND_TIMEOUT_S = 1.0
+#: Read-backs of a verify, and the pause between them: right after its upload ACK,
+#: PX4 SITL answered ~2 in 60 back-to-back uploads from the previous mission (or
+#: with MAV_MISSION_ERROR), and held the new one some 20 ms later.
+VERIFY_READS = 3
+VERIFY_PAUSE_S = 0.2
 
 
 class CommandError(ValueError):
@@ -302,15 +308,33 @@ class Vehicle:
                     raise
                 resends = upload.resends
             if verify:
-                download = Download(self, **kw)
-                got = run_transfer(download, self._attach)
-                resends += download.resends
-                problem = same_mission(items, got, autopilot=self.autopilot)
+                problem, read_resends = self._read_back(items, kw)
+                resends += read_resends
                 if problem:
                     raise MissionVerifyError(f"vehicle {self.sysid}: verify failed: {problem}")
             if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
                 self.tracker.reset_mission(len(items))
         return UploadReport(len(items), int(resends), time.perf_counter() - start, verify)
+
+    def _read_back(self, items: list[MissionItem], kw: dict) -> tuple[str | None, int]:
+        """Download and compare with `items`, again while the vehicle may be settling."""
+        resends, problem = 0, None
+        for attempt in range(VERIFY_READS):
+            if attempt:
+                time.sleep(VERIFY_PAUSE_S)
+            download = Download(self, **kw)
+            try:
+                got = run_transfer(download, self._attach)
+            except MissionGenericError:
+                if attempt + 1 == VERIFY_READS:
+                    raise
+                continue
+            finally:
+                resends += download.resends
+            problem = same_mission(items, got, autopilot=self.autopilot)
+            if problem is None:
+                break
+        return problem, resends
 
     def download_mission(
         self,
