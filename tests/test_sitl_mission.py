@@ -1,0 +1,429 @@
+"""Mission upload, download and verify against ArduCopter SITL and PX4 SITL, and the stubs.
+
+One ArduCopter (speedup 10) and one PX4 SIH instance serve the whole module;
+tests skip when the binaries are absent (tests/sitl.py). The same tests run on
+the stub flavours, and :func:`test_stub_readback_equals_sitl` holds the stub
+to SITL item by item (SITL is right where they differ).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import math
+import select
+import socket
+import threading
+import time
+from collections.abc import Iterator
+from dataclasses import dataclass, replace
+
+import pytest
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_stub import Swarm
+from tests.sitl import HOME, sitl
+from uav_bridge.cli import main
+from uav_bridge.connection import Connection
+from uav_bridge.mission_items import (
+    FlightProfile,
+    MissionItem,
+    ReleaseAction,
+    build_mission,
+    same_mission,
+)
+from uav_bridge.mission_protocol import (
+    MissionGenericError,
+    MissionInvalidParamError,
+    MissionNoSpaceError,
+    MissionUnsupportedError,
+)
+from uav_bridge.planfiles import items_for_autopilot, read_mission_file, write_mission_file
+from uav_bridge.readback import expected_readback
+from uav_bridge.vehicle import Vehicle
+
+AUTOPILOTS = ("ardupilot", "px4")
+NAN = math.nan
+DEPOT = HOME[:2]
+
+
+# ----------------------------------------------------------------------------- vehicles
+
+
+class UdpRelay:
+    """One fixed UDP peer towards PX4 for any number of local clients.
+
+    PX4 answers only the first address that talks to a link, for the whole run;
+    a ground station that reconnects (every ``mrta`` command does) must come
+    from the same address, as through mavlink-router. Clients not heard from
+    for 5 s are forgotten.
+    """
+
+    def __init__(self, target: tuple[str, int]) -> None:
+        self.target = target
+        self.up = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.up.bind(("127.0.0.1", 0))
+        self.down = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.down.bind(("127.0.0.1", 0))
+        self.url = f"udpout:127.0.0.1:{self.down.getsockname()[1]}"
+        self.clients: dict[tuple[str, int], float] = {}
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="px4-relay", daemon=True)
+        self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            ready, _, _ = select.select([self.up, self.down], [], [], 0.1)
+            now = time.monotonic()
+            for sock in ready:
+                with contextlib.suppress(OSError):  # ICMP from a client that left
+                    data, addr = sock.recvfrom(65535)
+                    if sock is self.down:
+                        self.clients[addr] = now
+                        self.up.sendto(data, self.target)
+                    else:
+                        for client, seen in list(self.clients.items()):
+                            if now - seen > 5.0:
+                                del self.clients[client]
+                            else:
+                                self.down.sendto(data, client)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._thread.join(timeout=2)
+        self.up.close()
+        self.down.close()
+
+
+@dataclass
+class Backend:
+    """A vehicle to test against: its bridge handle and a URL for ``mrta`` commands."""
+
+    kind: str  # "sitl" or "stub"
+    autopilot: str
+    vehicle: Vehicle
+    cli_url: str
+
+    @property
+    def sysid(self) -> int:
+        return self.vehicle.sysid
+
+
+def _first_upload(vehicle, timeout: float = 20.0) -> None:
+    # ArduCopter answers MAV_MISSION_NO_SPACE for a short while after boot
+    # (seen on SITL: ~0.2 s after the first client connects).
+    items = build_mission([], autopilot=vehicle.autopilot, depot=DEPOT, on_ground=False).items
+    deadline = time.monotonic() + timeout
+    while True:
+        try:
+            vehicle.upload_mission(items)
+            return
+        except MissionNoSpaceError:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.1)
+
+
+@contextlib.contextmanager
+def _sitl_backend(autopilot: str) -> Iterator[Backend]:
+    with sitl(autopilot, 1) as (v,):
+        relay = (
+            UdpRelay(("127.0.0.1", int(v.url.rsplit(":", 1)[1]))) if autopilot == "px4" else None
+        )
+        try:
+            url = relay.url if relay else v.url
+            with Connection([url]) as conn:
+                vehicle = conn.wait_vehicle(v.sysid, timeout=30)
+                _first_upload(vehicle)
+                # ArduPilot: serial1 (a second MAVLink port); PX4: the relay again.
+                yield Backend("sitl", autopilot, vehicle, url if relay else v.observer_url)
+        finally:
+            if relay:
+                relay.close()
+
+
+@contextlib.contextmanager
+def _stub_backend(autopilot: str) -> Iterator[Backend]:
+    with Swarm(n=1, autopilot=autopilot, home=DEPOT, speedup=50) as swarm:
+        with Connection([url for _, url in swarm.endpoints]) as conn:
+            vehicle = conn.wait_vehicle(1, timeout=10)
+            # The stub answers every address that talks to it.
+            yield Backend(
+                "stub", autopilot, vehicle, f"udpout:127.0.0.1:{swarm.vehicle(1).address[1]}"
+            )
+
+
+@pytest.fixture(scope="module")
+def sitl_ardupilot():
+    with _sitl_backend("ardupilot") as backend:
+        yield backend
+
+
+@pytest.fixture(scope="module")
+def sitl_px4():
+    with _sitl_backend("px4") as backend:
+        yield backend
+
+
+@pytest.fixture(scope="module")
+def stub_ardupilot():
+    with _stub_backend("ardupilot") as backend:
+        yield backend
+
+
+@pytest.fixture(scope="module")
+def stub_px4():
+    with _stub_backend("px4") as backend:
+        yield backend
+
+
+@pytest.fixture(params=[(k, a) for k in ("sitl", "stub") for a in AUTOPILOTS], ids="-".join)
+def backend(request) -> Backend:
+    kind, autopilot = request.param
+    return request.getfixturevalue(f"{kind}_{autopilot}")
+
+
+# ----------------------------------------------------------------------------- missions
+
+
+def _at(north_m: float, east_m: float) -> tuple[int, int]:
+    lat = DEPOT[0] + north_m / 111_132.0
+    lon = DEPOT[1] + east_m / (111_320.0 * math.cos(math.radians(DEPOT[0])))
+    return round(lat * 1e7), round(lon * 1e7)
+
+
+def _targets(n: int = 2) -> list[tuple[float, float]]:
+    return [(x / 1e7, y / 1e7) for x, y in (_at(40.0 * k, 25.0 * k) for k in range(1, n + 1))]
+
+
+def _catalogue(autopilot: str) -> list[MissionItem]:
+    """Every command the readback table names, with odd params and each frame it takes."""
+    rows = [
+        (6, 22, (0, 0, 0, NAN), _at(0, 0), 30.0),
+        (6, 22, (15, 2, 3, 90), _at(0, 0), 30.0),
+        (6, 16, (2.7, 5, 0, NAN), _at(10, 10), 10.0),
+        (6, 16, (0, 5, 1, 45), _at(20, 10), 12.345),
+        (3, 16, (1, 2, 3, 4), _at(30, 10), 10.0),
+        (0, 16, (0, 0, 0, -90), _at(30, 30), 600.5),
+        (5, 16, (4, 0, 0, 0), _at(30, 40), 600.5),
+        (6, 17, (1, 2, -33.7, 45), _at(40, 0), 10.0),
+        (6, 19, (5.9, 7, -2, 1), _at(40, 40), 20.0),
+        (6, 19, (5, 0, 3, 0), _at(40, 41), 20.0),
+        (6, 21, (0, 0, 0, NAN), _at(0, 0), 0.0),
+        (6, 21, (3, 4, 5, -30), _at(1, 0), 0.0),
+        (2, 20, (1, 2, 3, 4), (0, 0), 0.0),
+        (2, 211, (1, 0, 0, 0), (0, 0), 0.0),
+        (2, 211, (1, 1, 5, 6), (123, 456), 7.0),
+        (2, 178, (1, 7.5, 50, 9), (0, 0), 0.0),
+        (2, 112, (3.25, 1, 2, 3), (0, 0), 0.0),
+        (2, 177, (3, 2.6, 0, 0), (0, 0), 0.0),
+    ]
+    if autopilot == "ardupilot":
+        rows += [
+            (2, 16, (0, 0, 0, 0), _at(50, 0), 584.0),
+            (10, 16, (0, 0, 0, 0), _at(50, 10), 10.0),
+            (11, 16, (-1, 0, 0, 0), _at(50, 20), 10.0),
+            (6, 16, (70000, 0, 0, 0), _at(50, 30), 10.0),
+            (6, 211, (1, 1, 0, 0), _at(50, 40), 10.0),
+            (2, 183, (9, 1900.6, 3, 4), (0, 0), 0.0),
+            (6, 183, (9, 1100, 0, 0), _at(1, 1), 5.0),
+            (6, 20, (0, 0, 0, 0), _at(5, 5), 20.0),
+        ]
+    else:
+        rows += [
+            (2, 20, (0, 0, 0, 0), _at(5, 5), 3.3),  # x/y as float32 params 5, 6
+            (6, 16, (0, 0, 0, math.inf), _at(50, 0), 10.0),
+        ]
+    items = (
+        [MissionItem(0, 0, 16, x=_at(0, 0)[0], y=_at(0, 0)[1])] if autopilot == "ardupilot" else []
+    )
+    for frame, command, params, (x, y), z in rows:
+        items.append(MissionItem(len(items), frame, command, 0, 1, *map(float, params), x, y, z))
+    items.append(MissionItem(len(items), 6, 16, 0, 0, 0, 0, 0, 0, *_at(60, 0), 10.0))
+    return items
+
+
+def _upload_and_read(vehicle, items: list[MissionItem]) -> list[MissionItem]:
+    """Upload without verify, then download once the vehicle holds the new mission.
+
+    Right after its upload ACK, PX4 SITL sometimes answers a download from the
+    previous mission (or with MAV_MISSION_ERROR) for some 20 ms; the bridge's
+    verify re-reads for the same reason (uav_bridge.vehicle.VERIFY_READS).
+    """
+    vehicle.upload_mission(items, verify=False)
+    got: list[MissionItem] = []
+    for _ in range(20):
+        with contextlib.suppress(MissionGenericError):
+            got = vehicle.download_mission()
+            if [g.command for g in got] == [i.command for i in items]:
+                break
+        time.sleep(0.05)
+    return got
+
+
+def _same_fields(a: MissionItem, b: MissionItem) -> bool:
+    def close(u: float, v: float) -> bool:
+        if math.isnan(u) or math.isnan(v):
+            return math.isnan(u) and math.isnan(v)
+        return abs(u - v) <= 1e-5 + 1e-6 * abs(u)
+
+    return (
+        (a.seq, a.frame, a.command, a.autocontinue, a.x, a.y)
+        == (b.seq, b.frame, b.command, b.autocontinue, b.x, b.y)
+        and close(a.z, b.z)
+        and all(close(u, v) for u, v in zip(a.params, b.params, strict=True))
+    )
+
+
+def _stub_accepts(item: MissionItem, autopilot: str) -> bool:
+    # The stub flies fewer commands than the autopilots store, and is stricter.
+    commands = {16, 17, 19, 20, 21, 22, 178, 211} | ({183} if autopilot == "ardupilot" else set())
+    if item.command not in commands or (item.command in (16, 19) and not item.param1 >= 0):
+        return False
+    return not (item.command == 211 and item.param2 not in (0.0, 1.0))
+
+
+# ----------------------------------------------------------------------------- readback
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_readback_table_matches_sitl(request, autopilot):
+    """uav_bridge.readback's table gives what SITL hands back, field for field."""
+    backend = request.getfixturevalue(f"sitl_{autopilot}")
+    items = _catalogue(autopilot)
+    got = _upload_and_read(backend.vehicle, items)
+    assert len(got) == len(items)
+    first = 1 if autopilot == "ardupilot" else 0
+    for sent, held in zip(items[first:], got[first:], strict=True):
+        want = expected_readback(sent, autopilot)
+        assert _same_fields(want, held), f"sent {sent}\nwant {want}\nheld {held}"
+    assert same_mission(items, got, autopilot=autopilot) is None
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_stub_readback_equals_sitl(request, autopilot):
+    """The stub stores what SITL stores: same upload, same download, item by item."""
+    sitl_v = request.getfixturevalue(f"sitl_{autopilot}").vehicle
+    stub_v = request.getfixturevalue(f"stub_{autopilot}").vehicle
+    first = 1 if autopilot == "ardupilot" else 0
+    catalogue = _catalogue(autopilot)
+    kept = [it for it in catalogue[first:] if _stub_accepts(it, autopilot)]
+    items = [replace(it, seq=k) for k, it in enumerate([*catalogue[:first], *kept])]
+    held = []
+    for vehicle in (sitl_v, stub_v):
+        held.append(_upload_and_read(vehicle, items))
+    for sent, real, stub in zip(items[first:], held[0][first:], held[1][first:], strict=True):
+        assert _same_fields(real, stub), f"sent {sent}\nSITL {real}\nstub {stub}"
+
+
+@pytest.mark.parametrize(
+    ("autopilot", "item", "error"),
+    [
+        ("ardupilot", MissionItem(1, 2, 211, param1=1, param3=NAN), MissionInvalidParamError),
+        ("ardupilot", MissionItem(1, 2, 183, param1=9, param2=NAN), MissionInvalidParamError),
+        ("px4", MissionItem(0, 2, 183, param1=9, param2=1900), MissionUnsupportedError),
+        ("px4", MissionItem(0, 6, 211, param1=1, x=1, y=1), MissionUnsupportedError),
+        ("px4", MissionItem(0, 2, 16, x=_at(1, 1)[0], y=_at(1, 1)[1]), MissionUnsupportedError),
+    ],
+)
+@pytest.mark.parametrize("kind", ["sitl", "stub"])
+def test_refused_items(request, kind, autopilot, item, error):
+    vehicle = request.getfixturevalue(f"{kind}_{autopilot}").vehicle
+    home = (
+        [MissionItem(0, 0, 16, x=_at(0, 0)[0], y=_at(0, 0)[1])] if autopilot == "ardupilot" else []
+    )
+    with pytest.raises(error):
+        vehicle.upload_mission([*home, item])
+
+
+# ----------------------------------------------------------------------------- build_mission
+
+_SERVO = ReleaseAction(mavlink.MAV_CMD_DO_SET_SERVO, (9, 1900, 0, 0))
+_VARIANTS = {
+    "takeoff-and-return": {},
+    "in-the-air": {"on_ground": False},
+    "no-return": {"return_to_depot": False},
+    "hold": {"profile": FlightProfile(hold_s=2.5, acceptance_radius_m=3.0)},
+    "servo-release": {"profile": FlightProfile(release=_SERVO)},
+    "back-to-depot": {"targets": []},
+}
+
+
+@pytest.mark.parametrize("variant", list(_VARIANTS))
+def test_build_mission_uploads_verified(backend, variant):
+    kw = dict(_VARIANTS[variant])
+    targets = kw.pop("targets", _targets(2))
+    mission = build_mission(targets, autopilot=backend.autopilot, depot=DEPOT, **kw)
+    if variant == "servo-release" and backend.autopilot == "px4":
+        # PX4 has no DO_SET_SERVO mission item: refused at upload, not at verify.
+        with pytest.raises(MissionUnsupportedError):
+            backend.vehicle.upload_mission(mission)
+        return
+    report = backend.vehicle.upload_mission(mission)
+    assert report.verified and report.count == len(mission)
+    got = backend.vehicle.download_mission()
+    assert same_mission(mission.items, got, autopilot=backend.autopilot) is None
+
+
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_real_mismatch_fails_naming_the_item(request, autopilot):
+    vehicle = request.getfixturevalue(f"sitl_{autopilot}").vehicle
+    mission = build_mission(
+        _targets(2), autopilot=autopilot, depot=DEPOT, profile=FlightProfile(hold_s=3.0)
+    )
+    vehicle.upload_mission(mission)
+    got = vehicle.download_mission()
+    items = list(mission.items)
+    wp = next(it for it in items if it.command == mavlink.MAV_CMD_NAV_WAYPOINT and it.seq > 0)
+    release = next(it for it in items if it.command == mavlink.MAV_CMD_DO_GRIPPER)
+
+    def problem(changed: MissionItem) -> str:
+        changed_items = [changed if it.seq == changed.seq else it for it in items]
+        text = same_mission(changed_items, got, autopilot=autopilot)
+        assert text is not None
+        return text
+
+    moved = problem(replace(wp, x=wp.x + 900))  # 10 m north
+    assert moved.startswith(f"item {wp.seq} differs (MAV_CMD_NAV_WAYPOINT): x (latitude)")
+    grab = problem(replace(release, param2=float(mavlink.GRIPPER_ACTION_GRAB)))
+    assert f"item {release.seq} differs (MAV_CMD_DO_GRIPPER): param2 (gripper action)" in grab
+    hold = problem(replace(wp, param1=7.0))
+    assert f"item {wp.seq} differs (MAV_CMD_NAV_WAYPOINT): param1 (hold s)" in hold
+    other = problem(replace(wp, command=mavlink.MAV_CMD_NAV_LOITER_UNLIM))
+    assert "command: uploaded 17" in other
+    assert "vehicle holds" in same_mission(items[:-1], got, autopilot=autopilot)
+
+
+# ------------------------------------------------------------------------ mrta upload / download
+
+
+def _run(capsys, *argv: str) -> tuple[int, str, str]:
+    code = main(list(argv))
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("suffix", [".plan", ".waypoints"])
+def test_mrta_upload_and_download_files(backend, capsys, tmp_path, suffix):
+    mission = build_mission(
+        _targets(2), autopilot="px4", depot=DEPOT, profile=FlightProfile(hold_s=1.5)
+    )
+    items = list(mission.items)
+    if suffix == ".waypoints" and backend.autopilot == "ardupilot":
+        # Mission Planner's habit: home at seq 0 of the file.
+        home = MissionItem(0, 0, 16, x=_at(0, 0)[0], y=_at(0, 0)[1], z=HOME[2])
+        items = [home, *(replace(it, seq=k + 1) for k, it in enumerate(items))]
+    path = tmp_path / f"mission{suffix}"
+    write_mission_file(path, items, home=(*DEPOT, HOME[2]), autopilot=backend.autopilot)
+    common = ("--connect", backend.cli_url, "--sysid", str(backend.sysid), "--timeout", "20")
+    code, out, err = _run(capsys, "upload", *common, "--plan", str(path))
+    assert code == 0, err
+    assert f"to vehicle {backend.sysid} ({backend.autopilot}), verified" in out
+    back = tmp_path / f"back{suffix}"
+    code, out, err = _run(capsys, "download", *common, "--out", str(back))
+    assert code == 0, err
+    # What the file holds now is what the vehicle keeps; uploading it again verifies too.
+    code, out, err = _run(capsys, "upload", *common, "--plan", str(back))
+    assert code == 0 and "verified" in out, err
+    sent = items_for_autopilot(read_mission_file(path), backend.autopilot)
+    got = backend.vehicle.download_mission()
+    assert same_mission(sent, got, autopilot=backend.autopilot) is None
