@@ -216,10 +216,11 @@ def stored_form(item: MissionItem, flavour: Flavour) -> MissionItem:
             x, y, z = round(float32(item.x)), round(float32(item.y)), float32(item.z)
         else:
             x, y, z = 0, 0, 0.0
+    # `current` stays as uploaded: a download reports the vehicle's own current
+    # item (PX4 SITL: 1 at its current seq), a matter of the mission state.
     return replace(
         item,
         frame=frame,
-        current=0,
         autocontinue=item.autocontinue if storage.autocontinue_kept else 1,
         param1=p1,
         param2=p2,

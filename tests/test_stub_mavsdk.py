@@ -132,8 +132,11 @@ def test_mavsdk_flies_an_ardupilot_mission_with_home_at_seq0(gcs):
         downloaded, progress = _fly_and_watch(system, items)
         assert len(downloaded) == len(items)
         assert (downloaded[0].x, downloaded[0].y) == tuple(round(v * 1e7) for v in HOME)
-        plain = {6: 3, 5: 0}
-        assert [_fields(d) for d in downloaded[1:]] == [_fields(i, plain) for i in items[1:]]
+        # As ArduCopter SITL hands them back: plain frames, MAV_FRAME_MISSION as 0,
+        # and 0 for the NaN yaw of take-off and waypoints (Copter stores no yaw).
+        ardu = {6: 3, 5: 0, 2: 0}
+        want = [tuple(0.0 if v == "nan" else v for v in _fields(i, ardu)) for i in items[1:]]
+        assert [_fields(d) for d in downloaded[1:]] == want
         assert progress[-1] == (len(items), len(items))
         assert swarm.state(1).reached == tuple(range(1, len(items)))
 
