@@ -99,6 +99,9 @@ class ScriptedVehicle:
     def download_mission(self):
         return list(self.mission.items)
 
+    def verify_mission(self, mission) -> None:
+        assert list(mission.items) == list(self.mission.items)
+
     def return_to_launch(self) -> None:
         pass
 

@@ -306,8 +306,8 @@ def run_live(
             if now >= scenario.horizon and everyone_home:
                 ended = "horizon"
                 break
-            if everyone_home and not any(a.state not in ("lost", "retired") for a in agents):
-                ended = "no vehicles"  # every vehicle refused or was lost: nobody to fly
+            if everyone_home and all(a.state == "retired" for a in agents):
+                ended = "no vehicles"  # every vehicle refused its missions: nobody to fly
                 break
             if (
                 unresolved == 0

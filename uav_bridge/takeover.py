@@ -35,8 +35,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from uav_bridge.mission_items import Mission, same_mission
-from uav_bridge.mission_protocol import MissionVerifyError
+from uav_bridge.mission_items import Mission
 
 __all__ = ["TakeoverReport", "take_over"]
 
@@ -139,9 +138,5 @@ def take_over(
         vehicle.start_mission(first=seq, arm_timeout=arm_timeout)
     started = time.perf_counter()
     if verify_after:
-        problem = same_mission(
-            mission.items, vehicle.download_mission(), autopilot=mission.autopilot
-        )
-        if problem:
-            raise MissionVerifyError(f"vehicle {vehicle.sysid}: verify failed: {problem}")
+        vehicle.verify_mission(mission)
     return TakeoverReport(old_stopped, acked, started, seq, acked - sent)

@@ -349,6 +349,29 @@ class Vehicle:
                 self._last_reached = None
         return UploadReport(len(items), int(resends), time.perf_counter() - start, verify)
 
+    def verify_mission(
+        self,
+        items: Mission | Sequence[MissionItem],
+        *,
+        retries: int = RETRIES,
+        timeout: float = TIMEOUT_S,
+        item_timeout: float = ITEM_TIMEOUT_S,
+    ) -> None:
+        """Read the mission back and compare it with `items` (what the autopilot keeps,
+        see :mod:`~uav_bridge.readback`), as :meth:`upload_mission` does with `verify`.
+
+        Raises
+        ------
+        MissionVerifyError
+            What the vehicle holds is not `items`.
+        """
+        items = list(items.items if isinstance(items, Mission) else items)
+        kw = self._transfer_kw(retries, timeout, item_timeout, mavlink.MAV_MISSION_TYPE_MISSION)
+        with self._transfer_lock:
+            problem, _ = self._read_back(items, kw)
+        if problem:
+            raise MissionVerifyError(f"vehicle {self.sysid}: verify failed: {problem}")
+
     def _read_back(self, items: list[MissionItem], kw: dict) -> tuple[str | None, int]:
         """Download and compare with `items`, again while the vehicle may be settling."""
         resends, problem = 0, None
