@@ -43,14 +43,15 @@ context manager or call ``start()`` / ``stop()``.
 - ``swarm.vehicle(k)``: a :class:`VehicleHandle` with ``set_link(loss=,
   loss_in=, loss_out=, latency_ms=, garbage=)``, ``go_silent(after_s=None)``,
   ``resume()``, ``refuse_uploads(True)``, ``set_battery(fraction)``,
-  ``set_payload(kits)``, ``statustexts()``, ``link_stats()``, ``url``,
+  ``set_payload(kits)``, ``refill()``, ``statustexts()``, ``link_stats()``, ``url``,
   ``mavsdk_url``, ``port``, ``address`` (the vehicle's own UDP address).
 - ``swarm.wait_until(predicate, timeout)``: poll ``predicate(swarm)``.
 
 Time
 ----
-Flight, battery, payload turnaround and dropouts run in *simulated* time
-(wall-clock x speedup). What faces a client runs in wall-clock time: telemetry
+Flight, battery, payload turnaround (PX4 flavour; ArduPilot vehicles refill
+only on MAV_CMD_BATTERY_RESET and a DO_GRIPPER grab command) and dropouts run
+in *simulated* time (wall-clock x speedup). What faces a client runs in wall-clock time: telemetry
 rates, mission-protocol timeouts, link latency, ArduPilot's position-estimate
 delay and its auto-disarm delay (a client's reactions do not speed up).
 
@@ -60,8 +61,12 @@ Behaviour on the wire (details in each module)
   MISSION_REQUEST, frames on download, streams off until asked, arming checks).
 - :mod:`sim_stub.mission_protocol`: upload / download / clear / errors.
 - :mod:`sim_stub.commands`: COMMAND_LONG / COMMAND_INT and their refusals.
-- :mod:`sim_stub.flight`: kinematics and mission execution.
-- :mod:`sim_stub.battery`: range-calibrated battery.
+- :mod:`sim_stub.flight`: kinematics, payload, battery use;
+  :mod:`sim_stub.mission_run`: mission execution (what is reported reached,
+  ArduPilot's in-place uploads and restarts); :mod:`sim_stub.gripper`:
+  ArduPilot's servo gripper and its STATUSTEXTs.
+- :mod:`sim_stub.battery`: range-calibrated battery (ArduPilot's default pack
+  drains like ArduCopter SITL's, 0.22 %/s airborne).
 - :mod:`sim_stub.streams`: telemetry rates.
 - :mod:`sim_stub.link`: loss, latency, corruption, silence.
 - :mod:`sim_stub.cli`: ``mrta stub`` / ``python -m sim_stub``.

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["Battery", "BatteryPack"]
+__all__ = ["SITL_COPTER_PACK", "Battery", "BatteryPack"]
 
 
 @dataclass(frozen=True)
@@ -56,6 +56,21 @@ class BatteryPack:
     @property
     def capacity_j(self) -> float:
         return self.capacity_mah / 1000.0 * 3600.0 * self.nominal_voltage
+
+
+# ArduCopter SITL's simulated battery (copter.parm: BATT_MONITOR 4, 3300 mAh, 3S),
+# measured on this project's SITL build: it drains 0.22 %/s airborne (about 28 A),
+# alike in the climb, the hover, cruise at 10 m/s and the descent, and not at all
+# on the ground; a full pack lasts about 455 s. As a range-calibrated pack at the
+# stub's 40 km/h cruise, that is 455 s x 11.1 m/s = 5.06 km.
+_SITL_ENDURANCE_S = 455.0
+#: The ArduPilot flavour's default pack: ArduCopter SITL's drain (0.22 %/s airborne).
+SITL_COPTER_PACK = BatteryPack(
+    full_range_m=_SITL_ENDURANCE_S * 40.0 / 3.6,
+    hover_endurance_s=_SITL_ENDURANCE_S,
+    capacity_mah=3300.0,
+    cells=3,
+)
 
 
 class Battery:

@@ -7,6 +7,14 @@ other position modes; STATUSTEXT "PreArm: Need Position Estimate"),
 disarming in flight, taking off disarmed, MISSION_START with no mission (and,
 on ArduPilot, while disarmed), releasing a kit with none left, unknown modes,
 and commands the stub does not implement (MAV_RESULT_UNSUPPORTED).
+
+ArduPilot habits, as ArduCopter SITL shows them: AUTO (DO_SET_MODE or
+MISSION_START) armed on the ground is refused unless the next NAV item is a
+take-off ("Auto: Missing Takeoff Cmd"); DO_REPOSITION is a COMMAND_INT only,
+refused (DENIED) outside GUIDED without the change-mode flag, and with it
+switches to GUIDED, which stops the mission; MAV_CMD_BATTERY_RESET sets the
+battery (param1 battery mask, param2 percent, clamped to 0..100). A DO_GRIPPER
+grab command loads a full set of kits (both flavours).
 """
 
 from __future__ import annotations
@@ -30,6 +38,12 @@ FAILED = mavlink.MAV_RESULT_FAILED
 UNSUPPORTED = mavlink.MAV_RESULT_UNSUPPORTED
 TEMPORARILY_REJECTED = mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 _FORCE = 21196  # param2 magic of COMPONENT_ARM_DISARM that skips the checks
+_RELATIVE_FRAMES = {
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT,
+    mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
+    mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT,
+}
 
 _GLOBAL_INT_FRAMES = {
     mavlink.MAV_FRAME_GLOBAL,
@@ -147,8 +161,22 @@ def _mission_start(v: Vehicle, c: Command, now: float):
         pass
     elif f.mission_done:
         f.set_current(v.flavour.first_item)
+    if _auto_refused(v):
+        return v.flavour.refusal_result, None
     f.set_behaviour(Behaviour.MISSION)
     return ACCEPTED, v.send_mission_current
+
+
+def _auto_refused(v: Vehicle) -> bool:
+    """ArduCopter's AUTO init check; True (and the reason said) when it fails."""
+    f = v.flight
+    if not (v.flavour.takeoff_item_required and f.armed and f.landed):
+        return False
+    if f.behaviour is Behaviour.MISSION or f.takeoff_next():
+        return False
+    v.statustext(mavlink.MAV_SEVERITY_CRITICAL, "Auto: Missing Takeoff Cmd")
+    v.statustext(mavlink.MAV_SEVERITY_WARNING, "Mode change to AUTO failed: init failed")
+    return True
 
 
 def _rtl(v: Vehicle, c: Command, now: float):
@@ -169,6 +197,8 @@ def _set_mode(v: Vehicle, c: Command, now: float):
     if custom not in v.flavour.modes:
         return _refuse(v, f"Mode change denied: unknown mode {custom}")
     behaviour = v.flavour.behaviour(custom)
+    if behaviour is Behaviour.MISSION and _auto_refused(v):
+        return v.flavour.refusal_result, None
     if behaviour is Behaviour.TAKEOFF and v.flight.behaviour is not Behaviour.TAKEOFF:
         v.flight.takeoff(v.config.takeoff_alt_m)
     v.flight.set_mode(custom)
@@ -182,8 +212,20 @@ def _gripper(v: Vehicle, c: Command, now: float):
             return FAILED, None
         return ACCEPTED, None
     if action == mavlink.GRIPPER_ACTION_GRAB:
+        v.flight.grab(None)  # kits loaded (the depot's reload)
         return ACCEPTED, None
     return DENIED, None
+
+
+def _battery_reset(v: Vehicle, c: Command, now: float):
+    if not v.flavour.battery_reset:
+        return UNSUPPORTED, None
+    percent = c.params[1]
+    if not math.isfinite(percent):
+        return FAILED, None
+    if _int(c.params[0]) & 1:  # the stub has one battery: bit 0 of the mask
+        v.flight.reset_battery(min(max(percent, 0.0), 100.0) / 100.0)
+    return ACCEPTED, None
 
 
 def _set_current(v: Vehicle, c: Command, now: float):
@@ -219,12 +261,23 @@ def _set_home(v: Vehicle, c: Command, now: float):
 
 def _reposition(v: Vehicle, c: Command, now: float):
     f = v.flight
+    copter = v.flavour.copter_reposition
+    if copter and c.frame is None:
+        return UNSUPPORTED, None  # ArduPilot takes DO_REPOSITION as COMMAND_INT only
+    change_mode = _int(c.params[1]) & mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE
+    if copter and not change_mode and f.behaviour is not Behaviour.GUIDED:
+        return DENIED, None
     if not f.armed:
         return _refuse(v, "Reposition denied: disarmed")
     lat, lon, alt = c.params[4], c.params[5], c.params[6]
     if not (math.isfinite(lat) and math.isfinite(lon)):
         lat, lon = f.lat_lon
-    rel = f.alt if not math.isfinite(alt) else alt - f.home_alt_amsl
+    if not math.isfinite(alt):
+        rel = f.alt
+    elif copter and c.frame in _RELATIVE_FRAMES:
+        rel = alt
+    else:
+        rel = alt - f.home_alt_amsl
     f.reposition(lat, lon, max(rel, 1.0))
     return ACCEPTED, None
 
@@ -264,6 +317,7 @@ _HANDLERS = {
     mavlink.MAV_CMD_DO_CHANGE_SPEED: _change_speed,
     mavlink.MAV_CMD_DO_SET_HOME: _set_home,
     mavlink.MAV_CMD_DO_REPOSITION: _reposition,
+    mavlink.MAV_CMD_BATTERY_RESET: _battery_reset,
     mavlink.MAV_CMD_SET_MESSAGE_INTERVAL: _message_interval,
     mavlink.MAV_CMD_GET_MESSAGE_INTERVAL: _get_message_interval,
     mavlink.MAV_CMD_REQUEST_MESSAGE: _request_message,

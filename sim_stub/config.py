@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from sim_stub.battery import BatteryPack
 
@@ -27,11 +27,14 @@ class VehicleConfig:
         Return altitude above home (RTL climbs to it first if lower).
     payload_capacity : int
         Survival kits carried when full; DO_GRIPPER releases one.
-    battery : BatteryPack
-        Range-calibrated battery (full range 140 km by default).
+    battery : BatteryPack, optional
+        Range-calibrated battery; None (the default) takes the flavour's pack:
+        PX4 the paper's 140 km range, ArduPilot ArduCopter SITL's drain
+        (:data:`sim_stub.battery.SITL_COPTER_PACK`, about 5 km).
     turnaround_s : float
         Simulated seconds on the ground at home, disarmed, before the battery
-        is swapped and the payload refilled.
+        is swapped and the payload refilled (PX4 flavour; an ArduPilot vehicle
+        waits for MAV_CMD_BATTERY_RESET and a DO_GRIPPER grab).
     max_items : int
         Mission capacity (larger uploads get MAV_MISSION_NO_SPACE).
     position_delay_s : float
@@ -48,7 +51,7 @@ class VehicleConfig:
     takeoff_alt_m: float = 2.5
     rtl_alt_m: float = 30.0
     payload_capacity: int = 5
-    battery: BatteryPack = field(default_factory=BatteryPack)
+    battery: BatteryPack | None = None
     turnaround_s: float = 60.0
     max_items: int = 500
     position_delay_s: float = 3.0

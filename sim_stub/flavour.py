@@ -3,7 +3,9 @@
 A vehicle's behaviour (hold, fly the mission, return, land, take off) is the same
 for both flavours; what differs is how a mode is spelled in HEARTBEAT.custom_mode
 and DO_SET_MODE, and a handful of protocol habits (home at mission seq 0, legacy
-MISSION_REQUEST, streams off until asked, arming checks). This module holds those
+MISSION_REQUEST, streams off until asked, arming checks, what is reported
+reached, how an upload in flight takes effect, gripper and battery habits; the
+ArduPilot values are what ArduCopter SITL does). This module holds those
 differences as data so that the rest of the stub never branches on a name.
 """
 
@@ -14,6 +16,8 @@ from dataclasses import dataclass, field
 from enum import Enum
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from sim_stub.battery import SITL_COPTER_PACK, BatteryPack
 
 __all__ = ["ARDUPILOT", "PX4", "Behaviour", "Flavour", "flavour_named"]
 
@@ -107,6 +111,48 @@ class Flavour:
         MAV_RESULT of a command refused by a check (PX4: DENIED, ArduPilot: FAILED).
     mission_start_needs_arm : bool
         ArduPilot refuses MISSION_START while disarmed; PX4 accepts it.
+    reports_do_reached : bool
+        PX4 sends MISSION_ITEM_REACHED for every item; ArduPilot for NAV items
+        only (never for DO_GRIPPER, DO_CHANGE_SPEED, ...).
+    item_names : dict
+        Command -> name in ArduPilot's "Mission: 3 Gripper" STATUSTEXT, sent as
+        each item starts (with "Reached command #N" for waypoints reached).
+        Empty: no such texts (PX4).
+    atomic_upload : bool
+        PX4 replaces the mission when an upload is complete and starts it from
+        the first item. ArduPilot writes each item as it arrives and keeps the
+        current index; while it flies a waypoint in AUTO, every item written
+        restarts the current item ("Auto mission changed, restarted command"),
+        so a DO item that now sits at the current index runs at once.
+    copter_reposition : bool
+        DO_REPOSITION as ArduCopter takes it: COMMAND_INT only, z in the
+        command's frame, and outside GUIDED only with the change-mode flag
+        (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE), which switches to GUIDED.
+        PX4 repositions from any mode, z always AMSL.
+    takeoff_item_required : bool
+        ArduCopter refuses AUTO armed on the ground unless the next NAV item
+        is a NAV_TAKEOFF ("Auto: Missing Takeoff Cmd").
+    disarm_resets_mission : bool
+        ArduCopter resets the mission on every disarm: after a mission's
+        NAV_LAND the land detector disarms before the item completes (no
+        MISSION_ITEM_REACHED for it) and, in AUTO, the mission starts over at
+        item 1 ("Mission: 1 Takeoff") without moving.
+    refills_on_ground : bool
+        PX4 stub vehicles get a fresh battery and payload after ``turnaround_s``
+        disarmed at home. ArduPilot ones never refill by themselves: the
+        battery comes back with MAV_CMD_BATTERY_RESET, the kits with a
+        DO_GRIPPER grab command (or the stub's refill API).
+    battery_reset : bool
+        MAV_CMD_BATTERY_RESET is supported (ArduPilot; PX4 answers UNSUPPORTED).
+    servo_gripper : bool
+        ArduPilot's servo gripper reports its state in STATUSTEXT ("Gripper
+        load releasing", then "... released" once the servo has moved) and a
+        mission's DO_GRIPPER says "Gripper Released" / "Gripper Grabbed"; the
+        stub's own "Payload released, N left" is not sent.
+    battery : BatteryPack
+        The pack a vehicle gets when its VehicleConfig names none.
+    disarm_text : str
+        STATUSTEXT when the vehicle disarms at touchdown.
     """
 
     name: str
@@ -124,6 +170,17 @@ class Flavour:
     takeoff_alt_is_amsl: bool = False
     refusal_result: int = mavlink.MAV_RESULT_DENIED
     mission_start_needs_arm: bool = False
+    reports_do_reached: bool = True
+    item_names: dict[int, str] = field(default_factory=dict)
+    atomic_upload: bool = True
+    copter_reposition: bool = False
+    takeoff_item_required: bool = False
+    disarm_resets_mission: bool = False
+    refills_on_ground: bool = True
+    battery_reset: bool = False
+    servo_gripper: bool = False
+    battery: BatteryPack = field(default_factory=BatteryPack)
+    disarm_text: str = "Landing detected, disarmed"
 
     @property
     def first_item(self) -> int:
@@ -144,6 +201,19 @@ class Flavour:
             return _px4(main, sub) if main >= 0 else -1
         return main
 
+
+# AP_Mission::Mission_Command::type() of the commands the stub flies.
+_COPTER_ITEM_NAMES = {
+    mavlink.MAV_CMD_NAV_WAYPOINT: "WP",
+    mavlink.MAV_CMD_NAV_LOITER_UNLIM: "LoitUnlim",
+    mavlink.MAV_CMD_NAV_LOITER_TIME: "LoitTime",
+    mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH: "RTL",
+    mavlink.MAV_CMD_NAV_LAND: "Land",
+    mavlink.MAV_CMD_NAV_TAKEOFF: "Takeoff",
+    mavlink.MAV_CMD_DO_CHANGE_SPEED: "ChangeSpeed",
+    mavlink.MAV_CMD_DO_GRIPPER: "Gripper",
+    mavlink.MAV_CMD_DO_SET_SERVO: "SetServo",
+}
 
 PX4 = Flavour(
     name="px4",
@@ -189,6 +259,17 @@ ARDUPILOT = Flavour(
     auto_disarm=True,
     refusal_result=mavlink.MAV_RESULT_FAILED,
     mission_start_needs_arm=True,
+    reports_do_reached=False,
+    item_names=_COPTER_ITEM_NAMES,
+    atomic_upload=False,
+    copter_reposition=True,
+    takeoff_item_required=True,
+    disarm_resets_mission=True,
+    refills_on_ground=False,
+    battery_reset=True,
+    servo_gripper=True,
+    battery=SITL_COPTER_PACK,
+    disarm_text="Disarming motors",
 )
 
 

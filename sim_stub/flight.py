@@ -14,15 +14,24 @@ Mission items flown: NAV_TAKEOFF (climb in place), NAV_WAYPOINT (fly there,
 hold param1 seconds), NAV_LOITER_TIME (fly there, loiter param1 seconds),
 NAV_LOITER_UNLIM, NAV_LAND (fly above the point, or land here if x = y = 0),
 NAV_RETURN_TO_LAUNCH, DO_CHANGE_SPEED (param2 m/s) and DO_GRIPPER (param2 = 0
-releases one kit). Every item completed is reported as reached, do-items
-included, as PX4's navigator does. A vehicle on the ground in mission mode with
-a positional item takes off by itself (no NAV_TAKEOFF needed). Touching down
-disarms. The battery failsafe lands in place when the battery is empty.
-A new mission replaces the old one at once and starts from its first item (in
-mission mode an airborne vehicle flies it straight away). ``autocontinue`` is
-not honoured: every item continues to the next.
-Disarmed on the ground within 50 m of home for ``turnaround_s``, the vehicle
-gets a fresh battery and a full payload.
+releases one kit, 1 grabs). DO items run at once, in order, when the NAV item
+before them is done, as AP_Mission and PX4's navigator advance. A vehicle on
+the ground in mission mode with a positional item takes off by itself (no
+NAV_TAKEOFF needed). Touching down disarms. The battery failsafe lands in place
+when the battery is empty. ``autocontinue`` is not honoured: every item
+continues to the next.
+
+The flavour decides the rest (:class:`sim_stub.flavour.Flavour`): PX4 reports
+every item completed as reached, DO items included, replaces the mission at
+once when an upload is complete (starting from its first item; in mission mode
+an airborne vehicle flies it straight away) and, disarmed on the ground within
+50 m of home for ``turnaround_s``, gets a fresh battery and a full payload.
+ArduPilot reports NAV items only, names each item as it starts, edits the
+mission in place item by item during an upload (restarting the current item
+while it flies a waypoint), resets the mission when it disarms, has a servo
+gripper that says what it does, and refills only when told to
+(MAV_CMD_BATTERY_RESET, a DO_GRIPPER grab command, or :meth:`Flight.refill`).
+Mission execution is in :mod:`sim_stub.mission_run`.
 """
 
 from __future__ import annotations
@@ -35,7 +44,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from sim_stub.battery import Battery
 from sim_stub.config import VehicleConfig
 from sim_stub.flavour import Behaviour, Flavour
-from sim_stub.mission_store import RELATIVE_FRAMES, MissionItem
+from sim_stub.gripper import ServoGripper
+from sim_stub.mission_run import MissionRunner
+from sim_stub.mission_store import MissionItem
 
 __all__ = ["Flight", "LocalFrame", "Release"]
 
@@ -43,6 +54,7 @@ _A = 6378137.0
 _E2 = 6.69437999014e-3
 _CLEARANCE_M = 10.0
 _HOME_RADIUS_M = 50.0
+_INFO = mavlink.MAV_SEVERITY_INFO
 
 
 class LocalFrame:
@@ -74,7 +86,7 @@ class Release:
     sim_time_s: float
 
 
-class Flight:
+class Flight(MissionRunner):
     """Physical state and behaviour of one vehicle.
 
     ``events`` collects what the wire should hear about, as tuples:
@@ -100,7 +112,8 @@ class Flight:
         self.landed = True
         self.custom_mode = flavour.boot_mode
         self.speed = config.cruise_speed_ms
-        self.battery = Battery(config.battery)
+        self.battery = Battery(config.battery or flavour.battery)
+        self.gripper = ServoGripper() if flavour.servo_gripper else None
         self.payload = config.payload_capacity
         self.mission: list[MissionItem] = []
         self.current = flavour.first_item
@@ -117,6 +130,8 @@ class Flight:
         self._takeoff_alt = config.takeoff_alt_m
         self._ground_s = 0.0
         self._finished = False
+        self._started: int | None = None  # index of the item started last
+        self._active: int | None = None  # its command when a NAV item (flown now)
 
     # Views ---------------------------------------------------------------------------
 
@@ -131,10 +146,6 @@ class Flight:
     @property
     def home_lat_lon(self) -> tuple[float, float]:
         return self.frame.to_latlon(self.home_n, self.home_e)
-
-    @property
-    def mission_done(self) -> bool:
-        return bool(self.mission) and self._index() >= len(self.mission)
 
     def landed_state(self) -> int:
         if self.landed:
@@ -152,6 +163,7 @@ class Flight:
             self.custom_mode = custom_mode
             self._phase = 0
             self._hold_left = 0.0
+            self._started = self._active = None  # AUTO (re)starts the current item
             if self.landed or self.behaviour not in (Behaviour.GUIDED, Behaviour.HOLD):
                 self._target = None
 
@@ -171,34 +183,49 @@ class Flight:
         self.set_behaviour(Behaviour.GUIDED)
         self._target = (n, e, alt_m)
 
-    def load_mission(self, items: list[MissionItem]) -> None:
-        self.mission = list(items)
-        self.reached = []
-        self.reached_at = []
-        self.current = self.flavour.first_item
-        self._phase = 0
-        self._hold_left = 0.0
-        self._finished = False
-
-    def set_current(self, seq: int) -> bool:
-        if not self.flavour.first_item <= seq < self.flavour.first_item + len(self.mission):
-            return False
-        self.current = seq
-        self._phase = 0
-        self._hold_left = 0.0
-        self._finished = False
-        return True
-
     def release(self, seq: int | None) -> bool:
+        """Release one kit, by mission item `seq` or by a command (None)."""
+        self._gripper_texts(self.gripper.release(self.sim_time) if self.gripper else [])
         if self.payload <= 0:
             self.events.append(("text", mavlink.MAV_SEVERITY_WARNING, "Gripper: no payload left"))
-            return False
-        self.payload -= 1
-        lat, lon = self.lat_lon
-        rel = Release(seq, lat, lon, self.alt, self.sim_time)
-        self.releases.append(rel)
-        self.events.append(("released", rel))
-        return True
+            dropped = False
+        else:
+            self.payload -= 1
+            lat, lon = self.lat_lon
+            rel = Release(seq, lat, lon, self.alt, self.sim_time)
+            self.releases.append(rel)
+            self.events.append(("released", rel))
+            dropped = True
+        if self.gripper and seq is not None:
+            self.events.append(("text", _INFO, "Gripper Released"))  # AP_Mission's own
+        return dropped
+
+    def grab(self, seq: int | None) -> None:
+        """Close the gripper; a grab command (`seq` None) loads a full set of kits."""
+        self._gripper_texts(self.gripper.grab(self.sim_time) if self.gripper else [])
+        if seq is None:
+            self.payload = self.config.payload_capacity
+        elif self.gripper:
+            self.events.append(("text", _INFO, "Gripper Grabbed"))
+
+    def _gripper_texts(self, texts: list[str]) -> None:
+        self.events.extend(("text", _INFO, t) for t in texts)
+
+    def refill(self) -> None:
+        """A fresh battery and a full payload, as after a turnaround at the depot."""
+        self.battery.swap()
+        self.payload = self.config.payload_capacity
+        self.failsafe = False
+        self.refills += 1
+        self.events.append(("text", _INFO, "Battery swapped, payload refilled"))
+
+    def reset_battery(self, fraction: float) -> None:
+        """MAV_CMD_BATTERY_RESET: the battery at `fraction` of full (1 = a new pack)."""
+        if fraction >= 1.0:
+            self.battery.swap()
+        else:
+            self.battery.set_remaining(max(0.0, fraction))
+        self.failsafe = self.failsafe and self.battery.empty
 
     def arm(self) -> None:
         self.armed = True
@@ -206,6 +233,8 @@ class Flight:
 
     def disarm(self) -> None:
         self.armed = False
+        if self.flavour.disarm_resets_mission:
+            self._reset_mission()
 
     # Time ------------------------------------------------------------------------------
 
@@ -228,6 +257,8 @@ class Flight:
                 if ev[0] == "reached":
                     self.reached_at.append((ev[1], self.sim_time))
         self.sim_time += max(dt, 0.0)  # anything left over was idle time
+        if self.gripper is not None:
+            self._gripper_texts(self.gripper.update(self.sim_time))
         self.battery.note_rate(used_before, total)
         self.vn, self.ve, self.vd = (
             (self.n - n0) / total,
@@ -295,10 +326,9 @@ class Flight:
             return self._target[2] > 0.5
         return False
 
-    def _has_nav_after(self, i: int) -> bool:
-        return any(it.command == mavlink.MAV_CMD_NAV_WAYPOINT for it in self.mission[i:])
-
     def _on_ground_idle(self, dt: float) -> None:
+        if not self.flavour.refills_on_ground:
+            return
         at_home = math.hypot(self.n - self.home_n, self.e - self.home_e) <= _HOME_RADIUS_M
         if not at_home:
             self._ground_s = 0.0
@@ -306,13 +336,7 @@ class Flight:
         self._ground_s += dt
         full = self.battery.used == 0.0 and self.payload == self.config.payload_capacity
         if not full and self._ground_s >= self.config.turnaround_s:
-            self.battery.swap()
-            self.payload = self.config.payload_capacity
-            self.failsafe = False
-            self.refills += 1
-            self.events.append(
-                ("text", mavlink.MAV_SEVERITY_INFO, "Battery swapped, payload refilled")
-            )
+            self.refill()
 
     # Motion primitives -----------------------------------------------------------------
 
@@ -356,7 +380,19 @@ class Flight:
         self.armed = False
         self._ground_s = 0.0
         self.events.append(("landed",))
-        self.events.append(("text", mavlink.MAV_SEVERITY_INFO, "Landing detected, disarmed"))
+        self.events.append(("text", _INFO, self.flavour.disarm_text))
+        if self.flavour.disarm_resets_mission and not self._flying_rtl_item():
+            self._reset_mission()
+
+    def _flying_rtl_item(self) -> bool:
+        # A mission's NAV_RETURN_TO_LAUNCH completes at touchdown, before the disarm
+        # (SITL: MISSION_ITEM_REACHED, then the mission is complete).
+        i = self._index()
+        return (
+            self.behaviour is Behaviour.MISSION
+            and 0 <= i < len(self.mission)
+            and self.mission[i].command == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+        )
 
     def _fly_land(self, dt: float, n: float | None, e: float | None) -> float:
         if self._phase == 0 and n is not None and e is not None:
@@ -385,86 +421,3 @@ class Flight:
         if arrived:
             self._touchdown()
         return left
-
-    # Mission ---------------------------------------------------------------------------
-
-    def _index(self) -> int:
-        return self.current - self.flavour.first_item
-
-    def _item_alt(self, item: MissionItem) -> float:
-        if item.frame in RELATIVE_FRAMES:
-            return item.z
-        return item.z - self.home_alt_amsl
-
-    def _complete_item(self) -> None:
-        self.reached.append(self.current)
-        self.events.append(("reached", self.current))
-        self.current += 1
-        self._phase = 0
-        self._hold_left = 0.0
-
-    def _fly_mission(self, dt: float) -> float:
-        i = self._index()
-        if not 0 <= i < len(self.mission):
-            if self.mission and not self._finished:
-                self._finished = True
-                self.events.append(
-                    ("text", mavlink.MAV_SEVERITY_INFO, "Mission finished, loitering")
-                )
-            return self._hover(dt)
-        item = self.mission[i]
-        cmd = item.command
-        if cmd == mavlink.MAV_CMD_NAV_TAKEOFF:
-            left, arrived = self._move(self.n, self.e, max(self._item_alt(item), 1.0), dt)
-            if arrived:
-                self._complete_item()
-            return left
-        if cmd in (
-            mavlink.MAV_CMD_NAV_WAYPOINT,
-            mavlink.MAV_CMD_NAV_LOITER_TIME,
-            mavlink.MAV_CMD_NAV_LOITER_UNLIM,
-        ):
-            if self._phase == 0:
-                tn, te = self.frame.to_ne(item.lat, item.lon)
-                left, arrived = self._move(tn, te, self._item_alt(item), dt)
-                if not arrived:
-                    return left
-                if cmd == mavlink.MAV_CMD_NAV_LOITER_UNLIM:
-                    self._phase = 2
-                else:
-                    self._phase, self._hold_left = 1, max(0.0, item.param1)
-                dt = left
-            if self._phase == 2:
-                return self._hover(dt)
-            spend = min(dt, self._hold_left)
-            self._hover(spend)
-            self._hold_left -= spend
-            if self._hold_left <= 1e-9:
-                self._complete_item()
-            return dt - spend
-        if cmd == mavlink.MAV_CMD_NAV_LAND:
-            if item.x == 0 and item.y == 0:
-                n = e = None
-            else:
-                n, e = self.frame.to_ne(item.lat, item.lon)
-            left = self._fly_land(dt, n, e)
-            if self.landed:
-                self._complete_item()
-            return left
-        if cmd == mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH:
-            left = self._fly_rtl(dt)
-            if self.landed:
-                self._complete_item()
-            return left
-        if cmd == mavlink.MAV_CMD_DO_GRIPPER:
-            if item.param2 == mavlink.GRIPPER_ACTION_RELEASE:
-                self.release(self.current)
-            self._complete_item()
-            return dt
-        if cmd == mavlink.MAV_CMD_DO_CHANGE_SPEED:
-            if item.param2 > 0:
-                self.speed = min(float(item.param2), 30.0)
-            self._complete_item()
-            return dt
-        self._complete_item()  # accepted at upload but nothing to fly
-        return dt

@@ -8,9 +8,13 @@ Follows https://mavlink.io/en/services/mission.html as an autopilot does:
   ``item_timeout_s`` (the spec's 250 ms for items) and gives up after
   ``retries`` (5) re-requests without any answer, sending
   MAV_MISSION_OPERATION_CANCELLED. Duplicates and items out of order are
-  stored; the lowest missing item is requested next. The new mission replaces
-  the old one only when the last item has arrived and every item was accepted:
-  a failed or abandoned upload leaves the old mission as it was.
+  stored; the lowest missing item is requested next. PX4 (an atomic upload):
+  the new mission replaces the old one only when the last item has arrived and
+  every item was accepted, so a failed or abandoned upload leaves the old
+  mission as it was. ArduPilot: MISSION_COUNT truncates the mission to the new
+  length and each item is written in place as it arrives (in order), so the
+  vehicle flies a mix of old and new items until the upload is over, and a
+  failed upload leaves what was written (home at seq 0 is never overwritten).
 - Errors end the transfer with one MISSION_ACK: NO_SPACE for a count above the
   vehicle's capacity, INVALID_SEQUENCE for an item beyond the count,
   UNSUPPORTED_FRAME / UNSUPPORTED / INVALID_PARAMx from
@@ -63,6 +67,7 @@ class _Upload:
     items: dict[int, MissionItem] = field(default_factory=dict)
     last_request: float = 0.0
     retries: int = 0
+    written: int = 0  # items before this seq are in the mission (non-atomic uploads)
 
     def lowest_missing(self) -> int:
         for seq in range(self.count):
@@ -86,6 +91,10 @@ class MissionServer:
         The vehicle's home, for ArduPilot's item 0.
     on_mission : callable(list of MissionItem)
         Called with the new mission after a complete upload or a clear.
+    on_write : callable(list of MissionItem, int or None), optional
+        For a flavour without atomic uploads: called with the mission each time
+        an upload changes it in place, with the sequence number of the item
+        written (None for the truncation at MISSION_COUNT).
     max_items : int
         Capacity; a larger MISSION_COUNT gets MAV_MISSION_NO_SPACE.
     item_timeout_s, retries : float, int
@@ -101,6 +110,7 @@ class MissionServer:
         home: Callable[[], tuple[float, float, float]],
         on_mission: Callable[[list[MissionItem]], None],
         *,
+        on_write: Callable[[list[MissionItem], int | None], None] | None = None,
         max_items: int = 500,
         item_timeout_s: float = 0.25,
         retries: int = 5,
@@ -110,6 +120,7 @@ class MissionServer:
         self.send = send
         self.home = home
         self.on_mission = on_mission
+        self.on_write = on_write
         self.max_items = max_items
         self.item_timeout_s = item_timeout_s
         self.retries = retries
@@ -187,6 +198,9 @@ class MissionServer:
             return
         up = _Upload(client=client, count=count, legacy=self.flavour.legacy_item_request)
         self._upload = up
+        if not self.flavour.atomic_upload:
+            del self.items[max(0, count - self.flavour.first_item) :]
+            self._edited(None)
         self._request(up, now)
 
     def _on_item(self, msg, client, now: float) -> None:
@@ -217,12 +231,39 @@ class MissionServer:
         up.retries = 0
         if len(up.items) == up.count:
             first = self.flavour.first_item
-            items = [stored_form(up.items[s], self.flavour) for s in range(first, up.count)]
             self._last_done = (up.client, up.count - 1, now)
             self._upload = None
-            self._commit(items, up.client)
+            if self.flavour.atomic_upload:
+                items = [stored_form(up.items[s], self.flavour) for s in range(first, up.count)]
+                self._commit(items, up.client)
+            else:
+                self.uploads_completed += 1
+                self._ack(up.client, mavlink.MAV_MISSION_ACCEPTED)
+                self._write(up)  # after the ACK, as ArduCopter SITL reports it
         else:
             self._request(up, now)
+            if not self.flavour.atomic_upload:
+                self._write(up)
+
+    def _write(self, up: _Upload) -> None:
+        """Write the items that arrived, in order, into the mission (ArduPilot)."""
+        first = self.flavour.first_item
+        while up.written in up.items:
+            seq = up.written
+            up.written += 1
+            if seq < first:
+                continue  # home: the vehicle keeps its own
+            item = stored_form(up.items[seq], self.flavour)
+            k = seq - first
+            if k < len(self.items):
+                self.items[k] = item
+            else:
+                self.items.append(item)
+            self._edited(seq)
+
+    def _edited(self, seq: int | None) -> None:
+        if self.on_write is not None:
+            self.on_write(list(self.items), seq)
 
     def _request(self, up: _Upload, now: float) -> None:
         seq = up.lowest_missing()

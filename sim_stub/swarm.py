@@ -178,6 +178,15 @@ class VehicleHandle:
         with self._swarm._lock:
             self._v.flight.payload = int(kits)
 
+    def refill(self) -> None:
+        """A fresh battery and a full payload now, as a turnaround at the depot gives.
+
+        The way to refill an ArduPilot vehicle without MAV_CMD_BATTERY_RESET and a
+        DO_GRIPPER grab (it never refills by itself).
+        """
+        with self._swarm._lock:
+            self._v.flight.refill()
+
 
 class Swarm:
     """N stub vehicles on loopback, served by one background thread.

@@ -143,6 +143,7 @@ class Vehicle:
             self.send,
             self._home,
             self.flight.load_mission,
+            on_write=self.flight.edit_mission,
             max_items=config.max_items,
         )
         self.dropout_at_sim: float | None = None
@@ -262,7 +263,7 @@ class Vehicle:
                 self.send_mission_current()
             elif kind == "text":
                 self.statustext(ev[1], ev[2])
-            elif kind == "released":
+            elif kind == "released" and not self.flavour.servo_gripper:
                 self.statustext(
                     mavlink.MAV_SEVERITY_INFO,
                     f"Payload released, {self.flight.payload} left",
@@ -387,8 +388,8 @@ class Vehicle:
 
     def send_battery(self) -> None:
         bat = self.flight.battery
-        cells = min(self.config.battery.cells, 10)
-        cell_mv = round(bat.voltage_v / self.config.battery.cells * 1000)
+        cells = min(bat.pack.cells, 10)
+        cell_mv = round(bat.voltage_v / bat.pack.cells * 1000)
         voltages = [cell_mv] * cells + [65535] * (10 - cells)
         pct = bat.percent
         if pct <= 0:
