@@ -10,7 +10,7 @@ from dataclasses import replace
 import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from sim_stub import DEFAULT_HOME, Swarm, VehicleConfig
+from sim_stub import DEFAULT_HOME, BatteryPack, Swarm, VehicleConfig
 from uav_bridge.connection import Connection
 from uav_bridge.mission_items import MissionItem, build_mission, same_mission
 from uav_bridge.mission_protocol import (
@@ -136,7 +136,9 @@ def test_denied_and_unsupported_mission_type():
 
 @pytest.mark.parametrize("autopilot", FLAVOURS)
 def test_delivery_flown_and_reported_by_item_reached(autopilot):
-    config = VehicleConfig(position_delay_s=1.0)
+    # The paper's pack for both flavours: with ArduCopter SITL's (a 455 s battery)
+    # the charge would move too fast at speedup 200 for telemetry to keep up.
+    config = VehicleConfig(position_delay_s=1.0, battery=BatteryPack())
     with (
         Swarm(n=1, autopilot=autopilot, speedup=200, config=config) as swarm,
         _connect(swarm) as conn,
@@ -148,7 +150,9 @@ def test_delivery_flown_and_reported_by_item_reached(autopilot):
         vehicle.upload_mission(mission)
         vehicle.start_mission(arm_timeout=20)
         for seq in mission.release_seq:
-            vehicle.wait_reached(seq, timeout=60)
+            # ArduCopter SITL sends MISSION_ITEM_REACHED for NAV items only, so there
+            # the delivery waypoint before the DO_GRIPPER is the last item reported.
+            vehicle.wait_reached(seq if autopilot == "px4" else seq - 1, timeout=60)
         state = swarm.state(1)
         assert [r.seq for r in state.releases] == sorted(mission.release_seq)
         assert state.payload == VehicleConfig().payload_capacity - 2

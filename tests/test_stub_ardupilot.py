@@ -93,7 +93,8 @@ def test_guided_arm_mission_start_flies_auto_from_seq1(copter):
     assert c.command(mavlink.MAV_CMD_MISSION_START, 0, 0) == ACC
     hb = c.recv("HEARTBEAT", cond=lambda m: mavutil.mode_string_v10(m) == "AUTO")
     assert hb is not None and hb.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED
-    assert swarm.wait_until(lambda s: s.state(1).landed and len(s.state(1).reached) == 4, 20)
+    assert swarm.wait_until(lambda s: s.state(1).landed and len(s.state(1).reached) == 3, 20)
     state = swarm.state(1)
-    assert state.reached == (1, 2, 3, 4)
+    # ArduCopter SITL reports NAV items only: no MISSION_ITEM_REACHED for the DO_GRIPPER.
+    assert state.reached == (1, 2, 4)
     assert len(state.releases) == 1 and state.releases[0].seq == 3

@@ -135,7 +135,8 @@ def test_mavsdk_flies_an_ardupilot_mission_with_home_at_seq0(gcs):
         plain = {6: 3, 5: 0}
         assert [_fields(d) for d in downloaded[1:]] == [_fields(i, plain) for i in items[1:]]
         assert progress[-1] == (len(items), len(items))
-        assert swarm.state(1).reached == tuple(range(1, len(items)))
+        # ArduCopter SITL reports NAV items only (no MISSION_ITEM_REACHED for DO_GRIPPER).
+        assert swarm.state(1).reached == (1, 2, 4)
 
 
 def test_mavsdk_flies_several_vehicles_at_once(gcs):
