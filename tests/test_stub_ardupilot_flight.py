@@ -171,6 +171,12 @@ def test_nav_items_reached_gripper_texts_and_the_end_of_a_mission(t):
         state = t.state()
         assert [r.seq for r in state.releases[-2:]] == [3, 5]
         assert state.payload == VehicleConfig().payload_capacity - 2
+    # An upload now (AUTO, disarmed, item 1 a take-off) restarts and runs nothing.
+    m = g.mark()
+    assert g.upload([_home(), _takeoff(15), _grip(), _wp(40), _land()]) == 0
+    time.sleep(5.0 / g.time_scale)
+    assert not [x for x in g.texts(m) if x.startswith(("Mission:", "Auto mission", "Gripper"))]
+    assert g.mode() == "AUTO" and not g.armed() and g.rel_alt() < 0.5
 
 
 def test_battery_drains_like_sitl_and_comes_back_only_by_battery_reset(t):
