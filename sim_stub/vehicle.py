@@ -143,6 +143,7 @@ class Vehicle:
             self.send,
             self._home,
             self._load_mission,
+            on_write=self.flight.edit_mission,
             max_items=config.max_items,
         )
         self.dropout_at_sim: float | None = None
@@ -272,7 +273,7 @@ class Vehicle:
                     self._reached_copies = (ev[1], self.flavour.reached_repeats, self.now + 1.0)
             elif kind == "text":
                 self.statustext(ev[1], ev[2])
-            elif kind == "released":
+            elif kind == "released" and not self.flavour.servo_gripper:
                 self.statustext(
                     mavlink.MAV_SEVERITY_INFO,
                     f"Payload released, {self.flight.payload} left",
@@ -421,8 +422,8 @@ class Vehicle:
 
     def send_battery(self) -> None:
         bat = self.flight.battery
-        cells = min(self.config.battery.cells, 10)
-        cell_mv = round(bat.voltage_v / self.config.battery.cells * 1000)
+        cells = min(bat.pack.cells, 10)
+        cell_mv = round(bat.voltage_v / bat.pack.cells * 1000)
         voltages = [cell_mv] * cells + [65535] * (10 - cells)
         pct = bat.percent_as(self.flavour.battery_status_rounding)
         if pct <= 0:
