@@ -138,12 +138,15 @@ def start_ardupilot(
     speedup: float = 10.0,
     home: tuple[float, float, float, float] = HOME,
     first_sysid: int = 1,
+    same_sysid: bool = False,
     extra_params: dict[str, float] | None = None,
 ) -> list[SitlVehicle]:
     """Start `count` ArduCopter SITL instances (gripper on, `speedup`); each in ``root/ap-i``.
 
-    The simulation of an instance starts when a client connects to its serial0
-    (``url``, TCP 5760+10i); ``observer_url`` is serial1 (TCP 5762+10i).
+    System ids are `first_sysid`, `first_sysid` + 1, ...; with `same_sysid`, all
+    `first_sysid` (a misconfigured swarm). The simulation of an instance starts
+    when a client connects to its serial0 (``url``, TCP 5760+10i);
+    ``observer_url`` is serial1 (TCP 5762+10i).
     """
     require_ardupilot()
     ap = ARDUCOPTER.parent
@@ -158,7 +161,7 @@ def start_ardupilot(
             workdir = root / f"ap-{i}"
             workdir.mkdir(parents=True, exist_ok=True)
             log = workdir / "sitl.log"
-            sysid = first_sysid + k
+            sysid = first_sysid if same_sysid else first_sysid + k
             cmd = [
                 str(ARDUCOPTER),
                 "--model", "+",
@@ -166,7 +169,7 @@ def start_ardupilot(
                 "-I", str(i),
                 "--sysid", str(sysid),
                 "--defaults", ",".join(map(str, defaults)),
-                "--home", ",".join(f"{v:g}" for v in home),
+                "--home", ",".join(str(float(v)) for v in home),  # all digits: not :g
                 "-w",
                 "--serial0", "tcp:0",
             ]  # fmt: skip
