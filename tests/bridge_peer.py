@@ -97,9 +97,21 @@ class ScriptedVehicle:
                 )
             t = self.telemetry
             if "lat" in t:
+                # A real position comes with a 3D fix ("fix") and a home ("home").
+                fix = t.get("fix", mavlink.GPS_FIX_TYPE_3D_FIX)
+                lat, lon = int(t["lat"] * 1e7), int(t["lon"] * 1e7)
+                self.send(
+                    mavlink.MAVLink_gps_raw_int_message(0, fix, lat, lon, 500000, 80, 120, 0, 0, 10)
+                )
+                if t.get("home", True):
+                    self.send(
+                        mavlink.MAVLink_home_position_message(
+                            lat, lon, 470000, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0
+                        )
+                    )
                 self.send(
                     mavlink.MAVLink_global_position_int_message(
-                        0, int(t["lat"] * 1e7), int(t["lon"] * 1e7), 500000, 30000, 0, 0, 0, 0
+                        0, lat, lon, 500000, 30000, 0, 0, 0, 0
                     )
                 )
             if "battery" in t:

@@ -4,12 +4,23 @@
 state on the reader thread; :meth:`TelemetryTracker.snapshot` gives an
 immutable :class:`Telemetry` that callers read without locks. A vehicle whose
 HEARTBEAT stops for longer than the tracker's timeout is reported ``lost``.
+
+A position is reported only once it is real: GPS_RAW_INT says the receiver has
+a 3D fix (fix_type >= 3) and the estimator has an origin (HOME_POSITION or
+GPS_GLOBAL_ORIGIN received). Before that an autopilot sends placeholders:
+ArduCopter SITL sends GLOBAL_POSITION_INT with lat/lon 0 until its GPS is
+detected (about 10 s after connect at speedup 1), then the GPS position, and
+sets its EKF origin and home about 10 s later; PX4 SITL has its fix and home a
+few seconds after boot. Until then :class:`Telemetry` has ``lat``/``lon`` None
+and says why in ``position_note``; :func:`wait_position_ready` waits for it.
 """
 
 from __future__ import annotations
 
+import math
 import threading
 import time
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 from pymavlink import mavutil
@@ -17,7 +28,23 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from uav_bridge.battery import RangeModel, remaining_fraction
 
-__all__ = ["Telemetry", "TelemetryTracker", "autopilot_name"]
+__all__ = [
+    "NO_FIX",
+    "NO_ORIGIN",
+    "NO_POSITION",
+    "Telemetry",
+    "TelemetryTracker",
+    "autopilot_name",
+    "wait_position_ready",
+]
+
+#: GPS_RAW_INT.fix_type from which a position is real (GPS_FIX_TYPE_3D_FIX).
+MIN_FIX_TYPE = mavlink.GPS_FIX_TYPE_3D_FIX
+
+#: Why a vehicle has no position yet (:attr:`Telemetry.position_note`).
+NO_FIX = "no GPS fix yet"
+NO_ORIGIN = "no EKF origin yet"
+NO_POSITION = "no position reported yet"
 
 _LANDED = {
     mavlink.MAV_LANDED_STATE_UNDEFINED: "undefined",
@@ -48,9 +75,21 @@ class Telemetry:
     autopilot : str
         ``"px4"``, ``"ardupilot"`` or ``"generic"``.
     lat, lon : float or None
-        Position in WGS84 degrees (GLOBAL_POSITION_INT).
+        Position in WGS84 degrees (GLOBAL_POSITION_INT); None until
+        `position_ready`.
     alt_m, relative_alt_m : float or None
-        Altitude above mean sea level and above home, metres.
+        Altitude above mean sea level and above home, metres; None until
+        `position_ready`.
+    gps_fix : int or None
+        GPS_RAW_INT.fix_type (GPS_FIX_TYPE: 0 no GPS, 1 no fix, 2 2D, 3 3D, ...).
+    origin : (lat, lon, alt_m) or None
+        The estimator's origin (GPS_GLOBAL_ORIGIN), when the vehicle sends it.
+    position_ready : bool
+        The position is real: a 3D GPS fix (`gps_fix` >= 3), an origin or home,
+        and a GLOBAL_POSITION_INT received with both (earlier ones are dropped).
+    position_note : str or None
+        Why not, while not `position_ready`: :data:`NO_FIX`, :data:`NO_ORIGIN`
+        or :data:`NO_POSITION`.
     armed : bool
     mode : str
         Flight mode name (pymavlink's naming, e.g. ``"AUTO"``, ``"MISSION"``).
@@ -86,6 +125,10 @@ class Telemetry:
     lon: float | None = None
     alt_m: float | None = None
     relative_alt_m: float | None = None
+    gps_fix: int | None = None
+    origin: tuple[float, float, float] | None = None
+    position_ready: bool = False
+    position_note: str | None = None
     armed: bool = False
     mode: str = "UNKNOWN"
     landed_state: str | None = None
@@ -102,7 +145,7 @@ class Telemetry:
     last_statustext: str | None = None
 
     def position_km(self, frame) -> tuple[float, float] | None:
-        """Position in the allocator's depot-centred frame (km), or None if unknown.
+        """Position in the allocator's depot-centred frame (km), or None if not real yet.
 
         `frame` is a :class:`mission.geodesy.LocalFrame`.
         """
@@ -116,6 +159,7 @@ class Telemetry:
         out = {k: getattr(self, k) for k in self.__dataclass_fields__}
         out["items_reached"] = list(self.items_reached)
         out["home"] = list(self.home) if self.home else None
+        out["origin"] = list(self.origin) if self.origin else None
         return out
 
 
@@ -176,6 +220,9 @@ class TelemetryTracker:
         )
         last = state.pop("last_heartbeat", 0.0)
         age = max(0.0, now - last)
+        note = _position_note(state)
+        if note is not None:
+            _forget_position(state)  # e.g. the fix or the link came and went
         return Telemetry(
             sysid=self.sysid,
             compid=self.compid,
@@ -188,8 +235,103 @@ class TelemetryTracker:
             last_heartbeat=last,
             heartbeat_age_s=age,
             lost=age > self.lost_timeout,
+            position_ready=note is None,
+            position_note=note,
             **state,
         )
+
+
+_POSITION_KEYS = ("lat", "lon", "alt_m", "relative_alt_m")
+
+
+def _position_note(state: dict, *, need_position: bool = True) -> str | None:
+    """Why the position in `state` is not real yet, or None when it is."""
+    fix = state.get("gps_fix")
+    if fix is None or fix < MIN_FIX_TYPE:
+        return NO_FIX
+    if state.get("home") is None and state.get("origin") is None:
+        return NO_ORIGIN
+    if need_position and state.get("lat") is None:
+        return NO_POSITION
+    return None
+
+
+def _forget_position(state: dict) -> None:
+    for key in _POSITION_KEYS:
+        state.pop(key, None)
+
+
+def wait_position_ready(
+    vehicles: Sequence,
+    timeout: float,
+    *,
+    report: Callable[[str], None] | None = None,
+    check: Callable[[], None] | None = None,
+    report_every_s: float = 10.0,
+    poll_s: float = 0.1,
+) -> None:
+    """Block until every vehicle's position is real (3D GPS fix and an EKF origin).
+
+    Parameters
+    ----------
+    vehicles : sequence of Vehicle
+        Anything with ``sysid`` and a ``telemetry`` snapshot.
+    timeout : float
+        Wall seconds to wait.
+    report : callable, optional
+        ``report(line)`` with "waiting for GPS fix: vehicle 1, 2 ...", when the
+        vehicles waited for change and every `report_every_s` seconds.
+    check : callable, optional
+        Called at each poll; what it raises ends the wait (e.g. a system id
+        heard on two links).
+
+    Raises
+    ------
+    TimeoutError
+        Naming each vehicle still without a position and why.
+    """
+    start = time.monotonic()
+    last_line, last_report = "", -math.inf
+    while True:
+        if check is not None:
+            check()
+        snapshots = [v.telemetry for v in vehicles]
+        waiting = [(t.sysid, why) for t in snapshots if (why := _not_ready(t)) is not None]
+        if not waiting:
+            return
+        elapsed = time.monotonic() - start
+        if elapsed >= timeout:
+            which = ", ".join(
+                f"vehicle {t.sysid} ({_not_ready(t, detail=True)})"
+                for t in snapshots
+                if _not_ready(t) is not None
+            )
+            raise TimeoutError(f"no GPS fix and EKF origin within {timeout:g} s: {which}")
+        line = "waiting for GPS fix: vehicle " + _grouped(waiting)
+        if report is not None and (line != last_line or elapsed - last_report >= report_every_s):
+            report(f"{line} ... {elapsed:.0f} s")
+            last_line, last_report = line, elapsed
+        time.sleep(poll_s)
+
+
+def _not_ready(t: Telemetry, *, detail: bool = False) -> str | None:
+    """Why `t` has no position; `detail` adds what changes (for the final error)."""
+    if t.lost and t.last_heartbeat > 0:  # 0: the first one is still being handled
+        return f"no HEARTBEAT for {t.heartbeat_age_s:.0f} s" if detail else "no HEARTBEAT"
+    if t.position_ready:
+        return None
+    if detail and t.position_note == NO_FIX:
+        fix = "no GPS_RAW_INT" if t.gps_fix is None else f"GPS_RAW_INT fix type {t.gps_fix}"
+        return f"{NO_FIX}: {fix}"
+    return t.position_note
+
+
+def _grouped(waiting: list[tuple[int, str]]) -> str:
+    """Waiting vehicles as `1, 2 (no GPS fix yet), 3 (no EKF origin yet)`."""
+    groups: dict[str, list[int]] = {}
+    for sysid, why in waiting:
+        groups.setdefault(why, []).append(sysid)
+    return ", ".join(f"{', '.join(map(str, ids))} ({why})" for why, ids in groups.items())
 
 
 def _heartbeat(t: TelemetryTracker, msg, now: float) -> None:
@@ -199,10 +341,25 @@ def _heartbeat(t: TelemetryTracker, msg, now: float) -> None:
 
 
 def _global_position(t: TelemetryTracker, msg, now: float) -> None:
+    if _position_note(t._state, need_position=False) is not None:
+        # Sent before the fix or the origin: placeholders, never kept, so a
+        # position is only ever one computed with both.
+        _forget_position(t._state)
+        return
     t._state["lat"] = msg.lat / 1e7
     t._state["lon"] = msg.lon / 1e7
     t._state["alt_m"] = msg.alt / 1000.0
     t._state["relative_alt_m"] = msg.relative_alt / 1000.0
+
+
+def _gps_raw(t: TelemetryTracker, msg, now: float) -> None:
+    t._state["gps_fix"] = int(msg.fix_type)
+    if msg.fix_type < MIN_FIX_TYPE:
+        _forget_position(t._state)
+
+
+def _gps_origin(t: TelemetryTracker, msg, now: float) -> None:
+    t._state["origin"] = (msg.latitude / 1e7, msg.longitude / 1e7, msg.altitude / 1000.0)
 
 
 def _extended_sys_state(t: TelemetryTracker, msg, now: float) -> None:
@@ -252,6 +409,8 @@ def _statustext(t: TelemetryTracker, msg, now: float) -> None:
 _HANDLERS = {
     "HEARTBEAT": _heartbeat,
     "GLOBAL_POSITION_INT": _global_position,
+    "GPS_RAW_INT": _gps_raw,
+    "GPS_GLOBAL_ORIGIN": _gps_origin,
     "EXTENDED_SYS_STATE": _extended_sys_state,
     "BATTERY_STATUS": _battery_status,
     "SYS_STATUS": _sys_status,

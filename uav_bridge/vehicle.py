@@ -49,6 +49,7 @@ __all__ = ["DEFAULT_STREAMS", "ArmError", "CommandError", "UploadReport", "Vehic
 #: Messages (and Hz) requested from every vehicle on discovery.
 DEFAULT_STREAMS: dict[str, float] = {
     "GLOBAL_POSITION_INT": 5.0,
+    "GPS_RAW_INT": 1.0,
     "SYS_STATUS": 1.0,
     "BATTERY_STATUS": 1.0,
     "EXTENDED_SYS_STATE": 1.0,
