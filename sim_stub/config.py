@@ -36,7 +36,10 @@ class VehicleConfig:
         Mission capacity (larger uploads get MAV_MISSION_NO_SPACE).
     position_delay_s : float
         Wall-clock seconds after start before the ArduPilot flavour has a
-        position estimate (arming in GUIDED is refused until then).
+        position estimate (arming in GUIDED is refused until then). As on
+        ArduCopter SITL, its GPS has a fix after a quarter of it (GPS_RAW_INT
+        fix_type 0 and GLOBAL_POSITION_INT lat/lon 0 before), and its EKF
+        origin and HOME_POSITION after half of it.
     disarm_delay_s : float
         Wall-clock seconds an armed ArduPilot vehicle waits on the ground
         before it disarms itself (ArduCopter's DISARM_DELAY).

@@ -51,6 +51,13 @@ _SENSORS = (
 )
 _AUTO_BEHAVIOURS = {Behaviour.MISSION, Behaviour.RTL, Behaviour.LAND, Behaviour.TAKEOFF}
 
+# ArduCopter SITL at speedup 1 (../shared/sitl): GPS_RAW_INT fix_type 0 and
+# GLOBAL_POSITION_INT lat/lon 0 until the GPS is detected ~10 s after start,
+# EKF origin and the first HOME_POSITION at ~20 s, "EKF3 IMU0 is using GPS" and
+# arming at ~41 s. The ArduPilot flavour keeps these shares of position_delay_s.
+_GPS_FIX_SHARE = 0.25
+_ORIGIN_SHARE = 0.5
+
 
 @dataclass(frozen=True)
 class VehicleState:
@@ -149,7 +156,7 @@ class Vehicle:
         self.bad_frames = 0
         self.texts: list[tuple[float, int, str]] = []  # (sim time, severity, text) sent
         self._armed_on_ground_since: float | None = None
-        self._position_announced = False
+        self._position_announced = 0  # steps of _POSITION_STEPS done
 
     def _new_parser(self) -> mavlink.MAVLink:
         parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
@@ -160,11 +167,15 @@ class Vehicle:
         lat, lon = self.flight.home_lat_lon
         return lat, lon, self.flight.home_alt_amsl
 
-    def position_ready(self, now: float) -> bool:
-        """ArduPilot's EKF has a position some seconds after boot; PX4 at once."""
+    def position_ready(self, now: float, share: float = 1.0) -> bool:
+        """ArduPilot's EKF has a position some seconds after boot; PX4 at once.
+
+        `share` of ``position_delay_s`` instead: the GPS fix (:data:`_GPS_FIX_SHARE`)
+        and the EKF origin (:data:`_ORIGIN_SHARE`) come before the estimate.
+        """
         if not self.flavour.needs_position_to_arm:
             return True
-        return now - self.boot >= self.config.position_delay_s
+        return now - self.boot >= share * self.config.position_delay_s
 
     # Input -----------------------------------------------------------------------------
 
@@ -248,10 +259,14 @@ class Vehicle:
             self.dropout_at_sim = None
             if self.link is not None:
                 self.link.faults.silent = True
-        if not self._position_announced and self.flavour.needs_position_to_arm:
-            if self.position_ready(now):
-                self._position_announced = True
-                self.statustext(mavlink.MAV_SEVERITY_INFO, "EKF3 IMU0 is using GPS")
+        if self.flavour.needs_position_to_arm:
+            # ArduCopter's own words at each step of its start (SITL).
+            for k, (share, text) in enumerate(_POSITION_STEPS):
+                if self._position_announced <= k and self.position_ready(now, share):
+                    self._position_announced = k + 1
+                    self.statustext(mavlink.MAV_SEVERITY_INFO, text)
+                    if share == _ORIGIN_SHARE and st.HOME_POSITION in self.streams.intervals:
+                        self.send_home()  # at once, as ArduCopter does when home is set
 
     def _send_events(self) -> None:
         events, self.flight.events = self.flight.events, []
@@ -333,12 +348,19 @@ class Vehicle:
 
     def send_gps_raw(self) -> None:
         f = self.flight
+        if not self.position_ready(self.now, _GPS_FIX_SHARE):
+            # As ArduCopter SITL before its GPS is detected: no GPS, all zero.
+            self.send(
+                self.mav.gps_raw_int_encode(
+                    int(f.sim_time * 1e6), 0, 0, 0, 0, 65535, 65535, 0, 65535, 0
+                )
+            )
+            return
         lat, lon = f.lat_lon
-        ok = self.position_ready(self.now)
         self.send(
             self.mav.gps_raw_int_encode(
                 int(f.sim_time * 1e6),
-                3 if ok else 1,
+                mavlink.GPS_FIX_TYPE_3D_FIX,
                 round(lat * 1e7),
                 round(lon * 1e7),
                 round((f.home_alt_amsl + f.alt) * 1000),
@@ -346,19 +368,22 @@ class Vehicle:
                 120,
                 round(math.hypot(f.vn, f.ve) * 100),
                 _course_cdeg(f.vn, f.ve),
-                12 if ok else 4,
+                12,
             )
         )
 
     def send_global_position(self) -> None:
         f = self.flight
         lat, lon = f.lat_lon
+        fixed = self.position_ready(self.now, _GPS_FIX_SHARE)
+        if not fixed:
+            lat = lon = 0.0  # ArduCopter SITL's placeholder before the GPS fix
         self.send(
             self.mav.global_position_int_encode(
                 self._time_boot_ms(),
                 round(lat * 1e7),
                 round(lon * 1e7),
-                round((f.home_alt_amsl + f.alt) * 1000),
+                round((f.home_alt_amsl + f.alt) * 1000) if fixed else 0,
                 round(f.alt * 1000),
                 _clip16(f.vn * 100),
                 _clip16(f.ve * 100),
@@ -417,6 +442,8 @@ class Vehicle:
 
     def send_home(self) -> None:
         f = self.flight
+        if not self.position_ready(self.now, _ORIGIN_SHARE):
+            return  # ArduPilot has no home before its EKF origin, and says nothing
         lat, lon = f.home_lat_lon
         self.send(
             self.mav.home_position_encode(
@@ -509,6 +536,13 @@ class Vehicle:
             uploads_failed=self.missions.uploads_failed,
             bad_frames=self.bad_frames,
         )
+
+
+_POSITION_STEPS = (
+    (_GPS_FIX_SHARE, "GPS 1: detected u-blox"),
+    (_ORIGIN_SHARE, "EKF3 IMU0 origin set"),
+    (1.0, "EKF3 IMU0 is using GPS"),
+)
 
 
 def _course_cdeg(vn: float, ve: float) -> int:

@@ -152,6 +152,9 @@ def test_delivery_flown_and_reported_by_item_reached(autopilot):
         state = swarm.state(1)
         assert [r.seq for r in state.releases] == sorted(mission.release_seq)
         assert state.payload == VehicleConfig().payload_capacity - 2
+        # A position counts from the first GPS_RAW_INT with a fix (1 Hz), which
+        # may come after this short flight.
+        assert swarm.wait_until(lambda s: vehicle.telemetry.position_ready, timeout=5)
         t = vehicle.telemetry
         assert t.lat is not None and t.remaining_range_km is not None
         assert t.battery_fraction == pytest.approx(state.battery_remaining, abs=0.02)
