@@ -39,9 +39,10 @@ from dataclasses import dataclass
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from uav_bridge.battery import RangeModel
+from uav_bridge.sysids import DuplicateSystemIdError, HeartbeatSources
 from uav_bridge.vehicle import Vehicle
 
-__all__ = ["Connection", "Endpoint", "Link", "parse_url"]
+__all__ = ["Connection", "DuplicateSystemIdError", "Endpoint", "Link", "parse_url"]
 
 log = logging.getLogger(__name__)
 
@@ -451,6 +452,8 @@ class Connection:
         self.range_model = range_model or RangeModel()
         self.links: list[Link] = []
         self._vehicles: dict[int, Vehicle] = {}
+        self._sources = HeartbeatSources(lost_timeout)
+        self._duplicates: dict[int, DuplicateSystemIdError] = {}
         self._vehicles_changed = threading.Condition()
         self._new_vehicle_callbacks: list[Callable[[Vehicle], None]] = []
         self._closed = threading.Event()
@@ -508,7 +511,29 @@ class Connection:
             for callback in list(self._new_vehicle_callbacks):
                 callback(vehicle)
             vehicle._on_discovered()
+        if (
+            msg.get_type() == "HEARTBEAT"
+            and msg.get_srcComponent() == vehicle.compid
+            and _is_vehicle_heartbeat(msg)
+        ):
+            self._heard(sysid, link, peer)
         vehicle._on_message(link, msg, peer)
+
+    def _heard(self, sysid: int, link: Link, peer: object) -> None:
+        if sysid in self._duplicates:
+            return
+        error = self._sources.heard(sysid, link, peer)
+        if error is not None:
+            with self._vehicles_changed:
+                self._duplicates[sysid] = error
+                self._vehicles_changed.notify_all()
+            log.warning("uav_bridge: %s", error)
+
+    def check_system_ids(self) -> None:
+        """Raise :class:`DuplicateSystemIdError` if a system id is heard from two sources."""
+        with self._vehicles_changed:
+            if self._duplicates:
+                raise self._duplicates[min(self._duplicates)]
 
     @property
     def vehicles(self) -> list[Vehicle]:
@@ -527,10 +552,13 @@ class Connection:
         ------
         TimeoutError
             If fewer were heard within `timeout` seconds, naming the links.
+        DuplicateSystemIdError
+            If a system id is heard on two links (see :meth:`check_system_ids`).
         """
         deadline = time.monotonic() + timeout
         with self._vehicles_changed:
             while len(self._vehicles) < count:
+                self.check_system_ids()
                 left = deadline - time.monotonic()
                 if left <= 0:
                     links = ", ".join(link.url for link in self.links) or "no links"
@@ -539,13 +567,18 @@ class Connection:
                         f"within {timeout:g} s (no HEARTBEAT)"
                     )
                 self._vehicles_changed.wait(left)
+            self.check_system_ids()
         return self.vehicles
 
     def wait_vehicle(self, sysid: int | None = None, timeout: float = 5.0) -> Vehicle:
-        """Wait for the vehicle with system id `sysid` (or the first one heard)."""
+        """Wait for the vehicle with system id `sysid` (or the first one heard).
+
+        Raises :class:`DuplicateSystemIdError` as :meth:`wait_vehicles` does.
+        """
         deadline = time.monotonic() + timeout
         with self._vehicles_changed:
             while True:
+                self.check_system_ids()
                 if sysid is None and self._vehicles:
                     return self._vehicles[min(self._vehicles)]
                 if sysid is not None and sysid in self._vehicles:
