@@ -3,10 +3,12 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import sys
 import time
+from collections.abc import Iterator
 from dataclasses import replace
 
 from mission.argtypes import non_negative
@@ -41,9 +43,24 @@ def _vehicle(conn: Connection, args: argparse.Namespace):
     return conn.wait_vehicle(args.sysid, timeout=args.timeout)
 
 
+@contextlib.contextmanager
+def _one_id_per_vehicle(conn: Connection) -> Iterator[None]:
+    """Fail the block if a system id was heard on two links meanwhile.
+
+    Two vehicles with one id garble a transfer (replies from either), so that
+    error replaces whatever the block raised: it is the cause to fix.
+    """
+    try:
+        yield
+    except Exception:
+        conn.check_system_ids()
+        raise
+    conn.check_system_ids()
+
+
 def _cmd_upload(args: argparse.Namespace) -> int:
     plan = read_mission_file(args.plan)  # bad files fail before any link opens
-    with _open(args) as conn:
+    with _open(args) as conn, _one_id_per_vehicle(conn):
         vehicle = _vehicle(conn, args)
         items = items_for_autopilot(plan, vehicle.autopilot)
         if not items:
@@ -81,7 +98,7 @@ def _cmd_upload(args: argparse.Namespace) -> int:
 
 
 def _cmd_download(args: argparse.Namespace) -> int:
-    with _open(args) as conn:
+    with _open(args) as conn, _one_id_per_vehicle(conn):
         vehicle = _vehicle(conn, args)
         try:
             items = vehicle.download_mission(
@@ -114,9 +131,17 @@ def _fmt(value, spec: str, none: str = "-") -> str:
 def _cmd_status(args: argparse.Namespace) -> int:
     model = RangeModel(full_range_km=args.full_range, reserve_km=args.reserve)
     conn = Connection(args.connect, stream_rates=None, range_model=model)
-    with conn:
+    with conn, _one_id_per_vehicle(conn):
         conn.wait_vehicles(1, timeout=args.timeout)
         time.sleep(args.listen)  # let the requested streams arrive
+        # HOME_POSITION comes every 2 s: a vehicle with a fix may need that long
+        # more before its position counts (an origin known).
+        deadline = time.monotonic() + 2.5
+        while time.monotonic() < deadline and any(
+            (t := v.telemetry).gps_fix is not None and t.gps_fix >= 3 and not t.position_ready
+            for v in conn.vehicles
+        ):
+            time.sleep(0.1)
         rows = [v.telemetry for v in conn.vehicles]
     if args.json:
         print(json.dumps({"vehicles": [t.as_dict() for t in rows]}))
@@ -134,10 +159,14 @@ def _cmd_status(args: argparse.Namespace) -> int:
         battery = _fmt(None if t.battery_fraction is None else 100 * t.battery_fraction, ".0f")
         battery += "%" if battery != "-" else ""
         state = "LOST" if t.lost else (t.landed_state or "ok")
+        if t.position_ready:
+            position = f"{_fmt(t.lat, '.7f'):>11}  {_fmt(t.lon, '.7f'):>12}"
+        else:
+            # Not the 0,0 (or GPS-only) placeholder the vehicle sends meanwhile.
+            position = f"{t.position_note or '-':^25}"
         print(
             f"{t.sysid:>5}  {t.autopilot:<9}  {t.mode[:12]:<12}  {'yes' if t.armed else 'no':<5}  "
-            f"{battery:>7}  {_fmt(t.remaining_range_km, '.1f'):>8}  "
-            f"{_fmt(t.lat, '.7f'):>11}  {_fmt(t.lon, '.7f'):>12}  "
+            f"{battery:>7}  {_fmt(t.remaining_range_km, '.1f'):>8}  {position}  "
             f"{_fmt(t.relative_alt_m, '.1f'):>6}  {mission:>9}  {state}"
         )
     return 0

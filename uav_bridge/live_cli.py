@@ -154,6 +154,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     with Connection(args.connect, lost_timeout=args.lost_timeout) as conn:
         print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
+        _wait_for_fix(conn, vehicles, args.fix_timeout)
         fleet = fleet_from_args(args, len(vehicles))
         if sc is None:
             if depot is None:
@@ -186,18 +187,36 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return _finish(args, result)
 
 
-def _vehicle_home(vehicles) -> tuple[float, float]:
-    import time
+def _wait_for_fix(conn, vehicles, timeout: float) -> None:
+    """Wait for every vehicle's real position (3D fix, EKF origin), saying so on stderr.
 
-    deadline = time.monotonic() + 5.0
-    while time.monotonic() < deadline:
-        for v in vehicles:
-            t = v.telemetry
-            if t.home is not None:
-                return t.home[0], t.home[1]
-            if t.lat is not None:
-                return t.lat, t.lon
-        time.sleep(0.1)
+    Before them a vehicle reports 0,0 or a position with no origin: neither may
+    become the depot or an agent's start.
+    """
+    from uav_bridge.telemetry import wait_position_ready
+
+    def report(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    try:
+        wait_position_ready(vehicles, timeout, report=report, check=conn.check_system_ids)
+    except TimeoutError as exc:
+        raise TimeoutError(f"{exc}; wait longer with --fix-timeout S") from None
+
+
+def _vehicle_home(vehicles) -> tuple[float, float]:
+    """The depot when none is given: the first vehicle's home (its position if none).
+
+    Called once every position is real (:func:`_wait_for_fix`).
+    """
+    for v in vehicles:
+        t = v.telemetry
+        if t.position_ready and t.home is not None:
+            return t.home[0], t.home[1]
+    for v in vehicles:
+        t = v.telemetry
+        if t.position_ready and t.lat is not None:
+            return t.lat, t.lon
     raise ValueError("no depot: give --depot LAT,LON (the vehicles reported no home position)")
 
 
@@ -239,7 +258,8 @@ def _add_run(sub) -> None:
         "--depot",
         type=lat_lon,
         metavar="LAT,LON",
-        help="depot (default: the file's depot feature, else the vehicles' home)",
+        help="depot (default: the file's depot feature, else the first vehicle's home, "
+        "once its GPS has a fix)",
     )
     p.add_argument(
         "--watch",
@@ -259,6 +279,14 @@ def _add_run(sub) -> None:
         default=10.0,
         metavar="S",
         help="seconds to wait for their heartbeats (10)",
+    )
+    p.add_argument(
+        "--fix-timeout",
+        type=positive,
+        default=120.0,
+        metavar="S",
+        help="then seconds to wait for every vehicle's GPS fix and EKF origin, before which "
+        "no position (depot, start) is taken from it (120)",
     )
     p.add_argument("--horizon", type=positive, metavar="MIN", help="mission length, minutes (300)")
     p.add_argument(
