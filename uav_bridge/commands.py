@@ -39,8 +39,15 @@ def _open(args: argparse.Namespace, streams: dict | None = None) -> Connection:
     return Connection(args.connect, stream_rates=streams if streams is not None else {})
 
 
+#: Seconds after a vehicle's discovery in which a second vehicle with its
+#: system id shows (one heartbeat period, and some).
+SETTLE_S = 1.5
+
+
 def _vehicle(conn: Connection, args: argparse.Namespace):
-    return conn.wait_vehicle(args.sysid, timeout=args.timeout)
+    vehicle = conn.wait_vehicle(args.sysid, timeout=args.timeout)
+    conn.check_system_ids(settle_s=SETTLE_S)  # before anything is sent to two vehicles
+    return vehicle
 
 
 @contextlib.contextmanager
@@ -134,6 +141,7 @@ def _cmd_status(args: argparse.Namespace) -> int:
     with conn, _one_id_per_vehicle(conn):
         conn.wait_vehicles(1, timeout=args.timeout)
         time.sleep(args.listen)  # let the requested streams arrive
+        conn.check_system_ids(settle_s=SETTLE_S)
         # HOME_POSITION comes every 2 s: a vehicle with a fix may need that long
         # more before its position counts (an origin known).
         deadline = time.monotonic() + 2.5

@@ -454,6 +454,7 @@ class Connection:
         self._vehicles: dict[int, Vehicle] = {}
         self._sources = HeartbeatSources(lost_timeout)
         self._duplicates: dict[int, DuplicateSystemIdError] = {}
+        self._found_at: dict[int, float] = {}  # sysid -> time.monotonic() of discovery
         self._vehicles_changed = threading.Condition()
         self._new_vehicle_callbacks: list[Callable[[Vehicle], None]] = []
         self._closed = threading.Event()
@@ -507,6 +508,7 @@ class Connection:
             vehicle = Vehicle(self, link, peer, msg)
             with self._vehicles_changed:
                 self._vehicles[sysid] = vehicle
+                self._found_at[sysid] = time.monotonic()
                 self._vehicles_changed.notify_all()
             for callback in list(self._new_vehicle_callbacks):
                 callback(vehicle)
@@ -527,11 +529,19 @@ class Connection:
             with self._vehicles_changed:
                 self._duplicates[sysid] = error
                 self._vehicles_changed.notify_all()
-            log.warning("uav_bridge: %s", error)
+            log.info("uav_bridge: %s", error)  # raised by check_system_ids
 
-    def check_system_ids(self) -> None:
-        """Raise :class:`DuplicateSystemIdError` if a system id is heard from two sources."""
+    def check_system_ids(self, settle_s: float = 0.0) -> None:
+        """Raise :class:`DuplicateSystemIdError` if a system id is heard from two sources.
+
+        A second source shows once each has sent a HEARTBEAT after the other's
+        first, about one heartbeat period after the discovery: `settle_s` waits
+        until that long after the last vehicle was found (1.5 s for 1 Hz).
+        """
         with self._vehicles_changed:
+            until = max(self._found_at.values(), default=0.0) + settle_s
+            while not self._duplicates and (left := until - time.monotonic()) > 0:
+                self._vehicles_changed.wait(left)
             if self._duplicates:
                 raise self._duplicates[min(self._duplicates)]
 

@@ -132,6 +132,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from mission.domain import Scenario, TaskSet
     from mission.geodesy import LocalFrame
     from mission.geoinput import load_tasks
+    from uav_bridge.commands import SETTLE_S
     from uav_bridge.connection import Connection
     from uav_bridge.live import LiveOptions, run_live
 
@@ -154,6 +155,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     with Connection(args.connect, lost_timeout=args.lost_timeout) as conn:
         print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
+        conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
         _wait_for_fix(conn, vehicles, args.fix_timeout)
         fleet = fleet_from_args(args, len(vehicles))
         if sc is None:
