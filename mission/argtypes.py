@@ -9,10 +9,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import re
+from collections.abc import Sequence
 
 __all__ = [
     "float_list",
     "int_list",
+    "join_negative_values",
     "key_value",
     "lat_lon",
     "non_negative",
@@ -54,6 +57,49 @@ def lat_lon(text: str) -> tuple[float, float]:
     except ValueError:
         raise argparse.ArgumentTypeError(f"{text!r} is not LAT,LON (decimal degrees)") from None
     return lat, lon
+
+
+# A comma-separated list whose first item is a negative number: "-35.36,149.16"
+# (or meant to be: "-35.36,east" then gets the option's own error, not argparse's
+# "expected one argument").
+_NEGATIVE_LIST = re.compile(r"^-\.?\d.*,")
+_OPTION = re.compile(r"^--?[A-Za-z][-\w]*$")
+
+
+def join_negative_values(argv: Sequence[str]) -> list[str]:
+    """``--depot -35.36,149.16`` -> ``--depot=-35.36,149.16``, for argparse.
+
+    argparse takes a word after an option for its value only when it does not
+    start with ``-``, or looks like one negative number ("-35.36"). A southern
+    latitude or a western longitude first in LAT,LON does neither, so argparse
+    reads it as an unknown option ("expected one argument"); the documented way
+    around is the ``--option=value`` form. This does that for the user: an
+    option word (``--name`` or ``-x``, without ``=``) followed by a
+    comma-separated list starting with a negative number is joined with ``=``
+    (single negative numbers argparse reads by itself). Nothing after ``--`` is
+    touched.
+
+    Examples
+    --------
+    >>> join_negative_values(["run", "--depot", "-35.36,149.16", "--seed", "-1"])
+    ['run', '--depot=-35.36,149.16', '--seed', '-1']
+    """
+    out: list[str] = []
+    words = list(argv)
+    k = 0
+    while k < len(words):
+        word = words[k]
+        if word == "--":
+            out += words[k:]
+            break
+        nxt = words[k + 1] if k + 1 < len(words) else None
+        if nxt is not None and _OPTION.match(word) and _NEGATIVE_LIST.match(nxt):
+            out.append(f"{word}={nxt}")
+            k += 2
+            continue
+        out.append(word)
+        k += 1
+    return out
 
 
 def key_value(text: str) -> tuple[str, object]:

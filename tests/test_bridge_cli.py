@@ -170,3 +170,94 @@ def test_help_explains_every_option():
             timeout=60,
         )
         assert proc.returncode == 0 and "--connect URL" in proc.stdout and "--json" in proc.stdout
+
+
+# ----------------------------------------------------------------------------- LAT,LON
+
+
+def _lat_lon_options():
+    """(subcommand, option, dest) of every LAT,LON option of mrta."""
+    from uav_bridge.cli import build_parser
+
+    sub = build_parser()._subparsers._group_actions[0]
+    return [
+        (name, action.option_strings[-1], action.dest)
+        for name, p in sub.choices.items()
+        for action in p._actions
+        if action.metavar == "LAT,LON"
+    ]
+
+
+# What else each subcommand needs to parse.
+_REQUIRED = {
+    "simulate": ["--generate", "3", "--robots", "1"],
+    "run": ["--connect", "udpin:127.0.0.1:14550", "--tasks", "t.csv"],
+    "stub": [],
+}
+
+
+def test_every_lat_lon_option_takes_a_negative_first_number():
+    from mission.argtypes import join_negative_values
+    from uav_bridge.cli import build_parser
+
+    found = _lat_lon_options()
+    assert {(c, o) for c, o, _ in found} == {
+        ("simulate", "--depot"),
+        ("run", "--depot"),
+        ("stub", "--home"),
+    }  # a new one: add it to _REQUIRED
+    for command, option, dest in found:
+        for words in ([option, "-35.36,149.16"], [f"{option}=-35.36,149.16"]):
+            argv = [command, *words, *_REQUIRED[command]]
+            args = build_parser().parse_args(join_negative_values(argv))
+            assert getattr(args, dest) == (-35.36, 149.16), argv
+        argv = [command, option, "-19.5,-155.25", *_REQUIRED[command]]
+        args = build_parser().parse_args(join_negative_values(argv))
+        assert getattr(args, dest) == (-19.5, -155.25)
+
+
+def test_join_negative_values_touches_only_an_option_and_its_number_list():
+    from mission.argtypes import join_negative_values
+
+    assert join_negative_values(["--depot", "-35.36, 149.16", "--seed", "-3"]) == [
+        "--depot=-35.36, 149.16",
+        "--seed",
+        "-3",  # one negative number argparse reads by itself
+    ]
+    assert join_negative_values(["--depot", "-1e1,2", "-x", "-.5,3"]) == [
+        "--depot=-1e1,2",
+        "-x=-.5,3",
+    ]
+    same = ["run", "--depot=-35,149", "--tasks", "-35,149", "--", "--depot", "-1,2"]
+    assert join_negative_values(same[:2]) == same[:2]
+    assert join_negative_values(same)[-3:] == ["--", "--depot", "-1,2"]
+    assert join_negative_values(["--depot", "-a,1"]) == ["--depot", "-a,1"]
+    assert join_negative_values(["--depot", "-35,east"]) == ["--depot=-35,east"]
+
+
+def test_simulate_with_a_southern_depot_both_forms(capsys, tmp_path):
+    tasks = tmp_path / "t.csv"
+    tasks.write_text("id,lat,lon,deadline_min\n1,-35.35,149.17,120\n2,-35.37,149.15,120\n")
+    outs = []
+    for depot in (["--depot", "-35.36,149.16"], ["--depot=-35.36,149.16"]):
+        code, out, err = _run(
+            capsys, "simulate", "--tasks", str(tasks), *depot, "--robots", "1", "--json"
+        )
+        assert code == 0, err
+        outs.append(json.loads(out))
+    for d in outs:
+        d.pop("wall_time_s", None)
+        d.pop("compute_time_s_per_robot", None)
+        d.pop("compute_time_s_total", None)
+        d.pop("decision_time_ms_median", None)
+    assert outs[0] == outs[1] and outs[0]["tasks_done"] == 2
+
+
+def test_bad_lat_lon_is_one_line_naming_the_option(capsys):
+    code = None
+    with pytest.raises(SystemExit) as exit_:
+        main(["simulate", "--generate", "3", "--robots", "1", "--depot", "-35.36,east"])
+    code = exit_.value.code
+    err = capsys.readouterr().err
+    assert code == 2 and "argument --depot: '-35.36,east' is not LAT,LON" in err
+    assert "Traceback" not in err

@@ -13,6 +13,8 @@ import sys
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
 
+from mission.argtypes import join_negative_values
+
 # Modules that provide subcommands (each has ``add_parser(subparsers)``), in the
 # order `mrta --help` lists them.
 SUBCOMMAND_MODULES: tuple[str, ...] = (
@@ -48,7 +50,8 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    # "--depot -35.36,149.16" as well as "--depot=-35.36,149.16" (see there).
+    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
