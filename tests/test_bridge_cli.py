@@ -261,3 +261,55 @@ def test_bad_lat_lon_is_one_line_naming_the_option(capsys):
     err = capsys.readouterr().err
     assert code == 2 and "argument --depot: '-35.36,east' is not LAT,LON" in err
     assert "Traceback" not in err
+
+
+# ----------------------------------------------------------------------------- prefixes
+
+
+def test_refused_upload_names_the_vehicle_once(capsys, plan):
+    path, _ = plan
+    port = free_udp_port()
+    with ScriptedVehicle(port, ack_result=mavlink.MAV_MISSION_DENIED):
+        code, _, err = _run(
+            capsys, "upload", "--connect", f"udpin:127.0.0.1:{port}", "--plan", str(path)
+        )
+    assert code == 2
+    (line,) = err.strip().splitlines()
+    assert line == "mrta upload: error: vehicle 1 rejected the mission upload: MAV_MISSION_DENIED"
+
+
+def test_run_summary_names_a_refusing_vehicle_once(capsys, tmp_path):
+    from sim_stub import Swarm, VehicleConfig
+
+    tasks = tmp_path / "t.csv"
+    tasks.write_text("id,lat,lon,deadline_min\n1,47.401,8.549,3\n")
+    config = VehicleConfig(position_delay_s=0.5)
+    with Swarm(1, speedup=300, home=DEPOT, config=config) as swarm:
+        swarm.vehicle(1).refuse_uploads()
+        argv = ["run", "--connect", swarm.endpoints[0][1], "--tasks", str(tasks), "--quiet"]
+        code, out, _ = _run(capsys, *argv, "--speedup", "300", "--timeout", "60")
+        code_json, out_json, _ = _run(
+            capsys, *argv, "--speedup", "300", "--timeout", "60", "--json"
+        )
+    assert code == 0 == code_json  # the task expired: the run is over
+    refused = [line for line in out.splitlines() if "upload refused" in line]
+    assert refused == [
+        "    upload refused: vehicle 1 rejected the mission upload: MAV_MISSION_DENIED"
+    ]
+    live = json.loads(out_json)["live"]
+    assert live["rejected"] == ["vehicle 1 rejected the mission upload: MAV_MISSION_DENIED"]
+    events = live["vehicles"][0]["events"]
+    (event,) = [e for e in events if "mission refused" in e]
+    assert event.count("vehicle 1") == 1, event
+
+
+def test_naming_helpers():
+    from uav_bridge.naming import about_vehicle, error_text, without_vehicle
+
+    assert about_vehicle(1, "vehicle 1: verify failed") == "vehicle 1: verify failed"
+    assert about_vehicle(1, "verify failed") == "vehicle 1: verify failed"
+    assert about_vehicle(1, "vehicle 12: lost") == "vehicle 1: vehicle 12: lost"
+    assert without_vehicle(3, "vehicle 3 did not arm") == "did not arm"
+    assert error_text(2, TimeoutError("vehicle 2: no COMMAND_ACK")) == (
+        "TimeoutError: no COMMAND_ACK"
+    )

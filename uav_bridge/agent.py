@@ -80,6 +80,7 @@ from mission.domain import HORIZON_MIN, PAYLOAD, SPEED_KM_PER_MIN
 from mission.methods import make_method
 from mission.metrics import Stop
 from uav_bridge.mission_items import FlightProfile, Mission, build_mission
+from uav_bridge.naming import about_vehicle, error_text, without_vehicle
 from uav_bridge.peers import ACTIVE, LOST, RETIRED, PeerBus, PeerState, PeerView, beaten
 
 __all__ = ["Agent", "AgentConfig", "MissionClock"]
@@ -378,7 +379,7 @@ class Agent:
                 self._step()
         except Exception as exc:  # reported by the ground station; never silent
             self.error = exc
-            self._log(f"agent error: {exc!r}")
+            self._log(f"agent error: {error_text(self.id, exc)}")
             self.state = "retired"
             self.status = RETIRED
             with contextlib.suppress(Exception):
@@ -965,8 +966,9 @@ class Agent:
                 self._lose(now)
                 return
             back = [k for k in (task, queued) if k is not None]
-            self.rejections.append(f"vehicle {self.id}: {exc}")
-            self._log(f"mission refused ({exc}); task(s) {back} handed back; retired")
+            self.rejections.append(about_vehicle(self.id, str(exc)))
+            refusal = without_vehicle(self.id, str(exc))
+            self._log(f"mission refused ({refusal}); task(s) {back} handed back; retired")
             self.task = self.next_task = None
             self.flight = None
             self.state, self.status = "retired", RETIRED

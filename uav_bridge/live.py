@@ -33,6 +33,7 @@ from mission.domain import Scenario
 from mission.metrics import Result, Stop
 from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
+from uav_bridge.naming import error_text
 from uav_bridge.peers import InProcessBus, PeerBus, PeerView, TaskNotice
 
 __all__ = ["LiveOptions", "LiveResult", "TaskFeed", "run_live"]
@@ -468,7 +469,9 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
             "p95": _percentile(ack, 95),
             "count": len(ack),
         },
-        "errors": [f"vehicle {a.id}: {a.error!r}" for a in agents if a.error is not None],
+        "errors": [
+            f"vehicle {a.id}: {error_text(a.id, a.error)}" for a in agents if a.error is not None
+        ],
         "notes": list(feed.notes),
     }
     return LiveResult(
