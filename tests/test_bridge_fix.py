@@ -259,7 +259,7 @@ def test_run_waits_for_the_fix_and_takes_home_as_the_depot(capsys, tmp_path):
     """No --depot, no depot in the file: the depot is the vehicle's home, not 0,0."""
     tasks = tmp_path / "t.csv"
     _tasks_csv(tasks, [(1, 1.5, 1.0), (2, -1.0, 1.5)])
-    config = VehicleConfig(position_delay_s=3.0, turnaround_s=0.0)
+    config = VehicleConfig(position_delay_s=8.0, turnaround_s=0.0)  # origin at 4 s
     with Swarm(1, autopilot="ardupilot", speedup=300, home=HOME, config=config) as swarm:
         code, out, err = _run(
             capsys, "run", "--connect", swarm.endpoints[0][1], "--tasks", tasks,
