@@ -82,6 +82,7 @@ from mission.methods import make_method
 from mission.metrics import Stop
 from uav_bridge.delivery import GRIPPER_RELEASED, ReleaseWatch
 from uav_bridge.mission_items import FlightProfile, Mission, build_mission
+from uav_bridge.naming import about_vehicle, error_text, without_vehicle
 from uav_bridge.peers import ACTIVE, LOST, RETIRED, PeerBus, PeerState, PeerView, beaten
 from uav_bridge.takeover import take_over
 from uav_bridge.turnaround import SWAP_MODES, turn_around
@@ -413,7 +414,7 @@ class Agent:
                 self._step()
         except Exception as exc:  # reported by the ground station; never silent
             self.error = exc
-            self._log(f"agent error: {exc!r}")
+            self._log(f"agent error: {error_text(self.id, exc)}")
             self.state = "retired"
             self.status = RETIRED
             with contextlib.suppress(Exception):
@@ -1005,14 +1006,16 @@ class Agent:
             self.flight = None
             if isinstance(exc, ArmError) and not self.vehicle.telemetry.airborne:
                 # Pre-arm checks that have not passed yet: shown, and tried again.
-                self._log(f"not ready to fly ({exc}); task(s) {back} handed back; will retry")
+                reason = without_vehicle(self.id, str(exc))
+                self._log(f"not ready to fly ({reason}); task(s) {back} handed back; will retry")
                 self.state = "idle"
                 self._retry_at = time.monotonic() + ARM_RETRY_S
                 self._idle_version = None
                 self._publish()
                 return
-            self.rejections.append(str(exc))
-            self._log(f"mission refused ({exc}); task(s) {back} handed back; retired")
+            self.rejections.append(about_vehicle(self.id, str(exc)))
+            refusal = without_vehicle(self.id, str(exc))
+            self._log(f"mission refused ({refusal}); task(s) {back} handed back; retired")
             self.state, self.status = "retired", RETIRED
             self._publish()
             if self.telemetry is not None and not self._landed_at_depot(self.telemetry):

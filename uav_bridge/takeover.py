@@ -69,6 +69,14 @@ class TakeoverReport:
     upload_s: float
 
 
+def _check_current(vehicle, seq: int, after: str) -> None:
+    if not vehicle.wait_mission_current(seq, CURRENT_TIMEOUT_S):
+        raise TimeoutError(
+            f"vehicle {vehicle.sysid}: MISSION_CURRENT does not show item {seq} "
+            f"{CURRENT_TIMEOUT_S:g} s after {after}"
+        )
+
+
 def take_over(
     vehicle,
     mission: Mission,
@@ -123,19 +131,14 @@ def take_over(
         if not flying:
             seq = max(seq, 1)
         vehicle.set_current_item(seq)
-        if not vehicle.wait_mission_current(seq, CURRENT_TIMEOUT_S):
-            raise TimeoutError(
-                f"vehicle {vehicle.sysid}: MISSION_CURRENT does not show item {seq} "
-                f"{CURRENT_TIMEOUT_S:g} s after DO_SET_MISSION_CURRENT"
-            )
+        _check_current(vehicle, seq, "DO_SET_MISSION_CURRENT")
         if flying:
             vehicle.set_mode("AUTO")
         else:
             vehicle.start_mission(arm_timeout=arm_timeout)
-    elif flying:
-        vehicle.start_mission(first=seq, arm=False)
     else:
-        vehicle.start_mission(first=seq, arm_timeout=arm_timeout)
+        vehicle.start_mission(first=seq, arm=not flying, arm_timeout=arm_timeout)
+        _check_current(vehicle, seq, "MISSION_START")
     started = time.perf_counter()
     if verify_after:
         vehicle.verify_mission(mission)
