@@ -144,9 +144,19 @@ def _sitl_backend(autopilot: str) -> Iterator[Backend]:
 @contextlib.contextmanager
 def _stub_backend(autopilot: str) -> Iterator[Backend]:
     with Swarm(n=1, autopilot=autopilot, home=DEPOT, speedup=50) as swarm:
+        if autopilot == "px4":
+            # Its PX4 flavour answers only the first address that talks to it, as PX4 does.
+            relay = UdpRelay(swarm.vehicle(1).address)
+            try:
+                with Connection([relay.url]) as conn:
+                    vehicle = conn.wait_vehicle(1, timeout=10)
+                    yield Backend("stub", autopilot, vehicle, relay.url)
+            finally:
+                relay.close()
+            return
         with Connection([url for _, url in swarm.endpoints]) as conn:
             vehicle = conn.wait_vehicle(1, timeout=10)
-            # The stub answers every address that talks to it.
+            # ArduPilot answers every address that talks to it.
             yield Backend(
                 "stub", autopilot, vehicle, f"udpout:127.0.0.1:{swarm.vehicle(1).address[1]}"
             )

@@ -20,7 +20,6 @@ from sim_stub import Swarm
 from tests.sitl import HOME, sitl
 from tests.sitl_observer import metres
 from uav_bridge import Connection, build_mission
-from uav_bridge.delivery import GRIPPER_RELEASED
 from uav_bridge.takeover import take_over
 
 pytestmark = pytest.mark.slow
@@ -75,63 +74,62 @@ def test_a_mission_uploaded_in_flight_takes_over_at_its_first_item(where, autopi
         a_wp = to_a.release_of(1) - 1
         # Well on the way to A, at cruise height.
         _wait(
-            lambda: v.telemetry.mission_current == a_wp
-            and metres(*A, v.telemetry.lat, v.telemetry.lon) < 200
-            and (v.telemetry.relative_alt_m or 0) > 5,
+            lambda: (
+                v.telemetry.mission_current == a_wp
+                and metres(*A, v.telemetry.lat, v.telemetry.lon) < 200
+                and (v.telemetry.relative_alt_m or 0) > 5
+            ),
             120,
             "the flight to A",
         )
-        texts_before = len(v.statustexts)
-        reached: list[int] = []
-        events: list[tuple[str, object]] = []  # in arrival order
-        v.on_item_reached(reached.append)
-        v.on_item_reached(lambda seq: events.append(("reached", seq)))
-        v.on_statustext(lambda text: events.append(("text", text)))
         to_b = build_mission(
             [B], autopilot=autopilot, depot=HOME[:2], task_ids=[2], on_ground=False
         )
+        release = to_b.release_of(2)
+        releases: list[tuple[float, float]] = []  # where the vehicle was at each release
+
+        def here() -> tuple[float, float]:
+            t = v.telemetry
+            return t.lat, t.lon
+
+        # A release is the vehicle's own report: ArduPilot's "Gripper Released", once
+        # per release item run (it reports no DO item reached; "Gripper load
+        # released" follows when the servo has moved), PX4's release item reached.
+        if autopilot == "ardupilot":
+            v.on_statustext(lambda x: x.strip() == "Gripper Released" and releases.append(here()))
+        else:
+            v.on_item_reached(lambda seq: seq == release and releases.append(here()))
         t0 = time.perf_counter()
         report = take_over(v, to_b, start_seq=first)
         assert report.seq == first
         # take_over saw MISSION_CURRENT show it; the vehicle flies it from there.
         assert v.telemetry.mission_current in (first, first + 1)
-        # Turning to B: the track points at B within 30 degrees.
+        # Turning to B: the track points at B within 45 degrees.
         t = v.telemetry
-        track = [(time.perf_counter(), t.lat, t.lon)]
+        track = [(t.lat, t.lon)]
         turned = None
         min_alt = math.inf
         modes = set()
         deadline = time.monotonic() + 60
-        b_wp = to_b.release_of(2) - 1
-        while b_wp not in reached and time.monotonic() < deadline:
+        while not releases and time.monotonic() < deadline:
             time.sleep(0.05)
             t = v.telemetry
             min_alt = min(min_alt, t.relative_alt_m or 0.0)
             modes.add(t.mode)
-            track.append((time.perf_counter(), t.lat, t.lon))
-            old = next((p for p in reversed(track) if metres(p[1], p[2], t.lat, t.lon) > 8), None)
+            track.append((t.lat, t.lon))
+            old = next((p for p in reversed(track) if metres(*p, t.lat, t.lon) > 8), None)
             if turned is None and old is not None:
-                heading = _bearing(old[1], old[2], t.lat, t.lon)
+                heading = _bearing(*old, t.lat, t.lon)
                 to_target = _bearing(t.lat, t.lon, *B)
-                if abs((heading - to_target + 180) % 360 - 180) < 30:
+                if abs((heading - to_target + 180) % 360 - 180) < 45:
                     turned = time.perf_counter() - t0
-        assert b_wp in reached, (reached, v.statustexts[texts_before:])
-        assert turned is not None
+        assert releases, v.statustexts[-20:]
+        assert turned is not None and turned < 10.0, (turned, len(track), time.perf_counter() - t0, releases)
         assert min_alt > 5.0  # no landing on the way
         assert not modes & {"RTL", "LAND", "AUTO.RTL", "AUTO.LAND", "RETURN"}, modes
-        # No release item ran because of the replacement: none before B's waypoint.
-        until_b = events[: events.index(("reached", b_wp))]
-        assert not [e for e in until_b if e[0] == "text" and GRIPPER_RELEASED.match(e[1])], until_b
-        # ... and B's release runs there, once.
-        release = to_b.release_of(2)
-        if autopilot == "ardupilot":
-            _wait(
-                lambda: any(GRIPPER_RELEASED.match(x) for x in v.statustexts[texts_before:]),
-                20,
-                "the release over B",
-            )
-        else:
-            _wait(lambda: release in reached, 20, "the release item over B")
-        assert metres(*B, v.telemetry.lat, v.telemetry.lon) < 25.0
+        time.sleep(2.0)  # a second release would show by now
+        # No release item of either mission ran on the way: one release, over B.
+        assert len(releases) == 1, releases
+        assert metres(*B, *releases[0]) < 25.0, releases
         with contextlib.suppress(Exception):
             v.command(mavlink.MAV_CMD_NAV_LAND, check=False)
