@@ -124,7 +124,12 @@ def test_a_mission_uploaded_in_flight_takes_over_at_its_first_item(where, autopi
                 if abs((heading - to_target + 180) % 360 - 180) < 45:
                     turned = time.perf_counter() - t0
         assert releases, v.statustexts[-20:]
-        assert turned is not None and turned < 10.0, (turned, len(track), time.perf_counter() - t0, releases)
+        assert turned is not None and turned < 10.0, (
+            turned,
+            len(track),
+            time.perf_counter() - t0,
+            releases,
+        )
         assert min_alt > 5.0  # no landing on the way
         assert not modes & {"RTL", "LAND", "AUTO.RTL", "AUTO.LAND", "RETURN"}, modes
         time.sleep(2.0)  # a second release would show by now
