@@ -8,6 +8,7 @@ in test_live_lead.py.
 
 from __future__ import annotations
 
+import time
 from dataclasses import replace
 
 import pytest
@@ -18,6 +19,7 @@ from uav_bridge.battery import RangeModel
 from uav_bridge.mission_protocol import MissionAckError
 from uav_bridge.peers import ACTIVE, LOST, RETIRED, InProcessBus, PeerState, PeerView, TaskNotice
 from uav_bridge.telemetry import Telemetry
+from uav_bridge.vehicle import UploadReport
 
 DEPOT = (47.3977, 8.5456)
 FRAME = LocalFrame(*DEPOT)
@@ -74,12 +76,14 @@ class ScriptedVehicle:
     def upload_mission(self, mission, *, verify: bool = True):
         if self.refuse:
             raise MissionAckError("vehicle 1: mission refused: MAV_MISSION_DENIED")
+        start = time.perf_counter()
         if self.during_upload is not None:
             self.during_upload()
             self.during_upload = None
         self.uploads.append(mission)
         self.verify.append(verify)
         self.mission = mission
+        return UploadReport(len(mission), 0, time.perf_counter() - start, verify)
 
     def start_mission(self, *, first: int = 0, **_) -> None:
         self.starts.append(first)

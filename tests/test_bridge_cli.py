@@ -291,12 +291,13 @@ def test_run_summary_names_a_refusing_vehicle_once(capsys, tmp_path):
         code_json, out_json, _ = _run(
             capsys, *argv, "--speedup", "300", "--timeout", "60", "--json"
         )
-    assert code == 0 == code_json  # the task expired: the run is over
+    assert code == 1 == code_json  # no vehicle left to fly: the run is over, failed
     refused = [line for line in out.splitlines() if "upload refused" in line]
     assert refused == [
         "    upload refused: vehicle 1 rejected the mission upload: MAV_MISSION_DENIED"
     ]
     live = json.loads(out_json)["live"]
+    assert live["ended"] == "no vehicles"
     assert live["rejected"] == ["vehicle 1 rejected the mission upload: MAV_MISSION_DENIED"]
     events = live["vehicles"][0]["events"]
     (event,) = [e for e in events if "mission refused" in e]

@@ -14,12 +14,14 @@ from dataclasses import replace
 from mission.argtypes import non_negative
 from uav_bridge.battery import RangeModel
 from uav_bridge.connection import Connection
+from uav_bridge.mission_items import Mission
 from uav_bridge.mission_protocol import RETRIES, MissionError
 from uav_bridge.planfiles import (
     items_for_autopilot,
     read_mission_file,
     write_mission_file,
 )
+from uav_bridge.takeover import take_over
 
 __all__ = ["add_parser"]
 
@@ -72,15 +74,25 @@ def _cmd_upload(args: argparse.Namespace) -> int:
         items = items_for_autopilot(plan, vehicle.autopilot)
         if not items:
             raise ValueError(f"{args.plan}: the mission has no items")
+        options = {
+            "retries": args.retries,
+            "progress": _progress(f"vehicle {vehicle.sysid}: uploading item", args.json),
+        }
         try:
-            report = vehicle.upload_mission(
-                items,
-                verify=not args.no_verify,
-                retries=args.retries,
-                progress=_progress(f"vehicle {vehicle.sysid}: uploading item", args.json),
-            )
             if args.start:
-                vehicle.start_mission(arm_timeout=args.arm_timeout)
+                # The way this autopilot takes a new mission, in flight too
+                # (ArduPilot: diverted in GUIDED while it goes up).
+                mission = Mission(tuple(items), {}, vehicle.autopilot)
+                report = take_over(
+                    vehicle,
+                    mission,
+                    start_seq=1 if vehicle.autopilot == "ardupilot" and len(items) > 1 else 0,
+                    verify=not args.no_verify,
+                    arm_timeout=args.arm_timeout,
+                    **options,
+                ).upload
+            else:
+                report = vehicle.upload_mission(items, verify=not args.no_verify, **options)
         except MissionError as exc:
             raise ValueError(str(exc)) from None
     summary = {

@@ -71,6 +71,7 @@ class DemoOptions:
     fleet: Fleet | None = None
     lead_min: float = 0.0
     confirm_by_progress: bool = True
+    battery_swap: str = "command"
 
 
 def run_demo(
@@ -145,6 +146,7 @@ def run_demo(
                     progress_s=progress_s,
                     lead_min=o.lead_min,
                     confirm_by_progress=o.confirm_by_progress,
+                    battery_swap=o.battery_swap,
                 ),
                 stop_event=stop_event,
             )

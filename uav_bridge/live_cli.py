@@ -50,6 +50,16 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="seconds without heartbeat after which a vehicle is lost and its task handed back (5)",
     )
+    g.add_argument(
+        "--battery-swap",
+        choices=("command", "wait"),
+        default="command",
+        help="how a vehicle landed at the depot gets its battery back, after --turnaround: "
+        "'command', MAV_CMD_BATTERY_RESET to 100%% (SITL and the stub; a vehicle that refuses "
+        "it is treated as 'wait'); 'wait', nothing is sent and the vehicle flies with the "
+        "battery it reports (a pack swapped by hand). Either way l^r comes from the battery "
+        "reported, so a vehicle that is not full flies what its range allows (command)",
+    )
 
 
 def _add_lead(p: argparse.ArgumentParser, default: float) -> None:
@@ -184,6 +194,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 progress_s=every,
                 lead_min=args.lead_time,
                 confirm_by_progress=args.confirm == "progress",
+                battery_swap=args.battery_swap,
             ),
         )
     return _finish(args, result)
@@ -233,10 +244,14 @@ def _add_run(sub) -> None:
             "knowledge only (its telemetry: battery -> range, position, payload; its peers' "
             "shared states and the open tasks), uploads the mission and starts it, at each "
             "decision point: a lead time before reaching its task (--lead-time), release item "
-            "reached, back at the depot and refilled, new tasks, a peer lost. A task counts as "
-            "delivered only when the vehicle reports the release "
-            "item reached. Ends when every task is done or expired and the vehicles are home, "
-            "or on Ctrl-C (vehicles sent home, summary printed)."
+            "reached, back at the depot and refilled, new tasks, a peer lost. A mission "
+            "uploaded in flight takes over at once (ArduPilot: diverted in GUIDED during the "
+            "upload, so that no item of either mission runs). A task counts as delivered only "
+            "on the vehicle's own reports of the mission it flies: the victim's waypoint "
+            "reached and the release run there (MISSION_ITEM_REACHED of the release item, "
+            "ArduPilot's gripper STATUSTEXT, see --confirm). Waits for every vehicle's GPS fix "
+            "and EKF origin first. Ends when every task is done or expired and the vehicles "
+            "are landed at the depot, or on Ctrl-C (vehicles sent home, summary printed)."
         ),
         epilog="example: mrta run --connect udpin:127.0.0.1:14540 --connect "
         "udpin:127.0.0.1:14541 --tasks victims.geojson --watch",
@@ -341,6 +356,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             fleet=fleet_from_args(args, args.vehicles),
             lead_min=args.lead_time,
             confirm_by_progress=args.confirm == "progress",
+            battery_swap=args.battery_swap,
         ),
         progress=table,
         progress_s=every,

@@ -59,7 +59,7 @@ _FRAME_FAMILY = {
     mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT: mavlink.MAV_FRAME_GLOBAL_TERRAIN_ALT,
 }
 # MAV_CMD values below this are NAV commands (they have a position).
-_FIRST_NON_NAV_COMMAND = 112
+FIRST_NON_NAV_COMMAND = 112
 
 
 @dataclass(frozen=True)
@@ -158,7 +158,7 @@ def _same_encoding(sent: MissionItem, got: MissionItem, tol: float) -> bool:
         return False
     if bool(sent.autocontinue) != bool(got.autocontinue):
         return False
-    has_position = sent.command < _FIRST_NON_NAV_COMMAND
+    has_position = sent.command < FIRST_NON_NAV_COMMAND
     if has_position and _FRAME_FAMILY.get(sent.frame, sent.frame) != _FRAME_FAMILY.get(
         got.frame, got.frame
     ):
@@ -226,7 +226,7 @@ class ReleaseAction:
     def __post_init__(self) -> None:
         if len(self.params) != 4:
             raise ValueError(f"release params must be 4 numbers, got {self.params!r}")
-        if self.command < _FIRST_NON_NAV_COMMAND:
+        if self.command < FIRST_NON_NAV_COMMAND:
             raise ValueError(
                 f"release command {self.command} is a NAV command; use a DO command "
                 "(e.g. MAV_CMD_DO_GRIPPER=211, MAV_CMD_DO_SET_SERVO=183)"

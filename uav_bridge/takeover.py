@@ -35,7 +35,8 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from uav_bridge.mission_items import Mission
+from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, Mission
+from uav_bridge.vehicle import UploadReport
 
 __all__ = ["TakeoverReport", "take_over"]
 
@@ -58,19 +59,39 @@ class TakeoverReport:
         The start acknowledged: the vehicle flies the new mission from `seq`.
     seq : int
         The item it was started at.
-    upload_s : float
-        Seconds the upload took.
+    upload : UploadReport
+        The upload's own report (items, re-sends, seconds, verified).
     """
 
     old_stopped: float
     acked: float
     started: float
     seq: int
-    upload_s: float
+    upload: UploadReport
+
+    @property
+    def upload_s(self) -> float:
+        """Seconds the upload took (read-back included when verified before the start)."""
+        return self.upload.seconds
+
+
+def _divert_target(vehicle, mission: Mission, start_seq: int) -> tuple[float, float, float]:
+    """Where to hold course while the new mission goes up: its first item from
+    `start_seq` with a position, else (a plan of its own) where the vehicle is."""
+    for item in mission.items[start_seq:]:
+        if item.command < FIRST_NON_NAV_COMMAND and (item.x, item.y) != (0, 0):
+            return item.lat, item.lon, item.z
+    t = vehicle.telemetry
+    return t.lat, t.lon, t.relative_alt_m or 0.0
 
 
 def _check_current(vehicle, seq: int, after: str) -> None:
-    if not vehicle.wait_mission_current(seq, CURRENT_TIMEOUT_S):
+    # A vehicle that never reports MISSION_CURRENT (PX4 and ArduPilot always do)
+    # cannot be checked; one that reports another item is not flying this mission.
+    if (
+        not vehicle.wait_mission_current(seq, CURRENT_TIMEOUT_S)
+        and vehicle.telemetry.mission_current is not None
+    ):
         raise TimeoutError(
             f"vehicle {vehicle.sysid}: MISSION_CURRENT does not show item {seq} "
             f"{CURRENT_TIMEOUT_S:g} s after {after}"
@@ -85,6 +106,7 @@ def take_over(
     choose: Callable[[float], int] | None = None,
     verify: bool = True,
     arm_timeout: float = 30.0,
+    **upload_options,
 ) -> TakeoverReport:
     """Make `mission` the one `vehicle` flies, from item `start_seq`.
 
@@ -105,6 +127,8 @@ def take_over(
         `choose`, after the start, so that the start follows the ACK at once.
     arm_timeout : float
         Seconds to keep retrying arming while pre-arm checks refuse.
+    **upload_options
+        Passed to :meth:`~uav_bridge.Vehicle.upload_mission` (``retries``, ``progress``...).
 
     Raises
     ------
@@ -117,12 +141,10 @@ def take_over(
         raise ValueError(f"start_seq {start_seq} is not an item of a {len(mission)}-item mission")
     old_stopped = None
     if ardupilot and flying:
-        target = mission.items[start_seq]
-        vehicle.reposition(target.lat, target.lon, target.z)
+        vehicle.reposition(*_divert_target(vehicle, mission, start_seq))
         old_stopped = time.perf_counter()
     verify_after = verify and flying and not ardupilot and choose is not None
-    sent = time.perf_counter()
-    vehicle.upload_mission(mission, verify=verify and not verify_after)
+    upload = vehicle.upload_mission(mission, verify=verify and not verify_after, **upload_options)
     acked = time.perf_counter()
     if old_stopped is None:
         old_stopped = acked
@@ -142,4 +164,4 @@ def take_over(
     started = time.perf_counter()
     if verify_after:
         vehicle.verify_mission(mission)
-    return TakeoverReport(old_stopped, acked, started, seq, acked - sent)
+    return TakeoverReport(old_stopped, acked, started, seq, upload)
