@@ -72,6 +72,7 @@ import math
 import queue
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
@@ -151,8 +152,11 @@ class AgentConfig:
         Wall seconds a vehicle with a mission may sit on the ground at the
         depot (a start from the ground takes off sooner); after that its mission
         did not take off, its tasks go back and it counts as home.
-    battery_swap : {"command", "wait"}
+    battery_swap : {"command", "wait", "confirm"}
         How the battery comes back at the depot (:mod:`uav_bridge.turnaround`).
+    swap_confirmed : callable, optional
+        With ``"confirm"``: ``swap_confirmed(vehicle_id)`` is True once the operator
+        confirmed the swap (:class:`~uav_bridge.turnaround.OperatorConfirmations`).
     """
 
     speed_km_min: float = SPEED_KM_PER_MIN
@@ -170,6 +174,7 @@ class AgentConfig:
     lead_min: float = 0.0
     start_grace_s: float = 5.0
     battery_swap: str = "command"
+    swap_confirmed: Callable[[int], bool] | None = None
 
     def __post_init__(self) -> None:
         if self.battery_swap not in SWAP_MODES:
@@ -724,6 +729,9 @@ class Agent:
         if self.payload < self.cfg.capacity or self._flown:
             if now - since < self.cfg.turnaround_min - 1e-9:
                 return
+            ask = self.cfg.swap_confirmed
+            if self.cfg.battery_swap == "confirm" and not (ask is not None and ask(self.id)):
+                return  # the ground crew has not said the new pack is in yet
             what = turn_around(self.vehicle, self.cfg.battery_swap)
             self._flown = False
             self.payload = self.cfg.capacity

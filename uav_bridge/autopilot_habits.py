@@ -43,6 +43,13 @@ arm starts the mission     arming in AUTO.MISSION takes off at once;    ``start_
                            loitering").                                 one being flown).
 =========================  ===========================================  ==========================
 
+MISSION_ITEM_REACHED is sent when the item reached *changes*, and that survives a
+new mission: in flight, a vehicle whose last report was seq 0 (the take-off) was
+given a new mission and never reported that mission's seq 0 (its first waypoint),
+only seq 1, 2, 3 after it (``tests/test_takeover.py``, PX4 SITL). So a delivery
+never waits for the waypoint's report on PX4: the release item's report (or a
+later item's, or MISSION_CURRENT past it) confirms it (:mod:`uav_bridge.delivery`).
+
 PX4_SIM_SPEED_FACTOR=K runs SIH K times faster (4.7x measured at 5) and scales
 all of the above: the repeats come K per wall second, the gripper's final ACK
 1/K s later.

@@ -72,6 +72,7 @@ class DemoOptions:
     lead_min: float = 0.0
     confirm_by_progress: bool = True
     battery_swap: str = "command"
+    swap_confirmed: object = None  # callable(vehicle_id) -> bool, for "confirm"
 
 
 def run_demo(
@@ -147,6 +148,7 @@ def run_demo(
                     lead_min=o.lead_min,
                     confirm_by_progress=o.confirm_by_progress,
                     battery_swap=o.battery_swap,
+                    swap_confirmed=o.swap_confirmed,
                 ),
                 stop_event=stop_event,
             )

@@ -63,8 +63,10 @@ class LiveOptions:
     lead_min : float
         Mission minutes before reaching its task at which an agent decides and
         uploads its next one (0: at the release item).
-    battery_swap : {"command", "wait"}
+    battery_swap : {"command", "wait", "confirm"}
         How a landed vehicle's battery comes back (:mod:`uav_bridge.turnaround`).
+    swap_confirmed : callable, optional
+        ``swap_confirmed(vehicle_id)`` for ``"confirm"`` (the operator's word).
     """
 
     speedup: float = 1.0
@@ -80,6 +82,7 @@ class LiveOptions:
     confirm_by_progress: bool = True
     lead_min: float = 0.0
     battery_swap: str = "command"
+    swap_confirmed: Callable[[int], bool] | None = None
 
 
 @dataclass
@@ -266,6 +269,7 @@ def run_live(
         seed=opts.seed,
         lead_min=opts.lead_min,
         battery_swap=opts.battery_swap,
+        swap_confirmed=opts.swap_confirmed,
     )
     model = RangeModel(full_range_km=fleet.full_range, reserve_km=opts.reserve_km)
     agents = []

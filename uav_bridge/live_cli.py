@@ -52,13 +52,15 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
     )
     g.add_argument(
         "--battery-swap",
-        choices=("command", "wait"),
+        choices=("command", "wait", "confirm"),
         default="command",
         help="how a vehicle landed at the depot gets its battery back, after --turnaround: "
         "'command', MAV_CMD_BATTERY_RESET to 100%% (SITL and the stub; a vehicle that refuses "
         "it is treated as 'wait'); 'wait', nothing is sent and the vehicle flies with the "
-        "battery it reports (a pack swapped by hand). Either way l^r comes from the battery "
-        "reported, so a vehicle that is not full flies what its range allows (command)",
+        "battery it reports (a pack swapped by hand); 'confirm', as 'wait' once the operator "
+        "types the vehicle's id (or 'all') on standard input. In every case l^r comes from "
+        "the battery reported, so a vehicle that is not full flies what its range allows "
+        "(command)",
     )
 
 
@@ -195,9 +197,18 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 lead_min=args.lead_time,
                 confirm_by_progress=args.confirm == "progress",
                 battery_swap=args.battery_swap,
+                swap_confirmed=_confirmations(args),
             ),
         )
     return _finish(args, result)
+
+
+def _confirmations(args):
+    if args.battery_swap != "confirm":
+        return None
+    from uav_bridge.turnaround import OperatorConfirmations
+
+    return OperatorConfirmations(sys.stdin, sys.stderr).confirmed
 
 
 def _wait_for_fix(conn, vehicles, timeout: float) -> None:
@@ -357,6 +368,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             lead_min=args.lead_time,
             confirm_by_progress=args.confirm == "progress",
             battery_swap=args.battery_swap,
+            swap_confirmed=_confirmations(args),
         ),
         progress=table,
         progress_s=every,

@@ -10,6 +10,9 @@ How the battery comes back depends on what the vehicle is:
 - ``wait`` (a real vehicle whose battery is swapped by hand, or a monitor that
   sees the new pack): nothing is sent; after the turn-around time the battery
   the vehicle reports is what it flies with.
+- ``confirm`` (a real vehicle and a ground crew): as ``wait``, but the vehicle
+  waits on the ground until the operator confirms the swap
+  (:class:`OperatorConfirmations`: its id, or ``all``, typed on standard input).
 
 In both cases the range the allocator plans with, ``l^r``, is the one the
 reported battery gives (:class:`~uav_bridge.battery.RangeModel`), so a vehicle
@@ -20,13 +23,14 @@ a vehicle without a gripper may refuse that, which is fine.
 
 from __future__ import annotations
 
+import threading
 import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["SWAP_MODES", "turn_around"]
+__all__ = ["SWAP_MODES", "OperatorConfirmations", "turn_around"]
 
-SWAP_MODES = ("command", "wait")
+SWAP_MODES = ("command", "wait", "confirm")
 
 #: Wall seconds to wait for the battery report that follows a BATTERY_RESET.
 REPORT_TIMEOUT_S = 3.0
@@ -38,8 +42,8 @@ def turn_around(vehicle, mode: str = "command") -> str:
     Parameters
     ----------
     vehicle : uav_bridge.Vehicle
-    mode : {"command", "wait"}
-        See the module docs.
+    mode : {"command", "wait", "confirm"}
+        See the module docs (``confirm``: the operator has confirmed; nothing is sent).
 
     Returns
     -------
@@ -77,3 +81,58 @@ def turn_around(vehicle, mode: str = "command") -> str:
         return "?" if x is None else f"{100 * x:.0f}%"
 
     return f"battery {pct(before)} -> {pct(after)}{note}"
+
+
+class OperatorConfirmations:
+    """The ground crew's word that a vehicle's battery was swapped and its kits loaded.
+
+    A reader thread takes lines from `stream` (standard input for ``mrta run
+    --battery-swap confirm``): a vehicle id confirms that vehicle, ``all`` every
+    vehicle waiting now. Anything else is answered on `out` with what is expected,
+    and ignored. :meth:`confirmed` is what an agent asks at the depot; the first
+    time for a vehicle it prints the prompt.
+    """
+
+    def __init__(self, stream, out) -> None:
+        self._out = out
+        self._lock = threading.Lock()
+        self._waiting: set[int] = set()
+        self._granted: set[int] = set()
+        threading.Thread(target=self._read, args=(stream,), daemon=True).start()
+
+    def _say(self, text: str) -> None:
+        print(text, file=self._out, flush=True)
+
+    def _read(self, stream) -> None:
+        for line in stream:
+            word = line.strip().lower()
+            if not word:
+                continue
+            with self._lock:
+                if word == "all":
+                    ids = set(self._waiting)
+                elif word.isdigit() and int(word) in self._waiting:
+                    ids = {int(word)}
+                else:
+                    waiting = ", ".join(map(str, sorted(self._waiting))) or "none"
+                    self._say(
+                        f"battery swap: {word!r} is not a vehicle waiting ({waiting}); "
+                        "type its id or 'all'"
+                    )
+                    continue
+                self._granted |= ids
+                self._waiting -= ids
+
+    def confirmed(self, vehicle: int) -> bool:
+        """True once the operator confirmed `vehicle` (then it must ask again next time)."""
+        with self._lock:
+            if vehicle in self._granted:
+                self._granted.discard(vehicle)
+                return True
+            if vehicle not in self._waiting:
+                self._waiting.add(vehicle)
+                self._say(
+                    f"vehicle {vehicle} is at the depot: swap its battery and load its kits, "
+                    f"then type {vehicle} (or 'all') and Enter"
+                )
+            return False
