@@ -76,8 +76,9 @@ def _missing(autopilot: str) -> str | None:
 
 
 def _p95(values: list[float]) -> float:
+    """Nearest rank: the 19th of 20, the larger of 2."""
     ordered = sorted(values)
-    return ordered[int(0.95 * (len(ordered) - 1))]
+    return ordered[math.ceil(0.95 * len(ordered)) - 1]
 
 
 def _stats(values: list[float], digits: int = 4) -> dict:
