@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import replace
+from types import SimpleNamespace
 
 import pytest
 
@@ -41,6 +42,7 @@ class ScriptedVehicle:
         self.refuse = False
         self.during_upload = None  # called inside upload_mission (a report before the ACK)
         self._callbacks: list = []
+        self.tracker = SimpleNamespace(current_reports=0)
         self.telemetry = Telemetry(1, 1, "px4", 2, armed=False, landed_state="on_ground")
         self.place(0.0, 0.0, on_ground=True)
 
@@ -91,7 +93,7 @@ class ScriptedVehicle:
     def set_current_item(self, seq: int) -> None:
         self.starts.append(("current", seq))
 
-    def wait_mission_current(self, seq: int, timeout: float) -> bool:
+    def wait_mission_current(self, seq: int, timeout: float, since: int | None = None) -> bool:
         return self.starts[-1] == ("current", seq)
 
     def reposition(self, lat: float, lon: float, alt: float) -> None:
@@ -102,9 +104,6 @@ class ScriptedVehicle:
 
     def download_mission(self):
         return list(self.mission.items)
-
-    def verify_mission(self, mission) -> None:
-        assert list(mission.items) == list(self.mission.items)
 
     def return_to_launch(self) -> None:
         pass
@@ -169,7 +168,10 @@ def test_lead_point_decides_from_the_predicted_state_and_uploads_both():
     assert agent.task == 1 and agent.next_task in (2, 3)
     mission = vehicle.uploads[-1]
     assert list(mission.release_seq.values()) == [1, agent.next_task]
-    assert vehicle.starts[-1] == 0 and vehicle.verify[-1] is False  # read back after the start
+    # In flight: diverted first (no item of either mission runs during the upload),
+    # the upload verified, then started at A's waypoint.
+    assert vehicle.starts[-2][0] == "reposition" and vehicle.starts[-1] == 0
+    assert vehicle.verify[-1] is True
     assert agent.lead_decisions == 1
     mine = ground.snapshot()[0][0]
     assert (mine.claim, mine.next_claim) == (1, agent.next_task)

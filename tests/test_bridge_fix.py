@@ -16,7 +16,7 @@ import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission.geodesy import LocalFrame
-from sim_stub import Swarm, VehicleConfig
+from sim_stub import BatteryPack, Swarm, VehicleConfig
 from tests.test_stub_client import Client
 from uav_bridge.cli import main
 from uav_bridge.connection import Connection
@@ -259,7 +259,8 @@ def test_run_waits_for_the_fix_and_takes_home_as_the_depot(capsys, tmp_path):
     """No --depot, no depot in the file: the depot is the vehicle's home, not 0,0."""
     tasks = tmp_path / "t.csv"
     _tasks_csv(tasks, [(1, 1.5, 1.0), (2, -1.0, 1.5)])
-    config = VehicleConfig(position_delay_s=8.0, turnaround_s=0.0)  # origin at 4 s
+    # origin at 4 s; the paper's 140 km pack (the fleet default), not the SITL-like one
+    config = VehicleConfig(position_delay_s=8.0, turnaround_s=0.0, battery=BatteryPack())
     with Swarm(1, autopilot="ardupilot", speedup=300, home=HOME, config=config) as swarm:
         code, out, err = _run(
             capsys, "run", "--connect", swarm.endpoints[0][1], "--tasks", tasks,

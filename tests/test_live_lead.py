@@ -84,9 +84,10 @@ def test_release_during_the_upload_of_the_next_mission_is_delivered_once(tmp_pat
     # The link turns slow (60 ms each way) once the vehicle is on its way to A,
     # after a fast first upload: the agent's lead point, moved earlier only by
     # that fast upload, comes 0.5 mission min (0.5 s at speedup 60) before A, and
-    # the [A, B] upload now takes about a second, so A's release is reported by
-    # the old mission while the new one goes up. A is released once, B from the
-    # new mission.
+    # the [A, B] upload now takes about a second, so A is reached while the new
+    # mission goes up. The vehicle was diverted towards A first (no item of
+    # either mission runs during the upload): A is released once, by whichever
+    # mission got there (the old one only if it did before the divert), B once.
     frame = LocalFrame(*DEPOT)
     a, b = (1.5, 0.0), (1.5, 1.5)
     lines = ["id,lat,lon,deadline_min"]
@@ -112,16 +113,17 @@ def test_release_during_the_upload_of_the_next_mission_is_delivered_once(tmp_pat
         st = swarm.states()[0]
     lv = r.live
     assert lv["ended"] == "complete" and r.result.tasks_done == 2
-    assert lv["lead_decisions"] == 1 and lv["lead_races"] == 1
+    assert lv["lead_decisions"] == 1 and lv["lead_races"] in (0, 1)
     assert lv["double_releases"] == 0
     events = " | ".join(lv["vehicles"][0]["events"])
-    assert "released during the upload of the next mission; started at the next task" in events
-    # The stub: one kit over A (from the old mission, release at seq 2 of
-    # [takeoff, A, release, depot, land]) and one over B, from the new mission
-    # [A, release, B, release, depot, land] started at B (release at seq 3).
+    if lv["lead_races"]:
+        assert "released during the upload of the next mission; started at the next task" in events
+    # The stub: one kit over A (the old mission's release, seq 2 of [takeoff, A,
+    # release, depot, land], or the new one's, seq 1 of [A, release, B, release,
+    # depot, land]) and one over B (seq 3 of the new mission).
     spots = [(rel.seq, *map(float, frame.to_local(rel.lat, rel.lon))) for rel in st.releases]
     assert len(spots) == 2
-    assert spots[0][0] == 2 and math.dist(spots[0][1:], a) < 0.02
+    assert spots[0][0] == (2 if lv["lead_races"] else 1) and math.dist(spots[0][1:], a) < 0.02
     assert spots[1][0] == 3 and math.dist(spots[1][1:], b) < 0.02
     # A is booked when its release was reported (not at the lead point, nor when
     # the upload ended): the stub's time between the two kits is the books'.

@@ -35,22 +35,17 @@ to the depot and land) and started. A mission that is not the next task needs
 no upload: the current one already ends at the depot (unless it still goes on
 to a next task given up since; then the depot mission is uploaded).
 
-The release of A can happen while the [A, B] mission is being uploaded (its
-report comes before the new MISSION_ACK). That report is the vehicle's and is
-taken as A's delivery, and the new mission is started at B's waypoint right
-at the ACK, before the read-back check, which for these uploads follows the
-start: starting at B is one command, where uploading [B, ...] instead would
-leave the vehicle flying the new mission's A items (back over A, releasing
-again) for a whole upload. A release reported over A after that is counted as a
-double release, never as a second delivery. Every [A, B] mission is started
-at an explicit item (A's waypoint, or B's after such a race), because a
-vehicle in flight restarts a new mission from its first item (PX4) or keeps
-the old mission's index (ArduPilot): MISSION_START's first item on PX4,
-a divert to GUIDED, DO_SET_MISSION_CURRENT and AUTO on ArduPilot (see
-:mod:`uav_bridge.takeover`).
-The window left is one round trip between the vehicle's ACK and its start
-command; a lead time well above the upload time (the demo's 1 minute) keeps
-the release out of the upload altogether.
+Every mission given in flight takes over the same way on both autopilots
+(:mod:`uav_bridge.takeover`): the vehicle is first diverted towards the new
+mission's first target in its guided mode (DO_REPOSITION: ArduPilot GUIDED, PX4
+AUTO.LOITER), which stops the old mission, so no item of either mission runs
+while the new one goes up and is verified; then it is started at an explicit
+item. The release of A can still come between the decision and the divert, and
+its report may arrive while the new mission goes up: any report before the new
+mission is started belongs to the old one. That report is the vehicle's and is
+taken as A's delivery, and the new mission is started at B's waypoint instead
+of A's. A release reported over A after that is counted as a double release, never
+as a second delivery.
 
 A task counts as delivered only when the vehicle reports its release item
 reached: MISSION_ITEM_REACHED of the release item, or, when that one message is
@@ -954,15 +949,14 @@ class Agent:
     def _depot_ll(self) -> tuple[float, float]:
         return (float(self.frame.lat), float(self.frame.lon))
 
-    def _old_release(self, old: _Flight | None, stopped: float) -> tuple[str, float] | None:
-        """The old mission's report of its task's release, if it came before the old
-        mission stopped (`stopped`, see :class:`~uav_bridge.takeover.TakeoverReport`)."""
+    def _old_release(self, old: _Flight | None, until: float) -> tuple[str, float] | None:
+        """The old mission's report of its task's release, if it came before `until`."""
         if old is None or old.task is None or old.confirmed or old.watch is None:
             return None
         self._drain()
         probe = replace(old.watch)
         for kind, value, at in self._inbox:
-            if at >= stopped:
+            if at >= until:
                 continue
             hit = probe.reached(value, at) if kind == "reached" else probe.text(value, at)
             if hit:
@@ -989,9 +983,10 @@ class Agent:
         race = None
 
         def choose(stopped: float) -> int:
-            # A's waypoint; B's (the item after A's release) if A is done.
+            # A's waypoint; B's (the item after A's release) if A is done. Every
+            # report so far is the old mission's: the new one has not started.
             nonlocal race
-            race = self._old_release(old, stopped)
+            race = self._old_release(old, time.perf_counter())
             seq = mission.release_of(task)
             return seq + 1 if race is not None else seq - 1
 
@@ -1037,8 +1032,8 @@ class Agent:
         self._flown = True
         # The release cannot come sooner than half the flight there (old reports aside).
         earliest = now + 0.5 * d / self.cfg.speed_km_min
-        self.flight = _Flight(mission, task, earliest, report.old_stopped, next_task=queued)
-        self.flight.watch_task(report.old_stopped, self.cfg.confirm_by_progress)
+        self.flight = _Flight(mission, task, earliest, report.started, next_task=queued)
+        self.flight.watch_task(report.started, self.cfg.confirm_by_progress)
         self.state = "to_task" if task is not None else "returning"
         if queued is not None:
             self.lead_decisions += 1

@@ -18,9 +18,14 @@ way (upload, then start) is wrong on ArduPilot:
   needs a NAV_TAKEOFF first; MISSION_START resumes a stopped mission at its old
   index. So: upload, verify, DO_SET_MISSION_CURRENT(1), GUIDED, arm (retried
   while the pre-arm checks refuse), MISSION_START.
-- **PX4, flying.** An upload is atomic (swapped at the final MISSION_ACK); in
-  flight the new mission restarts from its first item. So: upload, then
-  MISSION_START with the first item to fly.
+- **PX4, flying.** An upload is atomic (swapped at the final MISSION_ACK), and
+  in mission mode the new mission is flown from its first item at once: a
+  vehicle that has just served A, still within the acceptance radius, would
+  reach A's waypoint of the new [A, B] mission and release again before the
+  start command that skips it (seen on the stub at speedup 500: one kit twice).
+  So PX4 is diverted too: DO_REPOSITION with the change-mode flag (AUTO.LOITER,
+  the mission pauses; no altitude, as PX4 reads it AMSL), then upload, verify,
+  and MISSION_START with the first item to fly.
 - **PX4, on the ground.** It arms in any mode; arming in AUTO.MISSION starts the
   mission at once. So: upload, verify, arm, MISSION_START.
 
@@ -85,11 +90,11 @@ def _divert_target(vehicle, mission: Mission, start_seq: int) -> tuple[float, fl
     return t.lat, t.lon, t.relative_alt_m or 0.0
 
 
-def _check_current(vehicle, seq: int, after: str) -> None:
+def _check_current(vehicle, seq: int, after: str, since: int) -> None:
     # A vehicle that never reports MISSION_CURRENT (PX4 and ArduPilot always do)
-    # cannot be checked; one that reports another item is not flying this mission.
+    # cannot be checked; one that reports an earlier item is not flying this mission.
     if (
-        not vehicle.wait_mission_current(seq, CURRENT_TIMEOUT_S)
+        not vehicle.wait_mission_current(seq, CURRENT_TIMEOUT_S, since=since)
         and vehicle.telemetry.mission_current is not None
     ):
         raise TimeoutError(
@@ -123,8 +128,8 @@ def take_over(
         mission may have finished a task in the meantime).
     verify : bool, default True
         Read the mission back and compare (what the autopilot keeps, see
-        :func:`~uav_bridge.mission_items.same_mission`). On PX4 in flight with
-        `choose`, after the start, so that the start follows the ACK at once.
+        :func:`~uav_bridge.mission_items.same_mission`), before the start: in
+        flight the vehicle holds its course in the guided mode meanwhile.
     arm_timeout : float
         Seconds to keep retrying arming while pre-arm checks refuse.
     **upload_options
@@ -140,11 +145,11 @@ def take_over(
     if not 0 <= start_seq < len(mission):
         raise ValueError(f"start_seq {start_seq} is not an item of a {len(mission)}-item mission")
     old_stopped = None
-    if ardupilot and flying:
-        vehicle.reposition(*_divert_target(vehicle, mission, start_seq))
+    if flying:
+        lat, lon, alt = _divert_target(vehicle, mission, start_seq)
+        vehicle.reposition(lat, lon, alt if ardupilot else None)
         old_stopped = time.perf_counter()
-    verify_after = verify and flying and not ardupilot and choose is not None
-    upload = vehicle.upload_mission(mission, verify=verify and not verify_after, **upload_options)
+    upload = vehicle.upload_mission(mission, verify=verify, **upload_options)
     acked = time.perf_counter()
     if old_stopped is None:
         old_stopped = acked
@@ -152,16 +157,16 @@ def take_over(
     if ardupilot:
         if not flying:
             seq = max(seq, 1)
+        since = vehicle.tracker.current_reports
         vehicle.set_current_item(seq)
-        _check_current(vehicle, seq, "DO_SET_MISSION_CURRENT")
+        _check_current(vehicle, seq, "DO_SET_MISSION_CURRENT", since)
         if flying:
             vehicle.set_mode("AUTO")
         else:
             vehicle.start_mission(arm_timeout=arm_timeout)
     else:
+        since = vehicle.tracker.current_reports
         vehicle.start_mission(first=seq, arm=not flying, arm_timeout=arm_timeout)
-        _check_current(vehicle, seq, "MISSION_START")
+        _check_current(vehicle, seq, "MISSION_START", since)
     started = time.perf_counter()
-    if verify_after:
-        vehicle.verify_mission(mission)
     return TakeoverReport(old_stopped, acked, started, seq, upload)

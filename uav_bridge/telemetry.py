@@ -209,6 +209,9 @@ class TelemetryTracker:
         with self._lock:
             handler(self, msg, time.monotonic() if now is None else now)
 
+    #: MISSION_CURRENT messages taken so far (to tell a fresh report from an old one).
+    current_reports: int = 0
+
     def reset_mission(self, total: int | None = None) -> None:
         """Forget the items reached (a new mission was uploaded)."""
         with self._lock:
@@ -410,6 +413,7 @@ def _mission_current(t: TelemetryTracker, msg, now: float) -> None:
         t._state["mission_current"] = None
         return
     t._state["mission_current"] = msg.seq
+    t.current_reports += 1
     if total:
         t._state["mission_total"] = total
 

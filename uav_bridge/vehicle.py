@@ -350,29 +350,6 @@ class Vehicle:
                 self._last_reached = None
         return UploadReport(len(items), int(resends), time.perf_counter() - start, verify)
 
-    def verify_mission(
-        self,
-        items: Mission | Sequence[MissionItem],
-        *,
-        retries: int = RETRIES,
-        timeout: float = TIMEOUT_S,
-        item_timeout: float = ITEM_TIMEOUT_S,
-    ) -> None:
-        """Read the mission back and compare it with `items` (what the autopilot keeps,
-        see :mod:`~uav_bridge.readback`), as :meth:`upload_mission` does with `verify`.
-
-        Raises
-        ------
-        MissionVerifyError
-            What the vehicle holds is not `items`.
-        """
-        items = list(items.items if isinstance(items, Mission) else items)
-        kw = self._transfer_kw(retries, timeout, item_timeout, mavlink.MAV_MISSION_TYPE_MISSION)
-        with self._transfer_lock:
-            problem, _ = self._read_back(items, kw)
-        if problem:
-            raise MissionVerifyError(f"vehicle {self.sysid}: verify failed: {problem}")
-
     def _read_back(self, items: list[MissionItem], kw: dict) -> tuple[str | None, int]:
         """Download and compare with `items`, again while the vehicle may be settling."""
         resends, problem = 0, None
@@ -622,26 +599,42 @@ class Vehicle:
         """
         self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
 
-    def wait_mission_current(self, seq: int, timeout: float) -> bool:
-        """Wait until MISSION_CURRENT reports item `seq`; False if it did not in `timeout`."""
+    def wait_mission_current(self, seq: int, timeout: float, *, since: int | None = None) -> bool:
+        """Wait until MISSION_CURRENT reports item `seq`; False if it did not in `timeout`.
+
+        With `since` (a count of :attr:`TelemetryTracker.current_reports` taken
+        before a command), the first report after it that shows `seq` or a later
+        item counts: a fast vehicle may be past `seq` by the time it reports.
+        """
         deadline = time.monotonic() + timeout
-        while self.tracker.snapshot().mission_current != seq:
+        while True:
+            current = self.tracker.snapshot().mission_current
+            if current == seq:
+                return True
+            if (
+                since is not None
+                and current is not None
+                and current > seq
+                and self.tracker.current_reports > since
+            ):
+                return True
             if time.monotonic() > deadline:
                 return False
             time.sleep(0.02)
-        return True
 
-    def reposition(self, lat: float, lon: float, relative_alt_m: float) -> None:
+    def reposition(self, lat: float, lon: float, relative_alt_m: float | None) -> None:
         """Fly to a point now (COMMAND_INT MAV_CMD_DO_REPOSITION), switching to the
-        autopilot's guided mode (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE): a mission in
-        progress stops, so that none of its items runs from here on."""
+        autopilot's guided mode (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: ArduPilot
+        GUIDED, PX4 AUTO.LOITER): a mission in progress stops, so that none of its
+        items runs from here on. `relative_alt_m` None keeps the altitude (PX4 reads
+        a DO_REPOSITION altitude as AMSL, so the bridge sends it none)."""
         self.command_int(
             mavlink.MAV_CMD_DO_REPOSITION,
             mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
             (-1.0, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, float("nan")),
             lat,
             lon,
-            relative_alt_m,
+            float("nan") if relative_alt_m is None else relative_alt_m,
         )
 
     def reset_battery(self, percent: float = 100.0) -> None:
