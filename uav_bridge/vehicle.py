@@ -628,9 +628,17 @@ class Vehicle:
         GUIDED, PX4 AUTO.LOITER): a mission in progress stops, so that none of its
         items runs from here on. `relative_alt_m` None keeps the altitude (PX4 reads
         a DO_REPOSITION altitude as AMSL, so the bridge sends it none)."""
+        # PX4 SITL takes DO_REPOSITION only in MAV_FRAME_GLOBAL_INT (MAV_RESULT 9,
+        # COMMAND_UNSUPPORTED_MAV_FRAME, for frames 0, 3 and 6); with no altitude
+        # that frame says the same as the relative one.
+        frame = (
+            mavlink.MAV_FRAME_GLOBAL_INT
+            if relative_alt_m is None
+            else mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+        )
         self.command_int(
             mavlink.MAV_CMD_DO_REPOSITION,
-            mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+            frame,
             (-1.0, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, float("nan")),
             lat,
             lon,
