@@ -247,6 +247,27 @@ def _px4_bin(root: Path) -> Path:
     return bindir
 
 
+def _spawn(cmd: list[str], cwd: Path, env: dict, log: Path) -> subprocess.Popen:
+    # One start in a CI run failed with an OSError from exec that three re-runs
+    # did not repeat; a second try, then the error with the command.
+    for attempt in range(3):
+        try:
+            with open(log, "wb") as fh:
+                return subprocess.Popen(
+                    cmd,
+                    cwd=cwd,
+                    env=env,
+                    stdout=fh,
+                    stderr=subprocess.STDOUT,
+                    stdin=subprocess.DEVNULL,
+                )
+        except OSError as exc:
+            if attempt == 2:
+                raise RuntimeError(f"could not start {cmd[0]}: {exc}") from exc
+            time.sleep(0.5)
+    raise AssertionError("unreachable")
+
+
 def start_px4(
     count: int,
     root: Path,
@@ -290,24 +311,10 @@ def start_px4(
             workdir = root / "px4" / str(n)
             workdir.mkdir(parents=True, exist_ok=True)
             log = root / f"px4-{n}.log"
-            with open(log, "wb") as fh:
-                # run-instance.sh's line, with our own bin folder (see _px4_bin)
-                proc = subprocess.Popen(
-                    [
-                        str(bindir / "px4"),
-                        "-d",
-                        "-i",
-                        str(n),
-                        "-w",
-                        str(workdir),
-                        str(PX4_DIR / "etc"),
-                    ],
-                    cwd=workdir,
-                    env=env_base,
-                    stdout=fh,
-                    stderr=subprocess.STDOUT,
-                    stdin=subprocess.DEVNULL,
-                )
+            # run-instance.sh's line, with our own bin folder (see _px4_bin)
+            etc = str(PX4_DIR / "etc")
+            cmd = [str(bindir / "px4"), "-d", "-i", str(n), "-w", str(workdir), etc]
+            proc = _spawn(cmd, workdir, env_base, log)
             v = SitlVehicle(
                 "px4",
                 n,
