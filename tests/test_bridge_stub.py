@@ -182,7 +182,7 @@ def test_arm_refused_until_position_estimate_reports_the_reason():
 def test_lost_vehicle_and_streams_requested_from_ardupilot():
     with (
         Swarm(n=3, autopilot="ardupilot", speedup=50) as swarm,
-        Connection([url for _, url in swarm.endpoints], lost_timeout=1.0) as conn,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=2.0) as conn,
     ):
         vehicles = conn.wait_vehicles(3, timeout=10)
         # ArduPilot streams nothing until asked: positions arrive because we asked.
