@@ -56,8 +56,8 @@ class TakeoverReport:
     Attributes
     ----------
     old_stopped : float
-        From here on no item of the old mission runs (ArduPilot: the divert's
-        ACK; PX4: the upload's ACK, which swaps the mission at once).
+        From here on no item of the old mission runs (in flight: the divert's
+        ACK; on the ground, where nothing runs: the upload's ACK).
     acked : float
         The upload's final MISSION_ACK (read-back included when verified before the start).
     started : float
