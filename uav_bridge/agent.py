@@ -949,15 +949,14 @@ class Agent:
     def _depot_ll(self) -> tuple[float, float]:
         return (float(self.frame.lat), float(self.frame.lon))
 
-    def _old_release(self, old: _Flight | None, until: float) -> tuple[str, float] | None:
-        """The old mission's report of its task's release, if it came before `until`."""
+    def _old_release(self, old: _Flight | None) -> tuple[str, float] | None:
+        """The old mission's report of its task's release, if one has come (before
+        the new mission starts, every report is the old mission's)."""
         if old is None or old.task is None or old.confirmed or old.watch is None:
             return None
         self._drain()
         probe = replace(old.watch)
         for kind, value, at in self._inbox:
-            if at >= until:
-                continue
             hit = probe.reached(value, at) if kind == "reached" else probe.text(value, at)
             if hit:
                 return probe.how, at
@@ -982,11 +981,10 @@ class Agent:
         old = self.flight
         race = None
 
-        def choose(stopped: float) -> int:
-            # A's waypoint; B's (the item after A's release) if A is done. Every
-            # report so far is the old mission's: the new one has not started.
+        def choose() -> int:
+            # A's waypoint; B's (the item after A's release) if A is done.
             nonlocal race
-            race = self._old_release(old, time.perf_counter())
+            race = self._old_release(old)
             seq = mission.release_of(task)
             return seq + 1 if race is not None else seq - 1
 

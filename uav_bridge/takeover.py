@@ -108,7 +108,7 @@ def take_over(
     mission: Mission,
     *,
     start_seq: int,
-    choose: Callable[[float], int] | None = None,
+    choose: Callable[[], int] | None = None,
     verify: bool = True,
     arm_timeout: float = 30.0,
     **upload_options,
@@ -123,7 +123,7 @@ def take_over(
     start_seq : int
         The first item to fly (a NAV item with a position when in flight).
     choose : callable, optional
-        ``choose(old_stopped) -> seq``, called once the old mission has stopped
+        ``choose() -> seq``, called once the old mission has stopped
         and the new one is on board, to change the item started at (the old
         mission may have finished a task in the meantime).
     verify : bool, default True
@@ -153,7 +153,7 @@ def take_over(
     acked = time.perf_counter()
     if old_stopped is None:
         old_stopped = acked
-    seq = choose(old_stopped) if choose is not None else start_seq
+    seq = choose() if choose is not None else start_seq
     if ardupilot:
         if not flying:
             seq = max(seq, 1)
