@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 from importlib.metadata import PackageNotFoundError, version
@@ -22,6 +23,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "sim_stub.cli",
     "uav_bridge.commands",
     "uav_bridge.live_cli",
+    "uav_bridge.journal_cli",
 )
 
 
@@ -60,6 +62,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("mrta: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:
+        # The reader (``| head``) has gone: it had what it wanted. Silence the flush at exit.
+        sys.stdout = open(os.devnull, "w")
+        return 0
     except (ValueError, OSError, TimeoutError) as exc:
         # Bad input, unreachable vehicles, missing files: one line, no traceback.
         print(f"mrta {args.command}: error: {exc}", file=sys.stderr)

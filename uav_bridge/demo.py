@@ -73,6 +73,7 @@ class DemoOptions:
     confirm_by_progress: bool = True
     battery_swap: str = "command"
     swap_confirmed: object = None  # callable(vehicle_id) -> bool, for "confirm"
+    journal: object = None  # an open uav_bridge.journal.Journal, or None
 
 
 def run_demo(
@@ -149,6 +150,7 @@ def run_demo(
                     confirm_by_progress=o.confirm_by_progress,
                     battery_swap=o.battery_swap,
                     swap_confirmed=o.swap_confirmed,
+                    journal=o.journal,
                 ),
                 stop_event=stop_event,
             )

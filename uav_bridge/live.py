@@ -33,6 +33,8 @@ from mission.domain import Scenario
 from mission.metrics import Result, Stop
 from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
+from uav_bridge.journal import Journal
+from uav_bridge.journal_bus import BusRecorder
 from uav_bridge.naming import error_text
 from uav_bridge.peers import InProcessBus, PeerBus, PeerView, TaskNotice
 
@@ -67,6 +69,11 @@ class LiveOptions:
         How a landed vehicle's battery comes back (:mod:`uav_bridge.turnaround`).
     swap_confirmed : callable, optional
         ``swap_confirmed(vehicle_id)`` for ``"confirm"`` (the operator's word).
+    journal : Journal, optional
+        Where every event of the run is recorded (:mod:`uav_bridge.journal`);
+        the caller opens and closes it.
+    task_source : str, optional
+        The task file, named in the journal's ``task_accepted`` events.
     """
 
     speedup: float = 1.0
@@ -83,6 +90,8 @@ class LiveOptions:
     lead_min: float = 0.0
     battery_swap: str = "command"
     swap_confirmed: Callable[[int], bool] | None = None
+    journal: Journal | None = None
+    task_source: str | None = None
 
 
 @dataclass
@@ -147,7 +156,13 @@ class TaskFeed:
     (perhaps half written) is reported once and read again when it changes.
     """
 
-    def __init__(self, scenario: Scenario, watch: str | os.PathLike | None = None) -> None:
+    def __init__(
+        self,
+        scenario: Scenario,
+        watch: str | os.PathLike | None = None,
+        *,
+        source: str | None = None,
+    ) -> None:
         if scenario.frame is None:
             raise ValueError("the scenario has no geographic frame (a depot in WGS84)")
         self.frame = scenario.frame
@@ -157,6 +172,10 @@ class TaskFeed:
             for i, (x, y), d, r in zip(t.ids, t.position, t.deadline, t.release, strict=True)
         ]
         self.ids = {n.id for n in self.notices}
+        #: task id -> (file it came from, its 0-based place among that file's tasks)
+        self.sources: dict[int, tuple[str, int]] = {
+            n.id: (source or scenario.name, k) for k, n in enumerate(self.notices)
+        }
         self.watch = Path(watch) if watch is not None else None
         if self.watch is not None and not self.watch.exists():
             raise FileNotFoundError(f"{self.watch}: no such file or folder to watch")
@@ -206,6 +225,7 @@ class TaskFeed:
                     int(tid), float(x[k]), float(y[k]), float(sc.tasks.deadline[k]), release
                 )
                 self.ids.add(n.id)
+                self.sources[n.id] = (str(path), k)
                 new.append(n)
             if len(new) > before and not initial:
                 self.notes.append(
@@ -251,12 +271,59 @@ def run_live(
         raise ValueError("no vehicles to fly")
     if scenario.frame is None:
         raise ValueError("the scenario has no geographic frame (give a depot)")
-    feed = TaskFeed(scenario, opts.watch)
+    feed = TaskFeed(scenario, opts.watch, source=opts.task_source)
     fleet = scenario.fleet
     bus = bus or InProcessBus(latency_s=opts.peer_latency_s, seed=opts.seed)
     ground = PeerView(0, peer_timeout_s=math.inf)
     bus.subscribe(ground.receive)
     clock = MissionClock(opts.speedup)
+    journal = opts.journal
+    accepted = 0  # feed.notices only grows: those before this index are in the journal
+    where: dict[int, tuple[float, float]] = {}
+    if journal is not None:
+        journal.record(
+            "run_started",
+            mission_min=0.0,
+            speedup=opts.speedup,
+            depot=[scenario.frame.lat, scenario.frame.lon],
+            depot_km=list(map(float, feed.frame.origin_km)),
+            horizon_min=scenario.horizon,
+            method=opts.method,
+            lead_min=opts.lead_min,
+            fleet={
+                "speed_km_min": fleet.speed,
+                "range_km": fleet.full_range,
+                "capacity": fleet.capacity,
+            },
+            vehicles=[getattr(v, "sysid", None) for v in vehicles],
+            scenario=scenario.name,
+        )
+        bus.subscribe(BusRecorder(journal, clock.now_min, lambda tid: where.get(tid)).receive)
+
+    def accept(now: float) -> None:
+        # Written before the agents hear of a task, so a journal never lacks a task flown.
+        nonlocal accepted
+        if journal is None:
+            return
+        for n in feed.notices[accepted:]:
+            accepted += 1
+            where[n.id] = (n.x_km, n.y_km)
+            lat, lon = scenario.frame.to_wgs84(n.x_km, n.y_km)
+            src, index = feed.sources.get(n.id, (None, None))
+            journal.record(
+                "task_accepted",
+                mission_min=now,
+                task=n.id,
+                lat=float(lat),
+                lon=float(lon),
+                x_km=n.x_km,
+                y_km=n.y_km,
+                deadline_min=n.deadline_min,
+                release_min=n.release_min,
+                source=src,
+                index=index,
+            )
+
     cfg = AgentConfig(
         speed_km_min=fleet.speed,
         capacity=fleet.capacity,
@@ -282,6 +349,7 @@ def run_live(
     stop_event = stop_event or threading.Event()
 
     def announce(now: float) -> None:
+        accept(now)
         due = [n for n in feed.notices if n.id not in announced and n.release_min <= now]
         if due:
             announced.update(n.id for n in due)
@@ -329,7 +397,18 @@ def run_live(
     for a in agents:
         a.stop(send_home=send_home)
     now = clock.now_min()
-    return _result(agents, feed, ground, scenario, opts, now, time.perf_counter() - t0, ended)
+    result = _result(agents, feed, ground, scenario, opts, now, time.perf_counter() - t0, ended)
+    if journal is not None:
+        journal.record(
+            "run_ended",
+            mission_min=now,
+            ended=ended,
+            summary=result.to_dict(routes=True),
+            tracks={str(k): v for k, v in result.tracks.items()},
+            task_status=result.task_status,
+            depot_km=list(result.depot_km),
+        )
+    return result
 
 
 def _grounded(agent: Agent) -> bool:

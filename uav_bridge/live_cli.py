@@ -3,11 +3,13 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import sys
 
 from mission.argtypes import lat_lon, non_negative, positive, positive_int
 from mission.cli import add_fleet_options, fleet_from_args
+from uav_bridge.journal_cli import add_journal_options, open_journal
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -112,6 +114,10 @@ def _add_output(p: argparse.ArgumentParser, map_default: str | None) -> None:
     p.add_argument("--quiet", action="store_true", help="no live progress on stderr")
 
 
+def _closing(journal):
+    return contextlib.closing(journal) if journal is not None else contextlib.nullcontext()
+
+
 def _progress(args):
     from uav_bridge.live_view import ProgressTable
 
@@ -164,7 +170,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             if depot is not None or "no depot" not in str(exc):
                 raise
-    with Connection(args.connect, lost_timeout=args.lost_timeout) as conn:
+    journal = open_journal(args, "run")
+    with _closing(journal), Connection(args.connect, lost_timeout=args.lost_timeout) as conn:
         print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
         conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
@@ -198,6 +205,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 confirm_by_progress=args.confirm == "progress",
                 battery_swap=args.battery_swap,
                 swap_confirmed=_confirmations(args),
+                journal=journal,
+                task_source=str(tasks_path),
             ),
         )
     return _finish(args, result)
@@ -335,6 +344,7 @@ def _add_run(sub) -> None:
     _add_confirm(p)
     _add_fleet(p)
     _add_output(p, None)
+    add_journal_options(p, "run")
     p.set_defaults(func=_cmd_run)
 
 
@@ -342,16 +352,23 @@ def _add_run(sub) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from uav_bridge.demo import DemoOptions, run_demo
-
     table, every = _progress(args)
+    journal = open_journal(args, "demo")
     if not args.quiet:
         print(
             f"mrta demo: {args.vehicles} stub vehicles, {args.tasks} generated tasks "
             f"(seed {args.seed}), speedup {args.speedup:g}",
             file=sys.stderr,
         )
-    result = run_demo(
+    with _closing(journal):
+        result = _demo(args, journal, table, every)
+    return _finish(args, result)
+
+
+def _demo(args, journal, table, every):
+    from uav_bridge.demo import DemoOptions, run_demo
+
+    return run_demo(
         DemoOptions(
             vehicles=args.vehicles,
             tasks=args.tasks,
@@ -369,11 +386,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             confirm_by_progress=args.confirm == "progress",
             battery_swap=args.battery_swap,
             swap_confirmed=_confirmations(args),
+            journal=journal,
         ),
         progress=table,
         progress_s=every,
     )
-    return _finish(args, result)
 
 
 def _speedup(text: str) -> float:
@@ -444,6 +461,7 @@ def _add_demo(sub) -> None:
     )
     _add_fleet(p)
     _add_output(p, "mrta-demo-routes.png")
+    add_journal_options(p, "demo")
     p.set_defaults(func=_cmd_demo)
 
 

@@ -1,0 +1,360 @@
+"""The mission journal: everything a run promised and did, in a SQLite file that survives a crash.
+
+``mrta run`` and ``mrta demo`` keep a journal by default. Each event is one
+SQLite transaction in WAL mode with ``synchronous=FULL``, so once
+:meth:`Journal.record` returns the event is on disk even if the ground station
+loses power the next instant; an event that must precede an action (a task
+accepted before it is announced to the agents, a mission before it is uploaded)
+is recorded first. ``mrta report FILE`` rebuilds the summary, a per-task
+timeline and the route map from the file alone (:mod:`uav_bridge.journal_report`).
+
+Schema (version :data:`SCHEMA_VERSION`)::
+
+    meta(key TEXT PRIMARY KEY, value TEXT)        -- schema_version, created, command, ...
+    events(seq INTEGER PRIMARY KEY,               -- 1, 2, 3 ... in the order recorded
+           wall REAL,                             -- Unix time of the record
+           mission_min REAL,                      -- mission minute, NULL when not known
+           kind TEXT,                             -- one of EVENT_KINDS
+           vehicle INTEGER, task INTEGER,         -- MAVLink system id / task id, or NULL
+           data TEXT)                             -- the rest, a JSON object
+
+Why SQLite and not a log file: a transaction is atomic (a crash mid-write leaves
+the previous event as the last one, never half of one), the file is one
+portable artefact, and Python ships the library.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import sqlite3
+import threading
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any
+
+__all__ = [
+    "EVENT_KINDS",
+    "SCHEMA_VERSION",
+    "Event",
+    "Journal",
+    "JournalError",
+    "default_journal_path",
+    "read_journal",
+]
+
+SCHEMA_VERSION = 1
+
+#: Every kind of event, and what its ``data`` holds.
+EVENT_KINDS: dict[str, str] = {
+    "run_started": "command line, speedup, depot lat/lon, horizon, fleet, method, vehicles",
+    "task_accepted": "lat, lon, deadline_min, release_min, source (file), index (order in it)",
+    "claim": "a vehicle took a task: stamp, slot ('claim' or 'next')",
+    "claim_dropped": "a vehicle gave a task up (yielded to an earlier claim, or stopped)",
+    "mission_uploading": "items about to be sent: tasks, item count (written before the upload)",
+    "mission_uploaded": "the vehicle's ACK: ok, error text",
+    "item_reached": "seq reached",
+    "release_confirmed": "how (item_reached, gripper, later_item, progress)",
+    "delivered": "a delivery counted for the task: at (mission minute), x_km, y_km",
+    "vehicle_lost": "the vehicle stopped answering",
+    "vehicle_back": "a lost vehicle answered again",
+    "battery_swap": "how the battery came back at the depot",
+    "note": "text",
+    "run_ended": "ended, summary (the keys of run --json)",
+}
+
+_SCHEMA = """
+CREATE TABLE meta(key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE events(
+    seq INTEGER PRIMARY KEY,
+    wall REAL NOT NULL,
+    mission_min REAL,
+    kind TEXT NOT NULL,
+    vehicle INTEGER,
+    task INTEGER,
+    data TEXT NOT NULL
+);
+CREATE INDEX events_task ON events(task);
+"""
+
+
+class JournalError(ValueError):
+    """A journal that cannot be used: not one, a newer schema, or damaged.
+
+    Attributes
+    ----------
+    last_good : int
+        Sequence number of the last event that could be read (0: none).
+    """
+
+    def __init__(self, message: str, last_good: int = 0) -> None:
+        super().__init__(message)
+        self.last_good = last_good
+
+
+@dataclass(frozen=True)
+class Event:
+    """One journal entry (see :data:`EVENT_KINDS`)."""
+
+    seq: int
+    wall: float
+    mission_min: float | None
+    kind: str
+    vehicle: int | None = None
+    task: int | None = None
+    data: dict[str, Any] = field(default_factory=dict)
+
+
+def default_journal_path(command: str, directory: str | os.PathLike | None = None) -> Path:
+    """``mrta-<command>-YYYYmmdd-HHMMSS.journal`` (UTC; a suffix if taken).
+
+    In `directory`, else ``$MRTA_JOURNAL_DIR``, else the working folder.
+    """
+    if directory is None:
+        directory = os.environ.get("MRTA_JOURNAL_DIR") or "."
+    stamp = datetime.now(UTC).strftime("%Y%m%d-%H%M%S")
+    base = Path(directory) / f"mrta-{command}-{stamp}"
+    path, k = base.with_suffix(".journal"), 1
+    while path.exists():
+        k += 1
+        path = Path(f"{base}-{k}.journal")
+    return path
+
+
+def _finite(value: Any) -> Any:
+    # JSON has no NaN or Infinity; a journal must load anywhere, so they become null.
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    if isinstance(value, dict):
+        return {str(k): _finite(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_finite(v) for v in value]
+    if hasattr(value, "item") and callable(value.item):  # numpy scalars
+        return _finite(value.item())
+    return value
+
+
+class Journal:
+    """An open journal for writing, one transaction per :meth:`record`.
+
+    Parameters
+    ----------
+    path : path-like
+        The file. A new journal refuses an existing file unless `append`.
+    append : bool
+        Continue an existing journal (``run --resume``): its schema is checked
+        and new events follow its last one.
+    meta : dict, optional
+        Stored in the ``meta`` table of a new journal (e.g. the command line).
+
+    Raises
+    ------
+    JournalError
+        `path` exists and `append` is false, or it is not a journal of this schema.
+    OSError
+        The file cannot be created (the caller reports it before any flight).
+
+    Notes
+    -----
+    Thread-safe: the agents of a run record from their own threads.
+    """
+
+    def __init__(
+        self,
+        path: str | os.PathLike,
+        *,
+        append: bool = False,
+        meta: dict[str, Any] | None = None,
+    ) -> None:
+        self.path = Path(path)
+        exists = self.path.exists()
+        if exists and not append:
+            raise JournalError(
+                f"{self.path}: journal already exists (give another --journal, or --resume it)"
+            )
+        if not exists and append:
+            raise JournalError(f"{self.path}: no such journal")
+        if not exists and not self.path.parent.is_dir():
+            raise JournalError(f"{self.path}: folder {self.path.parent} does not exist")
+        if exists:
+            _check_schema(self.path)
+        self._lock = threading.Lock()
+        self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
+        self._db.execute("PRAGMA journal_mode=WAL")
+        self._db.execute("PRAGMA synchronous=FULL")
+        if not exists:
+            with self._db:
+                self._db.executescript(_SCHEMA)
+                rows = {"schema_version": str(SCHEMA_VERSION), "created": str(time.time())}
+                rows.update({k: json.dumps(_finite(v)) for k, v in (meta or {}).items()})
+                self._db.executemany("INSERT INTO meta VALUES (?, ?)", rows.items())
+        self._closed = False
+        self.count = 0
+
+    def record(
+        self,
+        kind: str,
+        *,
+        mission_min: float | None = None,
+        vehicle: int | None = None,
+        task: int | None = None,
+        **data: Any,
+    ) -> int:
+        """Write one event and return its sequence number.
+
+        Raises
+        ------
+        ValueError
+            `kind` is not one of :data:`EVENT_KINDS`, or the journal is closed.
+        """
+        if kind not in EVENT_KINDS:
+            raise ValueError(f"unknown journal event kind {kind!r}")
+        text = json.dumps(_finite(data), allow_nan=False, separators=(",", ":"))
+        mm = None if mission_min is None or not math.isfinite(mission_min) else float(mission_min)
+        with self._lock:
+            if self._closed:
+                raise ValueError(f"{self.path}: journal is closed")
+            cur = self._db.execute(
+                "INSERT INTO events(wall, mission_min, kind, vehicle, task, data)"
+                " VALUES (?, ?, ?, ?, ?, ?)",
+                (time.time(), mm, kind, vehicle, task, text),
+            )
+            self.count += 1
+            return int(cur.lastrowid)
+
+    def close(self) -> None:
+        """Checkpoint the WAL into the main file and close (idempotent)."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            try:
+                self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+            finally:
+                self._db.close()
+
+    def __enter__(self) -> Journal:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _connect_read(path: Path) -> sqlite3.Connection:
+    # Read-only, so that reading a crashed run's journal never changes it.
+    return sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro", uri=True)
+
+
+def _check_schema(path: Path) -> dict[str, str]:
+    try:
+        db = _connect_read(path)
+        try:
+            meta = dict(db.execute("SELECT key, value FROM meta").fetchall())
+        finally:
+            db.close()
+    except sqlite3.DatabaseError as exc:
+        raise JournalError(f"{path}: not an mrta journal ({exc})") from None
+    version = meta.get("schema_version")
+    if version is None or not version.isdigit():
+        raise JournalError(f"{path}: not an mrta journal (no schema_version)")
+    if int(version) > SCHEMA_VERSION:
+        raise JournalError(
+            f"{path}: journal schema {version} is newer than this mrta's ({SCHEMA_VERSION})"
+        )
+    return meta
+
+
+@dataclass
+class JournalContents:
+    """What :func:`read_journal` found."""
+
+    path: Path
+    meta: dict[str, Any]
+    events: list[Event]
+    damage: str | None = None  # why reading stopped early, naming the last good event
+
+    @property
+    def last_seq(self) -> int:
+        return self.events[-1].seq if self.events else 0
+
+    def of_kind(self, *kinds: str) -> Iterator[Event]:
+        return (e for e in self.events if e.kind in kinds)
+
+
+def read_journal(path: str | os.PathLike) -> JournalContents:
+    """Every good event of a journal, in order.
+
+    A damaged journal (a torn page, a bad row) is read up to the last good
+    event; :attr:`JournalContents.damage` then says where it stopped.
+
+    Raises
+    ------
+    JournalError
+        Not a journal at all, or of a newer schema.
+    FileNotFoundError
+        No such file.
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such journal")
+    meta_text = _check_schema(path)
+    meta: dict[str, Any] = {}
+    for k, v in meta_text.items():
+        try:
+            meta[k] = json.loads(v)
+        except ValueError:
+            meta[k] = v
+    events: list[Event] = []
+    damage = None
+    db = _connect_read(path)
+    try:
+        cur = db.execute(
+            "SELECT seq, wall, mission_min, kind, vehicle, task, data FROM events ORDER BY seq"
+        )
+        while True:
+            try:
+                row = cur.fetchone()
+            except sqlite3.DatabaseError as exc:
+                damage = _where(events, f"the file is damaged ({exc})")
+                break
+            if row is None:
+                break
+            try:
+                events.append(_event(row))
+            except (ValueError, TypeError) as exc:
+                damage = _where(events, f"event {row[0]} is unreadable ({exc})")
+                break
+    except sqlite3.DatabaseError as exc:
+        damage = _where(events, f"the file is damaged ({exc})")
+    finally:
+        db.close()
+    return JournalContents(path, meta, events, damage)
+
+
+def _where(events: Sequence[Event], why: str) -> str:
+    if not events:
+        return f"{why}; no event could be read"
+    e = events[-1]
+    return f"{why}; last good event {e.seq} ({e.kind})"
+
+
+def _event(row) -> Event:
+    seq, wall, mm, kind, vehicle, task, data = row
+    if kind not in EVENT_KINDS:
+        raise ValueError(f"unknown kind {kind!r}")
+    payload = json.loads(data)
+    if not isinstance(payload, dict):
+        raise ValueError("data is not a JSON object")
+    return Event(
+        int(seq),
+        float(wall),
+        None if mm is None else float(mm),
+        kind,
+        None if vehicle is None else int(vehicle),
+        None if task is None else int(task),
+        payload,
+    )
