@@ -1,0 +1,214 @@
+"""An agent's part in sharing: its state published, its claims made and yielded.
+
+What a peer sees of this agent is one :class:`~uav_bridge.peers.PeerState`,
+re-published as a beat every ``AgentConfig.beat_s`` (on its own thread: a long
+upload on a lossy link must not make peers think this agent is gone). A claim
+is published *before* the agent checks its peers' (the earlier-claim-wins rule
+of :mod:`uav_bridge.peers`): a claim that a peer's earlier one beats is yielded
+and the agent chooses again. The allocator's input is built here too, from
+this agent's own :class:`~uav_bridge.peers.PeerView` only.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from allocator import Robots, Tasks, feasible_row
+from uav_bridge.peers import ACTIVE, PeerState, beaten
+
+__all__ = ["ClaimsMixin"]
+
+
+class ClaimsMixin:
+    """Publishing, choosing, claiming and yielding (a part of :class:`~uav_bridge.agent.Agent`)."""
+
+    def _publish(self) -> None:
+        with self._pub_lock:
+            self._publish_locked()
+
+    def _beat_loop(self) -> None:
+        # Its own thread: a long upload on a lossy link must not make peers think
+        # this agent is gone.
+        while not self._stop.wait(self.cfg.beat_s / 2):
+            self._beat()
+
+    def _publish_locked(self) -> None:
+        pos, free, rng, pay = self._next_free
+        self._seq += 1
+        active = self.status == ACTIVE
+        stamp = self.bus.publish(
+            PeerState(
+                agent=self.id,
+                seq=self._seq,
+                status=self.status,
+                x_km=float(pos[0]),
+                y_km=float(pos[1]),
+                free_min=float(free),
+                range_km=float(rng),
+                payload=int(pay),
+                claim=self.task if active else None,
+                claim_stamp=self.claim_stamp,
+                delivered=tuple(self.delivered),
+                next_claim=self.next_task if active else None,
+                next_claim_stamp=self.next_stamp,
+            )
+        )
+        if self.task is not None and self.claim_stamp == 0:
+            self.claim_stamp = stamp
+        if self.next_task is not None and self.next_stamp == 0:
+            self.next_stamp = stamp
+        self._last_beat = time.monotonic()
+
+    def _beat(self) -> None:
+        if time.monotonic() - self._last_beat >= self.cfg.beat_s:
+            self._publish()
+
+    def _view_now(
+        self, t, now: float, own: tuple, exclude: set[int] = frozenset()
+    ) -> tuple[Robots, Tasks, list]:
+        """The allocator's input from this agent's view; `own` is its own row
+        (position, free time, range, payload), `exclude` tasks it may not take."""
+        active, _, notices = self.view.snapshot()
+        taken = set(self.view.delivered()) | {tid for tid, _ in self.delivered} | self._excluded
+        taken |= {tid for p in active for tid in p.claims()}
+        taken |= set(exclude)
+        open_ = [
+            n
+            for n in notices.values()
+            if n.id not in taken
+            and n.release_min <= now
+            and min(n.deadline_min, self.cfg.horizon_min) >= now
+        ]
+        rows = [(*own, self.id)]
+        rows += [
+            ((p.x_km, p.y_km), max(p.free_min, now), p.range_km, p.payload, p.agent) for p in active
+        ]
+        robots = Robots(
+            np.array([r[0] for r in rows], dtype=float).reshape(-1, 2),
+            np.array([r[1] for r in rows], dtype=float),
+            np.array([r[2] for r in rows], dtype=float),
+            np.array([r[3] for r in rows], dtype=np.int64),
+            self.cfg.speed_km_min,
+            self.depot,
+            np.array([r[4] for r in rows], dtype=np.int64),
+        )
+        tasks = Tasks(
+            np.array([[n.x_km, n.y_km] for n in open_], dtype=float).reshape(-1, 2),
+            np.array([min(n.deadline_min, self.cfg.horizon_min) for n in open_], dtype=float),
+            np.array([n.id for n in open_], dtype=np.int64),
+        )
+        return robots, tasks, open_
+
+    def _choose(self, t, now: float, own: tuple, exclude: set[int] = frozenset()):
+        robots, tasks, open_ = self._view_now(t, now, own, exclude)
+        c0 = time.perf_counter()
+        choice = None
+        if len(tasks) and feasible_row(robots, 0, tasks, self.cfg.params).any():
+            choice = self.method.decide(self.id, robots, tasks, self.cfg.params)
+        self.decision_ms.append((time.perf_counter() - c0) * 1e3)
+        notice = next((n for n in open_ if n.id == choice), None)
+        return choice, notice
+
+    def _claim(self, t, now: float, own: tuple, *, after: int | None = None):
+        """Choose a task from the next-free state `own` and claim it: as the task,
+        or as the next task `after` that one (then not a candidate). A claim that a
+        peer's earlier claim beats is yielded and another chosen, up to 5 times.
+
+        Returns the notice of the task kept, or None.
+        """
+        exclude = frozenset() if after is None else {after}
+        for _ in range(5):
+            tid, notice = self._choose(t, now, own, exclude)
+            if tid is None:
+                return None
+            tid = int(tid)
+            with self._pub_lock:
+                if after is None:
+                    self.task, self.claim_stamp = tid, 0
+                else:
+                    self.next_task, self.next_stamp = tid, 0
+                self._next_free = self._after(own, notice)
+                self._publish()
+            stamp = self.claim_stamp if after is None else self.next_stamp
+            if not self._beaten(tid, stamp, self.view.snapshot()[0]):
+                return notice
+            self._excluded.add(tid)
+            self.yields += 1
+            if after is None:
+                self.task = None
+                continue
+            with self._pub_lock:  # withdraw the next claim
+                self.next_task, self.next_stamp = None, 0
+                self._next_free = self._free_after(after, t, now)
+                self._publish()
+        return None
+
+    def _beaten(self, task: int, stamp: int, active) -> bool:
+        return task in self.view.delivered() or beaten(task, (stamp, self.id), active) is not None
+
+    def _check_yield(self, t, now: float) -> None:
+        f = self.flight
+        if self.task is None or f is None or f.confirmed:
+            return
+        active, _, _ = self.view.snapshot()
+        if self.next_task is not None and self._beaten(self.next_task, self.next_stamp, active):
+            self._log(f"yields its next task {self.next_task} to a peer's earlier claim")
+            self.yields += 1
+            self._excluded.add(self.next_task)
+            with self._pub_lock:
+                self.next_task, self.next_stamp = None, 0
+                # The mission on board still goes on to it: at the release the
+                # agent decides again and uploads something else, if it finds
+                # no new next task before.
+                f.next_task, f.stale, f.lead_tried = None, True, False
+                self._next_free = self._free_after(self.task, t, now)
+                self._publish()
+        if self._beaten(self.task, self.claim_stamp, active):
+            self._log(f"yields task {self.task} to a peer's earlier claim")
+            self.yields += 1
+            self._excluded.add(self.task)
+            pos = t.position_km(self.frame)
+            if self.next_task is not None and pos is not None:
+                # Skip to the next task, from here: a fresh mission to it.
+                b = self._notice(self.next_task)
+                with self._pub_lock:
+                    self.task, self.claim_stamp = self.next_task, self.next_stamp
+                    self.next_task, self.next_stamp = None, 0
+                    self._publish()
+                self._fly(
+                    self._mission_to([b], pos, airborne=True),
+                    self.task,
+                    now,
+                    time.perf_counter(),
+                    pos,
+                    math.hypot(b.x_km - pos[0], b.y_km - pos[1]),
+                )
+                return
+            self.task = self.next_task = None
+            self._decide_and_fly(t, now, airborne=True, trigger=time.perf_counter(), yielded=True)
+
+    def _free_after(self, tid, t, now: float):
+        """Next-free state after the current task `tid`, flown from here."""
+        pos = t.position_km(self.frame)
+        n = self._notice(tid)
+        if n is None or pos is None or t.remaining_range_km is None:
+            return self._next_free
+        return self._after((pos, now, float(t.remaining_range_km), self.payload), n)
+
+    def _after(self, own: tuple, notice) -> tuple:
+        """The next-free state (position, free time, range, payload) after flying
+        from `own`, such a state, to `notice` and releasing a kit there."""
+        pos, free, rng, payload = own
+        d = math.hypot(notice.x_km - pos[0], notice.y_km - pos[1])
+        return (
+            np.array([notice.x_km, notice.y_km]),
+            free + d / self.cfg.speed_km_min + self.cfg.params.service_time,
+            rng - d,
+            payload - 1,
+        )
+
+    def _notice(self, tid):
+        return None if tid is None else self.view.snapshot()[2].get(tid)
