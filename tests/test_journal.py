@@ -16,7 +16,7 @@ from uav_bridge.cli import main
 from uav_bridge.journal import SCHEMA_VERSION, Journal, JournalError, read_journal
 from uav_bridge.journal_bus import BusRecorder
 from uav_bridge.journal_report import rebuild, timeline
-from uav_bridge.peers import ACTIVE, LOST, InProcessBus, PeerState, encode
+from uav_bridge.peers import ACTIVE, LOST, InProcessBus, PeerState
 
 DEMO = ["demo", "--vehicles", "3", "--tasks", "12", "--speedup", "500", "--quiet"]
 
@@ -155,7 +155,9 @@ def test_demo_journal_gives_back_the_run_summary_and_a_timeline(tmp_path, capsys
     path = tmp_path / "demo.journal"
     assert main([*DEMO, "--json", "--no-map", "--journal", str(path)]) == 0
     run = json.loads(capsys.readouterr().out)
-    assert main(["report", str(path), "--json", "--timeline", "--map", str(tmp_path / "m.png")]) == 0
+    assert (
+        main(["report", str(path), "--json", "--timeline", "--map", str(tmp_path / "m.png")]) == 0
+    )
     rep = json.loads(capsys.readouterr().out)
     assert rep["live"].pop("journal")["damage"] is None
     timeline_rows = rep.pop("timeline")

@@ -36,6 +36,7 @@ import collections
 import contextlib
 import math
 import queue
+import sqlite3
 import threading
 import time
 
@@ -140,6 +141,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self._km_at_stop = 0.0
         self._min_at_stop = 0.0
         self.events: list[str] = []
+        self._journal_failed = False
         self.rejections: list[str] = []
         self.confirmations = {"item_reached": 0, "gripper": 0, "later_item": 0, "progress": 0}
         self.conflicts = 0
@@ -190,6 +192,19 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
 
     def _log(self, text: str) -> None:
         self.events.append(f"{self.clock.now_min():7.2f} min  vehicle {self.id}: {text}")
+
+    def _record(self, kind: str, **data) -> None:
+        """One journal event of this vehicle (no journal: nothing)."""
+        journal = self.cfg.journal
+        if journal is None:
+            return
+        try:
+            journal.record(kind, mission_min=self.clock.now_min(), vehicle=self.id, **data)
+        except (OSError, sqlite3.Error, ValueError) as exc:
+            # The vehicle flies on without its record; said once, not at every event.
+            if not self._journal_failed:
+                self._journal_failed = True
+                self._log(f"journal not written any more ({exc})")
 
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:
@@ -309,6 +324,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             if self.cfg.battery_swap == "confirm" and not (ask is not None and ask(self.id)):
                 return  # the ground crew has not said the new pack is in yet
             what = turn_around(self.vehicle, self.cfg.battery_swap)
+            self._record("battery_swap", how=self.cfg.battery_swap, result=str(what))
             self._flown = False
             self.payload = self.cfg.capacity
             t = self.telemetry = self.vehicle.telemetry

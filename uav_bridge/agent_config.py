@@ -98,6 +98,8 @@ class AgentConfig:
     start_grace_s: float = 5.0
     battery_swap: str = "command"
     swap_confirmed: Callable[[int], bool] | None = None
+    #: a :class:`uav_bridge.journal.Journal` the agent records its missions and releases in
+    journal: object | None = None
 
     def __post_init__(self) -> None:
         if self.battery_swap not in SWAP_MODES:

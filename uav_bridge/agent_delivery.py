@@ -58,6 +58,9 @@ class DeliveryMixin:
             f = self.flight
             if f is None or at < f.since:
                 continue  # nothing to confirm, or a report about the mission before
+            if kind == "reached" and value not in f.reached_logged:
+                f.reached_logged.add(value)  # PX4 repeats each report: one event per item
+                self._record("item_reached", task=f.mission.release_seq.get(value), seq=value)
             if kind == "reached" and value in f.skipped and value in f.mission.release_seq:
                 tid = f.mission.release_seq[value]
                 self.double_releases += 1
@@ -108,6 +111,13 @@ class DeliveryMixin:
             self.delivered.append((tid, now))
         else:
             self._log(f"reached task {tid} after its deadline ({now:.1f} > {deadline:g} min)")
+        self._record(
+            "release_confirmed",
+            task=tid,
+            how=how,
+            on_time=on_time,
+            duplicate_of=None if by_peer is None else by_peer[0],
+        )
         self._stop_here(t, now, tid, delivered=on_time and not conflict, conflict=conflict)
         if f.next_task is not None:
             self._promote(f, now, trigger)

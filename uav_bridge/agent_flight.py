@@ -37,7 +37,7 @@ from __future__ import annotations
 import contextlib
 import math
 import time
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 from uav_bridge.agent_config import ARM_RETRY_S
 from uav_bridge.delivery import ReleaseWatch
@@ -72,6 +72,7 @@ class _Flight:
     lead_tried: bool = False
     stale: bool = False
     skipped: frozenset[int] = frozenset()
+    reached_logged: set[int] = field(default_factory=set)  # seqs already in the journal
 
     @property
     def release(self) -> int:
@@ -255,6 +256,14 @@ class FlightMixin:
             return seq + 1 if race is not None else seq - 1
 
         first = 1 if mission.autopilot == "ardupilot" else 0
+        # Written before the upload: after a crash, this says which item releases which task.
+        self._record(
+            "mission_uploading",
+            task=task,
+            next_task=queued,
+            items=len(mission.items),
+            releases={str(seq): tid for seq, tid in mission.release_seq.items()},
+        )
         try:
             report = take_over(
                 self.vehicle,
@@ -263,6 +272,7 @@ class FlightMixin:
                 choose=choose if queued is not None else None,
             )
         except VehicleError as exc:
+            self._record("mission_uploaded", task=task, ok=False, error=str(exc))
             if race is not None:
                 self._deliver_raced(old, race, now)
             if self.vehicle.telemetry.lost:
@@ -289,6 +299,7 @@ class FlightMixin:
                 with contextlib.suppress(Exception):
                     self.vehicle.return_to_launch()
             return
+        self._record("mission_uploaded", task=task, ok=True, upload_s=report.upload_s)
         self._upload_s.append(report.upload_s)
         self.point_to_ack_ms.append((report.acked - trigger) * 1e3)
         if after_release and task is not None:

@@ -337,6 +337,7 @@ def run_live(
         lead_min=opts.lead_min,
         battery_swap=opts.battery_swap,
         swap_confirmed=opts.swap_confirmed,
+        journal=opts.journal,
     )
     model = RangeModel(full_range_km=fleet.full_range, reserve_km=opts.reserve_km)
     agents = []
