@@ -210,6 +210,32 @@ class FlightMixin:
             after_release=after_release,
         )
 
+    def adopt_flight(self, items, releases: dict[int, int], task: int, next_task, notice) -> None:
+        """Take over the flight the vehicle is on (``run --resume``), before the agent starts.
+
+        `items` is the mission on board, `releases` its release items (seq -> task)
+        still ahead; `task` is claimed at once (and `next_task`, if on board), so
+        no peer deciding after this takes them. `notice` is the task's notice.
+        """
+        now = self.clock.now_min()
+        mission = Mission(tuple(items), dict(releases), self._autopilot())
+        since = time.perf_counter()
+        with self._pub_lock:
+            self.task, self.claim_stamp = task, 0
+            self.next_task, self.next_stamp = next_task, 0
+            self.flight = _Flight(mission, task, now, since, next_task=next_task)
+            self.flight.watch_task(since, self.cfg.confirm_by_progress)
+            self.flight.airborne_seen = True
+            self.state = "to_task"
+            self._flown = True
+            t = self.vehicle.telemetry
+            pos = t.position_km(self.frame)
+            rng = t.remaining_range_km
+            if pos is not None and rng is not None and notice is not None:
+                self._next_free = self._after((pos, now, float(rng), self.payload), notice)
+            self._publish()
+        self._log(f"flies on to task {task} (flight adopted from the journal)")
+
     def _autopilot(self) -> str:
         return self.vehicle.autopilot if self.vehicle.autopilot in ("px4", "ardupilot") else "px4"
 

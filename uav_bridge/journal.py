@@ -52,6 +52,7 @@ SCHEMA_VERSION = 1
 #: Every kind of event, and what its ``data`` holds.
 EVENT_KINDS: dict[str, str] = {
     "run_started": "command line, speedup, depot lat/lon, horizon, fleet, method, vehicles",
+    "run_resumed": "journal event resumed from, start minute, notes (what was reconciled)",
     "task_accepted": "lat, lon, deadline_min, release_min, source (file), index (order in it)",
     "claim": "a vehicle took a task: stamp, slot ('claim' or 'next')",
     "claim_dropped": "a vehicle gave a task up (yielded to an earlier claim, or stopped)",

@@ -18,6 +18,7 @@ mission to the next task started).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import threading
@@ -36,7 +37,8 @@ from uav_bridge.battery import RangeModel
 from uav_bridge.journal import Journal
 from uav_bridge.journal_bus import BusRecorder
 from uav_bridge.naming import error_text
-from uav_bridge.peers import InProcessBus, PeerBus, PeerView, TaskNotice
+from uav_bridge.peers import RETIRED, InProcessBus, PeerBus, PeerState, PeerView, TaskNotice
+from uav_bridge.resume import ResumePlan
 
 __all__ = ["LiveOptions", "LiveResult", "TaskFeed", "run_live"]
 
@@ -74,6 +76,9 @@ class LiveOptions:
         the caller opens and closes it.
     task_source : str, optional
         The task file, named in the journal's ``task_accepted`` events.
+    resume : ResumePlan, optional
+        Go on from a journal (:mod:`uav_bridge.resume`): its clock, books and
+        flights; `scenario` is then the plan's.
     """
 
     speedup: float = 1.0
@@ -92,6 +97,7 @@ class LiveOptions:
     swap_confirmed: Callable[[int], bool] | None = None
     journal: Journal | None = None
     task_source: str | None = None
+    resume: ResumePlan | None = None
 
 
 @dataclass
@@ -276,17 +282,33 @@ def run_live(
     bus = bus or InProcessBus(latency_s=opts.peer_latency_s, seed=opts.seed)
     ground = PeerView(0, peer_timeout_s=math.inf)
     bus.subscribe(ground.receive)
-    clock = MissionClock(opts.speedup)
+    plan = opts.resume
+    if plan is None:
+        clock = MissionClock(opts.speedup)
+    else:  # mission time went on while the ground station was away
+        clock = MissionClock(opts.speedup, time.monotonic() - plan.start_min * 60 / opts.speedup)
     journal = opts.journal
-    accepted = 0  # feed.notices only grows: those before this index are in the journal
-    where: dict[int, tuple[float, float]] = {}
-    if journal is not None:
+    # feed.notices only grows: those before this index are in the journal
+    accepted = 0 if plan is None else len(feed.notices)
+    where: dict[int, tuple[float, float]] = {n.id: (n.x_km, n.y_km) for n in feed.notices}
+    if journal is not None and plan is not None:
+        journal.record(
+            "run_resumed",
+            mission_min=plan.start_min,
+            start_min=plan.start_min,
+            notes=plan.notes,
+            delivered=len(plan.delivered),
+            adopted={str(v): a.task for v, a in plan.adoptions.items()},
+        )
+        bus.subscribe(BusRecorder(journal, clock.now_min, lambda tid: where.get(tid)).receive)
+    elif journal is not None:
         journal.record(
             "run_started",
             mission_min=0.0,
             speedup=opts.speedup,
             depot=[scenario.frame.lat, scenario.frame.lon],
             depot_km=list(map(float, feed.frame.origin_km)),
+            params=dataclasses.asdict(scenario.params),
             horizon_min=scenario.horizon,
             method=opts.method,
             lead_min=opts.lead_min,
@@ -344,6 +366,8 @@ def run_live(
     for v in vehicles:
         v.range_model = model
         agents.append(Agent(v, bus, scenario.frame, clock, cfg))
+    if plan is not None:
+        _resume_books(plan, agents, bus, feed, fleet.capacity)
     t0 = time.perf_counter()
     announced: set[int] = set()
     ended = "complete"
@@ -356,7 +380,7 @@ def run_live(
             announced.update(n.id for n in due)
             bus.publish(due)
 
-    announce(0.0)
+    announce(clock.now_min())
     for a in agents:
         a.start()
     next_progress = 0.0
@@ -410,6 +434,30 @@ def run_live(
             depot_km=list(result.depot_km),
         )
     return result
+
+
+def _resume_books(plan: ResumePlan, agents, bus: PeerBus, feed: TaskFeed, capacity: int) -> None:
+    """Each agent's deliveries, kits and adopted flight from the journal, published
+    before any agent starts deciding, so no peer takes a task already held."""
+    notices = {n.id: n for n in feed.notices}
+    here = {a.id for a in agents}
+    for a in agents:
+        b = plan.books.get(a.id)
+        if b is None:
+            continue
+        a.delivered = list(b.delivered)
+        a.payload = max(0, capacity - b.kits_since_swap)
+        ad = plan.adoptions.get(a.id)
+        if ad is not None:
+            a.adopt_flight(ad.items, ad.releases, ad.task, ad.next_task, notices.get(ad.task))
+    x, y = feed.frame.origin_km
+    for b in plan.books.values():
+        if b.vehicle not in here and b.delivered:
+            # A vehicle of the journal not flying now: its deliveries stay counted.
+            bus.publish(
+                PeerState(b.vehicle, 1, RETIRED, x, y, plan.start_min, 0.0, 0,
+                          delivered=tuple(b.delivered))
+            )  # fmt: skip
 
 
 def _grounded(agent: Agent) -> bool:

@@ -154,6 +154,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uav_bridge.connection import Connection
     from uav_bridge.live import LiveOptions, run_live
 
+    if args.resume is not None:
+        from uav_bridge.resume_cli import run_resumed
+
+        return run_resumed(args)
+    if args.tasks is None:
+        raise ValueError("--tasks is required (or --resume JOURNAL to go on from a journal)")
     tasks_path = Path(args.tasks)
     if not tasks_path.exists():
         raise FileNotFoundError(f"{tasks_path}: no such task file or folder")
@@ -286,7 +292,6 @@ def _add_run(sub) -> None:
     )
     p.add_argument(
         "--tasks",
-        required=True,
         metavar="FILE|FOLDER",
         help="tasks: GeoJSON points (deadline_min, release_min, id) or CSV "
         "id,lat,lon,deadline_min[,release_min]; a folder of such files is watched",
@@ -345,6 +350,13 @@ def _add_run(sub) -> None:
     _add_fleet(p)
     _add_output(p, None)
     add_journal_options(p, "run")
+    p.add_argument(
+        "--resume",
+        metavar="JOURNAL",
+        help="go on from the journal of a run that died: reconnect to its vehicles, count "
+        "what they did meanwhile, keep each task in flight with its vehicle, and never "
+        "serve a delivered victim again (tasks, depot, fleet and speedup come from it)",
+    )
     p.set_defaults(func=_cmd_run)
 
 
