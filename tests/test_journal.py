@@ -223,12 +223,19 @@ def test_a_journal_that_cannot_be_written_stops_the_run_before_any_vehicle(tmp_p
     assert "no such journal" in capsys.readouterr().err
 
 
-def test_default_journal_goes_to_mrta_journal_dir_and_no_journal_writes_none(
-    tmp_path, monkeypatch, capsys
-):
+def test_default_journal_goes_to_mrta_journal_dir_and_no_journal_writes_none(tmp_path, monkeypatch):
+    from uav_bridge.cli import build_parser
+    from uav_bridge.journal_cli import open_journal
+
     monkeypatch.setenv("MRTA_JOURNAL_DIR", str(tmp_path))
-    assert main([*DEMO, "--no-map", "--no-journal"]) == 0
+    args = build_parser().parse_args(["demo", "--no-journal", "--quiet"])
+    assert open_journal(args, "demo") is None
     assert list(tmp_path.glob("*.journal")) == []
-    assert main([*DEMO, "--no-map"]) == 0
+    args = build_parser().parse_args(["demo", "--quiet"])
+    journal = open_journal(args, "demo")
+    journal.close()
     (made,) = tmp_path.glob("mrta-demo-*.journal")
-    assert any(read_journal(made).of_kind("run_ended"))
+    assert made == journal.path and read_journal(made).meta["schema_version"] == SCHEMA_VERSION
+    again = open_journal(args, "demo")  # the same second: a suffix, never the same file
+    again.close()
+    assert again.path != journal.path and again.path.parent == tmp_path

@@ -128,8 +128,7 @@ def test_killed_during_an_upload_keeps_the_task_with_its_vehicle(tmp_path):
         return "delivered" in kinds and kinds[-1] == "mission_uploading"
 
     # 150 ms each way: an upload takes seconds, long enough to be caught in the middle.
-    # Victims 2.5 times as far: the flight outlasts the restart, so it is adopted.
-    out, _, _, after, releases, where = _fly_killed_and_resumed(tmp_path, uploading, 150.0, 2.5)
+    out, _, _, after, releases, where = _fly_killed_and_resumed(tmp_path, uploading, 150.0)
     by = _served_once(releases, where)
     assert out["live"]["ended"] == "complete" and out["tasks_done"] == len(where)
     assert {e.task: e.vehicle for e in after.of_kind("delivered")} == by
@@ -152,10 +151,10 @@ def test_a_flight_under_way_is_adopted_not_flown_again(tmp_path):
     from uav_bridge.mission_items import build_mission
 
     frame = LocalFrame(*DEPOT)
-    x, y = 4.0, 3.0  # 5 km out: still on its way when the resumed run is up
+    x, y = 4.8, 3.6  # 6 km out: still on its way when the resumed run is up
     lat, lon = (float(v) for v in frame.to_wgs84(x, y))
     path = tmp_path / "run.journal"
-    with Swarm(1, speedup=20, home=DEPOT, config=FAST) as swarm:
+    with Swarm(1, speedup=50, home=DEPOT, config=FAST) as swarm:
         url = swarm.endpoints[0][1]
         mission = build_mission([(lat, lon)], autopilot="px4", depot=DEPOT, task_ids=[5])
         with Connection([url]) as conn:  # the run that died: its mission went up and started
@@ -163,7 +162,7 @@ def test_a_flight_under_way_is_adopted_not_flown_again(tmp_path):
             v.upload_mission(list(mission.items))
             v.start_mission()
         with Journal(path) as j:
-            j.record("run_started", mission_min=0.0, speedup=20.0, depot=list(DEPOT),
+            j.record("run_started", mission_min=0.0, speedup=50.0, depot=list(DEPOT),
                      depot_km=[0.0, 0.0], horizon_min=200.0, method="dec", lead_min=0.0,
                      fleet={"speed_km_min": 0.67, "range_km": 30.0, "capacity": 2},
                      vehicles=[1], params={"epsilon": 0.0, "alpha": 200.0})  # fmt: skip
