@@ -14,7 +14,9 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from uav_bridge.mission_items import MissionItem, build_mission, same_item
 from uav_bridge.planfiles import (
+    WPL_HEADER,
     Plan,
+    PlanFileError,
     items_for_autopilot,
     read_mission_file,
     read_plan,
@@ -43,6 +45,23 @@ def _equal(a: MissionItem, b: MissionItem) -> bool:
         else getattr(a, f) == getattr(b, f)
         for f in a.__dataclass_fields__
     )
+
+
+def _plan_text(
+    lat, *, lon="8.55", alt="20", command=16, frame=3, p1="0", home="[47.39, 8.54, 488]"
+):
+    # Text, not json.dumps: NaN, Infinity and 1e400 spelled as a file may have them.
+    item = (
+        f'{{"type": "SimpleItem", "command": {command}, "frame": {frame}, '
+        f'"params": [{p1}, 0, 0, null, {lat}, {lon}, {alt}]}}'
+    )
+    return (
+        f'{{"fileType": "Plan", "mission": {{"plannedHomePosition": {home}, "items": [{item}]}}}}'
+    )
+
+
+def _wpl(x, *, command="16", z="20", autocontinue="1", p1="0"):
+    return f"{WPL_HEADER}\n0\t0\t3\t{command}\t{p1}\t0\t0\t0\t{x}\t8.5\t{z}\t{autocontinue}\n"
 
 
 @pytest.mark.parametrize("suffix", [".plan", ".waypoints"])
@@ -158,7 +177,7 @@ def test_complex_item_refused_naming_it(tmp_path):
         (
             "g.waypoints",
             "QGC WPL 110\n0\t1\t0\t16\t0\t0\t0\t0\tabc\t8\t0\t1\n",
-            "line 2: x 'abc' is not a number",
+            "line 2, field x: 'abc' is not a number",
         ),
         (
             "h.waypoints",
@@ -166,13 +185,87 @@ def test_complex_item_refused_naming_it(tmp_path):
             "line 2: seq 1 out of order",
         ),
         ("i.kml", "", "unknown mission file type"),
+        # Values a vehicle must never be sent (issue 13): each names item and field.
+        ("nan.plan", _plan_text("NaN"), r"item 0, field x \(latitude\): missing"),
+        ("null.plan", _plan_text("null"), r"item 0, field x \(latitude\): missing"),
+        ("inf.plan", _plan_text("Infinity"), r"item 0, params\[4\]: inf is not finite"),
+        ("huge.plan", _plan_text("1e400"), r"item 0, params\[4\]: inf is not finite"),
+        ("big.plan", _plan_text("1e300"), r"item 0, field x \(latitude\): 1e\+300 is outside"),
+        ("lat.plan", _plan_text("214"), r"item 0, field x \(latitude\): 214 is outside"),
+        ("lon.plan", _plan_text("47.4", lon="-181"), r"field y \(longitude\): -181 is outside"),
+        ("alt.plan", _plan_text("47.4", alt="1e6"), r"field z \(altitude\): 1e\+06 m is outside"),
+        ("cmd.plan", _plan_text("47.4", command=70000), "field command: 70000 is out of range"),
+        ("cmd2.plan", _plan_text("47.4", command=9999), "field command: 9999 is no known MAV_CMD"),
+        ("cmd3.plan", _plan_text("47.4", command="true"), "field command: True is not an integer"),
+        ("frm.plan", _plan_text("47.4", frame=99), "field frame: 99 is no known MAV_FRAME"),
+        (
+            "p1.plan",
+            _plan_text("47.4", p1="1e300"),
+            "field param1: 1e\\+300 does not fit a float32",
+        ),
+        ("p2.plan", _plan_text("47.4", p1="-Infinity"), r"params\[0\]: -inf is not finite"),
+        ("home.plan", _plan_text("47.4", home="[null, 8, 0]"), "plannedHomePosition: latitude nan"),
+        ("deep.plan", "[" * 100000 + "]" * 100000, "nested too deeply|not a QGroundControl plan"),
+        ("bin.plan", "\x00\x01PK", "line 1: binary data"),
+        ("n.waypoints", _wpl("nan"), r"line 2, field x \(latitude\): missing"),
+        ("i.waypoints", _wpl("inf"), "line 2, field x: 'inf' is not finite"),
+        ("b.waypoints", _wpl("1e300"), r"line 2, field x \(latitude\): 1e\+300 is outside"),
+        ("c.waypoints", _wpl("47", command="70000"), "line 2, field command: 70000 is out of"),
+        ("d.waypoints", _wpl("47", command="16.5"), "line 2, field command: '16.5' is not an"),
+        ("z.waypoints", _wpl("47", z="nan"), r"line 2, field z \(altitude\): missing"),
+        ("ac.waypoints", _wpl("47", autocontinue="7"), "field autocontinue: 7 must be 0 or 1"),
+        ("p.waypoints", _wpl("47", p1="3e39"), "field param1: 3e\\+39 does not fit a float32"),
     ],
 )
 def test_bad_files_name_file_and_place(tmp_path, name, text, fragment):
     path = tmp_path / name
     path.write_text(text)
-    with pytest.raises(ValueError, match=fragment):
+    with pytest.raises(PlanFileError, match=fragment) as info:
         read_mission_file(path)
+    assert str(info.value).startswith(str(path)) and "\n" not in str(info.value)
+
+
+def test_too_many_items_refused(tmp_path):
+    path = tmp_path / "many.waypoints"
+    row = "\t0\t3\t16\t0\t0\t0\t0\t47.4\t8.5\t20\t1\n"
+    path.write_text(WPL_HEADER + "\n" + "".join(f"{k}{row}" for k in range(70000)))
+    with pytest.raises(PlanFileError, match=r"line 65537: more than the 65535 items"):
+        read_mission_file(path)
+    item = {"type": "SimpleItem", "command": 16, "frame": 3, "params": [0] * 4 + [47.4, 8.5, 20]}
+    doc = {"fileType": "Plan", "mission": {"items": [item] * 70000}}
+    path = tmp_path / "many.plan"
+    path.write_text(json.dumps(doc))
+    with pytest.raises(PlanFileError, match="70000 mission items, more than the 65535"):
+        read_mission_file(path)
+
+
+def test_huge_file_refused_naming_the_limit(tmp_path, monkeypatch):
+    path = tmp_path / "big.plan"
+    path.write_text(" " * 2_000_001)
+    monkeypatch.setenv("MRTA_MAX_INPUT_MB", "2")
+    with pytest.raises(
+        PlanFileError, match=r"2.0 MB is more than the 2 MB allowed .*MRTA_MAX_INPUT_MB"
+    ):
+        read_mission_file(path)
+
+
+def test_not_utf8_names_line_and_column(tmp_path):
+    path = tmp_path / "latin1.waypoints"
+    path.write_bytes(b"QGC WPL 110\n0\t0\t3\t16\t0\t0\t0\t0\t47.4\t8.5\t20\t1 # M\xfcller\n")
+    with pytest.raises(PlanFileError, match=r"line 2, column \d+: byte 0xfc is not UTF-8"):
+        read_mission_file(path)
+
+
+def test_writing_refuses_what_would_not_load_back(tmp_path):
+    bad = MissionItem(0, mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 16, x=2_140_000_000, y=1, z=5)
+    for name in ("out.plan", "out.waypoints"):
+        path = tmp_path / name
+        with pytest.raises(PlanFileError, match=r"item 0 .*field x \(latitude\): 214 is outside"):
+            write_mission_file(path, [bad])
+        assert not path.exists()
+    inf = replace(bad, x=474_000_000, z=math.inf)
+    with pytest.raises(PlanFileError, match=r"field z \(altitude\): inf is not finite"):
+        write_mission_file(tmp_path / "x.plan", [inf])
 
 
 def test_missing_file_is_oserror(tmp_path):

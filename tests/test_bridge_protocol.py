@@ -205,7 +205,7 @@ def test_empty_upload_is_a_clear(conn):
 def test_items_must_be_numbered(conn):
     with ScriptedVehicle(conn.port):
         vehicle = conn.wait_vehicle(timeout=10)
-        with pytest.raises(ValueError, match="item 1 has seq 5"):
+        with pytest.raises(ValueError, match=r"item 1 .*seq.* 5"):
             vehicle.upload_mission([MissionItem(0, 6, 16), MissionItem(5, 6, 16)])
 
 

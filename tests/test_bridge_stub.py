@@ -115,6 +115,8 @@ def test_each_error_ack_of_the_stub(autopilot, items, error, result):
         _connect(swarm) as conn,
     ):
         vehicle = conn.wait_vehicle(1, timeout=10)
+        # The stub's own refusals: past the bridge's check, which refuses some of them first.
+        vehicle.mission_limits = None
         with pytest.raises(error) as info:
             vehicle.upload_mission(items)
         assert info.value.result == result

@@ -11,12 +11,16 @@ import time
 from collections.abc import Iterator
 from dataclasses import replace
 
-from mission.argtypes import non_negative
+from mission.argtypes import non_negative, positive, positive_int
+from mission.outputs import check_output_file
 from uav_bridge.battery import RangeModel
 from uav_bridge.connection import Connection
+from uav_bridge.mission_check import DEFAULT_LIMITS, MissionCheckError, MissionLimits, check_mission
 from uav_bridge.mission_items import Mission
 from uav_bridge.mission_protocol import RETRIES, MissionError
 from uav_bridge.planfiles import (
+    WPL_SUFFIXES,
+    PlanFileError,
     items_for_autopilot,
     read_mission_file,
     write_mission_file,
@@ -69,8 +73,16 @@ def _one_id_per_vehicle(conn: Connection) -> Iterator[None]:
 
 def _cmd_upload(args: argparse.Namespace) -> int:
     plan = read_mission_file(args.plan)  # bad files fail before any link opens
+    limits = MissionLimits(max_items=args.max_items, max_distance_km=args.max_distance)
+    try:
+        # What needs no vehicle, before a link opens (distances from the plan's home);
+        # the upload checks again, from the vehicle's home.
+        check_mission(plan.items, home=plan.home, limits=limits)
+    except MissionCheckError as exc:
+        raise ValueError(f"{args.plan}: {exc}") from None
     with _open(args) as conn, _one_id_per_vehicle(conn):
         vehicle = _vehicle(conn, args)
+        vehicle.mission_limits = limits
         items = items_for_autopilot(plan, vehicle.autopilot)
         if not items:
             raise ValueError(f"{args.plan}: the mission has no items")
@@ -117,6 +129,7 @@ def _cmd_upload(args: argparse.Namespace) -> int:
 
 
 def _cmd_download(args: argparse.Namespace) -> int:
+    check_output_file(args.out, "--out", (".plan", *WPL_SUFFIXES))  # before any link opens
     with _open(args) as conn, _one_id_per_vehicle(conn):
         vehicle = _vehicle(conn, args)
         try:
@@ -133,7 +146,12 @@ def _cmd_download(args: argparse.Namespace) -> int:
         first, items = items[0], items[1:]
         home = (first.lat, first.lon, first.z)
         items = [replace(it, seq=k) for k, it in enumerate(items)]
-    write_mission_file(args.out, items, home=home, autopilot=autopilot)
+    try:
+        write_mission_file(args.out, items, home=home, autopilot=autopilot)
+    except PlanFileError as exc:
+        raise PlanFileError(
+            f"vehicle {vehicle.sysid} holds a mission that would not load back: {exc}"
+        ) from None
     if args.json:
         print(json.dumps({"sysid": vehicle.sysid, "items": len(items), "out": args.out}))
     else:
@@ -253,6 +271,22 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=non_negative,
         default=30.0,
         help="with --start: seconds to keep trying to arm (default 30)",
+    )
+    up.add_argument(
+        "--max-distance",
+        type=positive,
+        default=DEFAULT_LIMITS.max_distance_km,
+        metavar="KM",
+        help="refuse a mission with an item farther than KM from the vehicle's home (or the "
+        f"first item) (default {DEFAULT_LIMITS.max_distance_km:g})",
+    )
+    up.add_argument(
+        "--max-items",
+        type=positive_int,
+        default=DEFAULT_LIMITS.max_items,
+        metavar="N",
+        help="refuse a mission of more than N items, the vehicle's capacity where known "
+        f"(default {DEFAULT_LIMITS.max_items}, the most MAVLink carries)",
     )
     up.set_defaults(func=_cmd_upload)
 

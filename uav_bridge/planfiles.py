@@ -27,10 +27,14 @@ from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from uav_bridge.mission_items import MissionItem
+from mission.inputfiles import InputFileError, read_text
+from uav_bridge.mission_check import MissionCheckError, check_item
+from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, MissionItem
 
 __all__ = [
     "Plan",
+    "PlanFileError",
+    "check_writable",
     "items_for_autopilot",
     "read_mission_file",
     "read_plan",
@@ -51,6 +55,8 @@ _TO_INT = {
 _TO_FLOAT = {v: k for k, v in _TO_INT.items()}
 _GLOBAL = set(_TO_INT) | set(_TO_FLOAT)
 _LOCAL = {mavlink.MAV_FRAME_LOCAL_NED, mavlink.MAV_FRAME_LOCAL_ENU}
+#: Items in one mission at most: MISSION_COUNT is a uint16.
+MAX_ITEMS = 65535
 _FIRMWARE = {"px4": mavlink.MAV_AUTOPILOT_PX4, "ardupilot": mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA}
 
 
@@ -88,12 +94,77 @@ def _file_xy(item: MissionItem) -> tuple[float, float]:
     return float(item.x), float(item.y)
 
 
+class PlanFileError(InputFileError):
+    """A mission file that cannot be used (or written); names file, item/line and field."""
+
+
 def _number(value, where: str) -> float:
     if value is None:
         return math.nan
     if isinstance(value, bool) or not isinstance(value, int | float):
-        raise ValueError(f"{where}: expected a number, got {value!r}")
-    return float(value)
+        raise PlanFileError(f"{where}: expected a number, got {value!r}")
+    try:
+        x = float(value)
+    except OverflowError:  # an integer beyond any float
+        raise PlanFileError(f"{where}: {value} is too large") from None
+    if math.isinf(x):
+        raise PlanFileError(f"{where}: {value!r} is not finite")
+    return x
+
+
+def _item(where: str, frame: int, command: int, p: Sequence[float], **fields) -> MissionItem:
+    """A MissionItem from a file's float fields (`p`: params 1-7), checked.
+
+    x/y/z of an item that names a place (a NAV command in a global frame) must
+    be given; elsewhere a missing (NaN) x/y is 0 (MISSION_ITEM_INT holds
+    integers there) and a missing z is 0, as the autopilots store it.
+    """
+    for name, value in (("command", command), ("frame", frame)):
+        if not 0 <= value <= (65535 if name == "command" else 255):
+            raise PlanFileError(f"{where}, field {name}: {value} is out of range")
+    # RTL is a NAV command whose x/y/z nobody reads.
+    positioned = (
+        command < FIRST_NON_NAV_COMMAND
+        and frame in _GLOBAL
+        and command != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+    )
+    names = ("x (latitude)", "y (longitude)", "z (altitude)") if positioned else ("x", "y", "z")
+    x, y, z = p[4], p[5], p[6]
+    for name, value in zip(names, (x, y, z), strict=True):
+        if positioned and math.isnan(value):
+            raise PlanFileError(f"{where}, field {name}: missing (null or NaN)")
+    x, y = (0.0 if math.isnan(v) else v for v in (x, y))
+    if frame in _GLOBAL:
+        for name, value, bound in (("x (latitude)", x, 90.0), ("y (longitude)", y, 180.0)):
+            if abs(value) > bound:
+                raise PlanFileError(
+                    f"{where}, field {name}: {value:g} is outside [-{bound:g}, {bound:g}]"
+                )
+    if not positioned and math.isnan(z):
+        z = 0.0  # what both autopilots store for it
+    try:
+        wx, wy = _wire_xy(frame, x, y)
+    except OverflowError:
+        raise PlanFileError(f"{where}, field x/y: not finite") from None
+    item = MissionItem(
+        seq=fields.pop("seq"),
+        frame=_TO_INT.get(frame, frame),
+        command=command,
+        param1=p[0],
+        param2=p[1],
+        param3=p[2],
+        param4=p[3],
+        x=wx,
+        y=wy,
+        z=z,
+        **fields,
+    )
+    try:
+        check_item(item.seq, item)
+    except MissionCheckError as exc:
+        field = f", field {exc.field}" if exc.field else ""
+        raise PlanFileError(f"{where}{field}: {exc.problem}") from None
+    return item
 
 
 # ----------------------------------------------------------------------------- .plan
@@ -104,68 +175,81 @@ def read_plan(path: str | os.PathLike) -> Plan:
 
     Raises
     ------
-    ValueError
-        Naming the file and the item or field at fault.
+    PlanFileError
+        A ``ValueError`` naming the file and the item and field at fault (also
+        for a file too large, binary or not UTF-8: :func:`mission.inputfiles.read_text`).
     """
     path = Path(path)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(read_text(path, "mission file", PlanFileError))
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+        raise PlanFileError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
+    except RecursionError:
+        raise PlanFileError(f"{path}: JSON nested too deeply to be a plan") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
-        raise ValueError(f"{path}: not a QGroundControl plan (fileType must be 'Plan')")
+        raise PlanFileError(f"{path}: not a QGroundControl plan (fileType must be 'Plan')")
     mission = doc.get("mission")
     if not isinstance(mission, dict) or not isinstance(mission.get("items"), list):
-        raise ValueError(f"{path}: no mission.items list")
+        raise PlanFileError(f"{path}: no mission.items list")
+    if len(mission["items"]) > MAX_ITEMS:
+        raise PlanFileError(
+            f"{path}: {len(mission['items'])} mission items, more than the {MAX_ITEMS} "
+            "a MAVLink mission holds"
+        )
     home = None
     planned = mission.get("plannedHomePosition")
     if planned is not None:
         if not (isinstance(planned, list) and len(planned) == 3):
-            raise ValueError(f"{path}: mission.plannedHomePosition must be [lat, lon, alt]")
-        home = tuple(_number(v, f"{path}: plannedHomePosition") for v in planned)
+            raise PlanFileError(f"{path}: mission.plannedHomePosition must be [lat, lon, alt]")
+        home = _home(path, planned)
     firmware = mission.get("firmwareType")
     autopilot = {v: k for k, v in _FIRMWARE.items()}.get(firmware)
     items = []
     for k, entry in enumerate(mission["items"]):
         where = f"{path}: mission item {k}"
         if not isinstance(entry, dict):
-            raise ValueError(f"{where}: expected an object")
+            raise PlanFileError(f"{where}: expected an object")
         kind = entry.get("type")
         if kind == "ComplexItem":
-            raise ValueError(
+            raise PlanFileError(
                 f"{where} is a ComplexItem ({entry.get('complexItemType', 'unknown')}); "
                 "only SimpleItems are supported: convert it to waypoints in QGroundControl"
             )
         if kind != "SimpleItem":
-            raise ValueError(f"{where}: unknown item type {kind!r}")
+            raise PlanFileError(f"{where}: unknown item type {kind!r}")
         for key in ("command", "frame", "params"):
             if key not in entry:
-                raise ValueError(f"{where}: missing {key!r}")
+                raise PlanFileError(f"{where}: missing {key!r}")
         params = entry["params"]
         if not (isinstance(params, list) and len(params) == 7):
-            raise ValueError(f"{where}: 'params' must be a list of 7 numbers or nulls")
+            raise PlanFileError(f"{where}: 'params' must be a list of 7 numbers or nulls")
         p = [_number(v, f"{where}, params[{i}]") for i, v in enumerate(params)]
         command, frame = entry["command"], entry["frame"]
-        if not isinstance(command, int) or not isinstance(frame, int):
-            raise ValueError(f"{where}: 'command' and 'frame' must be integers")
-        x, y = _wire_xy(frame, 0.0 if math.isnan(p[4]) else p[4], 0.0 if math.isnan(p[5]) else p[5])
+        for name, value in (("command", command), ("frame", frame)):
+            if isinstance(value, bool) or not isinstance(value, int):
+                raise PlanFileError(f"{where}, field {name}: {value!r} is not an integer")
         items.append(
-            MissionItem(
+            _item(
+                where,
+                frame,
+                command,
+                p,
                 seq=k,
-                frame=_TO_INT.get(frame, frame),
-                command=command,
-                current=0,
                 autocontinue=int(bool(entry.get("autoContinue", True))),
-                param1=p[0],
-                param2=p[1],
-                param3=p[2],
-                param4=p[3],
-                x=x,
-                y=y,
-                z=0.0 if math.isnan(p[6]) else p[6],
             )
         )
     return Plan(items, home, autopilot)
+
+
+def _home(path: Path, planned: list) -> tuple[float, float, float]:
+    where = f"{path}: plannedHomePosition"
+    lat, lon, alt = (_number(v, where) for v in planned)
+    for name, value, bound in (("latitude", lat, 90.0), ("longitude", lon, 180.0)):
+        if math.isnan(value) or abs(value) > bound:
+            raise PlanFileError(f"{where}: {name} {value!r} is not in [-{bound:g}, {bound:g}]")
+    if math.isnan(alt):
+        alt = 0.0  # QGroundControl takes the terrain's, and ArduPilot its own home anyway
+    return lat, lon, alt
 
 
 def _json_number(value: float) -> float | None:
@@ -225,49 +309,55 @@ def read_wpl(path: str | os.PathLike) -> Plan:
 
     Raises
     ------
-    ValueError
-        Naming the file, line and field at fault.
+    PlanFileError
+        A ``ValueError`` naming the file, line and field at fault.
     """
     path = Path(path)
-    lines = path.read_text(encoding="utf-8").splitlines()
+    lines = read_text(path, "mission file", PlanFileError).splitlines()
     if not lines or lines[0].strip() != WPL_HEADER:
-        raise ValueError(f"{path}, line 1: expected the header {WPL_HEADER!r}")
+        raise PlanFileError(f"{path}, line 1: expected the header {WPL_HEADER!r}")
     names = "seq current frame command param1 param2 param3 param4 x y z autocontinue".split()
     items = []
     for n, line in enumerate(lines[1:], start=2):
         if not line.strip() or line.startswith("#"):
             continue
+        where = f"{path}, line {n}"
+        if len(items) >= MAX_ITEMS:
+            raise PlanFileError(f"{where}: more than the {MAX_ITEMS} items a MAVLink mission holds")
         fields = line.split()
         if len(fields) != 12:
-            raise ValueError(f"{path}, line {n}: expected 12 fields, got {len(fields)}")
+            raise PlanFileError(f"{where}: expected 12 fields, got {len(fields)}")
         values: dict[str, float] = {}
         for name, text in zip(names, fields, strict=True):
             try:
                 values[name] = float(text)
             except ValueError:
-                raise ValueError(f"{path}, line {n}: {name} {text!r} is not a number") from None
+                raise PlanFileError(f"{where}, field {name}: {text!r} is not a number") from None
+            if math.isinf(values[name]):
+                raise PlanFileError(f"{where}, field {name}: {text!r} is not finite")
         for name in ("seq", "current", "frame", "command", "autocontinue"):
             if not values[name].is_integer():
-                raise ValueError(f"{path}, line {n}: {name} must be an integer")
+                raise PlanFileError(
+                    f"{where}, field {name}: {fields[names.index(name)]!r} is not an integer"
+                )
         seq = int(values["seq"])
         if seq != len(items):
-            raise ValueError(f"{path}, line {n}: seq {seq} out of order (expected {len(items)})")
-        frame = int(values["frame"])
-        x, y = _wire_xy(frame, values["x"], values["y"])
+            raise PlanFileError(f"{where}: seq {seq} out of order (expected {len(items)})")
+        for name in ("current", "autocontinue"):
+            if values[name] not in (0, 1):
+                raise PlanFileError(
+                    f"{where}, field {name}: {fields[names.index(name)]} must be 0 or 1"
+                )
+        p = [values[f"param{i}"] for i in range(1, 5)] + [values["x"], values["y"], values["z"]]
         items.append(
-            MissionItem(
+            _item(
+                where,
+                int(values["frame"]),
+                int(values["command"]),
+                p,
                 seq=seq,
-                frame=_TO_INT.get(frame, frame),
-                command=int(values["command"]),
                 current=int(values["current"]),
                 autocontinue=int(values["autocontinue"]),
-                param1=values["param1"],
-                param2=values["param2"],
-                param3=values["param3"],
-                param4=values["param4"],
-                x=x,
-                y=y,
-                z=values["z"],
             )
         )
     return Plan(items)
@@ -300,7 +390,7 @@ def read_mission_file(path: str | os.PathLike) -> Plan:
         return read_plan(path)
     if suffix in WPL_SUFFIXES:
         return read_wpl(path)
-    raise ValueError(f"{path}: unknown mission file type {suffix!r} (use .plan or .waypoints)")
+    raise PlanFileError(f"{path}: unknown mission file type {suffix!r} (use .plan or .waypoints)")
 
 
 def write_mission_file(
@@ -310,14 +400,66 @@ def write_mission_file(
     home: Sequence[float] | None = None,
     autopilot: str = "px4",
 ) -> None:
-    """Write a ``.plan`` or WPL file, chosen by its extension."""
+    """Write a ``.plan`` or WPL file, chosen by its extension.
+
+    Raises
+    ------
+    PlanFileError
+        An item that the readers here would refuse (the same check,
+        :func:`~uav_bridge.mission_check.check_item`): nothing is written, so
+        what is written always loads back.
+    """
     suffix = Path(path).suffix.lower()
+    if suffix not in (".plan", *WPL_SUFFIXES):
+        raise PlanFileError(
+            f"{path}: unknown mission file type {suffix!r} (use .plan or .waypoints)"
+        )
+    check_writable(items, path)
+    if home is not None and not (
+        len(home) >= 2
+        and all(math.isfinite(float(v)) for v in home)
+        and abs(home[0]) <= 90
+        and abs(home[1]) <= 180
+    ):
+        raise PlanFileError(f"{path}: not written: home {tuple(home)} is not a position")
     if suffix == ".plan":
         write_plan(path, items, home=home, autopilot=autopilot)
     elif suffix in WPL_SUFFIXES:
         write_wpl(path, items)
     else:
-        raise ValueError(f"{path}: unknown mission file type {suffix!r} (use .plan or .waypoints)")
+        raise PlanFileError(
+            f"{path}: unknown mission file type {suffix!r} (use .plan or .waypoints)"
+        )
+
+
+def check_writable(items: Sequence[MissionItem], path: str | os.PathLike = "mission") -> None:
+    """Refuse `items` that would not load back from a file (see :func:`write_mission_file`).
+
+    Raises
+    ------
+    PlanFileError
+        Naming `path`, the item and the field.
+    """
+    if len(items) > MAX_ITEMS:
+        raise PlanFileError(f"{path}: {len(items)} items, more than the {MAX_ITEMS} a file holds")
+    for k, item in enumerate(items):
+        try:
+            check_item(k, item)
+        except MissionCheckError as exc:
+            raise PlanFileError(f"{path}: not written: {exc}") from None
+        positioned = (
+            item.command < FIRST_NON_NAV_COMMAND
+            and item.frame in _GLOBAL
+            and item.command != mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH
+        )
+        if item.frame in _GLOBAL and (abs(item.x) > 90e7 or abs(item.y) > 180e7):
+            # check_item looks at NAV items only; the reader at every global item.
+            field = "x (latitude)" if abs(item.x) > 90e7 else "y (longitude)"
+            raise PlanFileError(
+                f"{path}: not written: mission item {k}, field {field}: out of range"
+            )
+        if positioned and math.isnan(item.z):
+            raise PlanFileError(f"{path}: not written: mission item {k}, field z (altitude): NaN")
 
 
 def items_for_autopilot(plan: Plan, autopilot: str) -> list[MissionItem]:

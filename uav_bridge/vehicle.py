@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from uav_bridge.autopilot_habits import COMMAND_PROGRESS_TIMEOUT_S
 from uav_bridge.battery import RangeModel
+from uav_bridge.mission_check import DEFAULT_LIMITS, MissionCheckError, MissionLimits, check_mission
 from uav_bridge.mission_items import Mission, MissionItem, same_mission
 from uav_bridge.mission_protocol import (
     ITEM_TIMEOUT_S,
@@ -162,6 +163,9 @@ class Vehicle:
         self._command_lock = threading.Lock()
         self.rtt = RttEstimator()
         self._seen_types: set[str] = set()
+        #: What :meth:`upload_mission` lets go (see :mod:`uav_bridge.mission_check`);
+        #: None sends anything (for tests of a vehicle's own refusals).
+        self.mission_limits: MissionLimits | None = DEFAULT_LIMITS
 
     def __repr__(self) -> str:
         return f"Vehicle(sysid={self.sysid}, compid={self.compid}, autopilot={self.autopilot!r})"
@@ -327,8 +331,13 @@ class Vehicle:
             It stopped answering.
         MissionVerifyError
             What it holds is not what was sent.
+        MissionCheckError
+            The mission is not sane (:func:`~uav_bridge.mission_check.check_mission`
+            with :attr:`mission_limits`); nothing was sent.
         """
         items = list(items.items if isinstance(items, Mission) else items)
+        if mission_type == mavlink.MAV_MISSION_TYPE_MISSION and self.mission_limits is not None:
+            self._check_outgoing(items)
         kw = self._transfer_kw(retries, timeout, item_timeout, mission_type)
         start = time.perf_counter()
         with self._transfer_lock:
@@ -349,6 +358,19 @@ class Vehicle:
                 self.tracker.reset_mission(len(items))
                 self._last_reached = None
         return UploadReport(len(items), int(resends), time.perf_counter() - start, verify)
+
+    def _check_outgoing(self, items: list[MissionItem]) -> None:
+        t = self.telemetry
+        home = t.home if t.position_ready else None
+        try:
+            check_mission(items, home=home, limits=self.mission_limits)
+        except MissionCheckError as exc:
+            raise MissionCheckError(
+                f"vehicle {self.sysid}: mission not sent: {exc}",
+                item=exc.item,
+                field=exc.field,
+                problem=exc.problem,
+            ) from None
 
     def _read_back(self, items: list[MissionItem], kw: dict) -> tuple[str | None, int]:
         """Download and compare with `items`, again while the vehicle may be settling."""

@@ -1,0 +1,117 @@
+"""Output files and folders of the command line: checked before the work, written after it.
+
+A flight or a long simulation must not end in "cannot write map.png" with its
+summary lost. So each command checks every output it was given before it
+starts (:func:`check_output_file`, :func:`check_output_dir`), and at the end
+writes them through :func:`write_or_report`, which turns a failure (the disk
+filled up, the folder went away) into one line on stderr while the summary
+is still printed.
+"""
+
+from __future__ import annotations
+
+import os
+import sys
+from collections.abc import Callable
+from pathlib import Path
+
+__all__ = ["check_output_dir", "check_output_file", "print_summary", "write_or_report"]
+
+
+def _writable_dir(folder: Path, option: str, path: Path) -> None:
+    if not folder.exists():
+        raise ValueError(f"{option} {path}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise ValueError(f"{option} {path}: {folder} is not a folder")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: folder {folder} is not writable")
+
+
+def check_output_file(
+    path: str | os.PathLike, option: str, suffixes: tuple[str, ...] | None = None
+) -> Path:
+    """Refuse an output file that could not be written, before any work is done.
+
+    Parameters
+    ----------
+    path : path-like
+    option : str
+        The command-line option it came from (``"--map"``), for the message.
+    suffixes : tuple of str, optional
+        Extensions accepted (lower case, with the dot).
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    ValueError
+        One line naming the option and the path: an existing folder, a missing
+        or read-only parent folder, a read-only file, a wrong extension.
+    """
+    path = Path(path)
+    if not str(path).strip():
+        raise ValueError(f"{option}: empty file name")
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise ValueError(f"{option} {path}: the file name must end in {' or '.join(suffixes)}")
+    if path.is_dir():
+        raise ValueError(f"{option} {path}: is a folder, give a file name")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise ValueError(f"{option} {path}: the file is not writable")
+    _writable_dir(path.parent if str(path.parent) else Path("."), option, path)
+    return path
+
+
+def check_output_dir(path: str | os.PathLike, option: str) -> Path:
+    """Refuse an output folder that could not be made or written (it may not exist yet).
+
+    Raises
+    ------
+    ValueError
+        The path is a file, or its nearest existing ancestor is not a writable folder.
+    """
+    path = Path(path)
+    if path.exists():
+        if not path.is_dir():
+            raise ValueError(f"{option} {path}: is a file, not a folder")
+        if not os.access(path, os.W_OK | os.X_OK):
+            raise ValueError(f"{option} {path}: folder is not writable")
+        return path
+    ancestor = path.parent
+    while not ancestor.exists() and ancestor != ancestor.parent:
+        ancestor = ancestor.parent
+    if not ancestor.is_dir():
+        raise ValueError(f"{option} {path}: {ancestor} is not a folder")
+    if not os.access(ancestor, os.W_OK | os.X_OK):
+        raise ValueError(f"{option} {path}: cannot create it in {ancestor} (not writable)")
+    return path
+
+
+def write_or_report(write: Callable[[], object], what: str, command: str = "mrta") -> bool:
+    """Run `write`; on failure say so in one line on stderr instead of raising.
+
+    Returns
+    -------
+    bool
+        Whether it was written.
+    """
+    try:
+        write()
+    except (OSError, ValueError) as exc:
+        print(f"{command}: error: could not write {what}: {exc}", file=sys.stderr)
+        return False
+    return True
+
+
+def print_summary(text: str) -> None:
+    """Print the summary on stdout, or on stderr when stdout is gone (a closed pipe)."""
+    try:
+        print(text, flush=True)
+    except OSError:
+        # Closed or full stdout: the summary is the result of the run, keep it.
+        try:
+            sys.stdout = open(os.devnull, "w")
+        except OSError:
+            pass
+        print(text, file=sys.stderr, flush=True)
