@@ -13,6 +13,7 @@ works; missions go back to WGS84 through the same frame.
 from __future__ import annotations
 
 import csv
+import io
 import json
 import math
 import os
@@ -23,39 +24,49 @@ import numpy as np
 
 from .domain import Fleet, Scenario, TaskSet
 from .geodesy import LocalFrame, check_lat_lon
+from .inputfiles import InputFileError, read_text
 
-__all__ = ["load_csv", "load_geojson", "load_tasks"]
+__all__ = ["TaskFileError", "load_csv", "load_geojson", "load_tasks"]
+
+#: Task ids are whole numbers that a float holds exactly (JSON numbers are floats).
+MAX_ID = 2**53
+
+
+class TaskFileError(InputFileError):
+    """A task file that cannot be used; the message names the file, line/feature and field."""
 
 
 def _number(value: Any, where: str, field: str, *, minimum: float | None = None) -> float:
     if value is None or value == "":
-        raise ValueError(f"{where}, field {field}: missing")
+        raise TaskFileError(f"{where}, field {field}: missing")
     if isinstance(value, bool):
-        raise ValueError(f"{where}, field {field}: {value!r} is not a number")
+        raise TaskFileError(f"{where}, field {field}: {value!r} is not a number")
     try:
         x = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{where}, field {field}: {value!r} is not a number") from None
+        raise TaskFileError(f"{where}, field {field}: {value!r} is not a number") from None
     if not math.isfinite(x):
-        raise ValueError(f"{where}, field {field}: {value!r} is not a finite number")
+        raise TaskFileError(f"{where}, field {field}: {value!r} is not a finite number")
     if minimum is not None and x < minimum:
-        raise ValueError(f"{where}, field {field}: {x:g} is negative")
+        raise TaskFileError(f"{where}, field {field}: {x:g} is negative")
     return x
 
 
 def _task_id(value: Any, where: str) -> int:
     x = _number(value, where, "id")
     if x != int(x):
-        raise ValueError(f"{where}, field id: {value!r} is not a whole number")
+        raise TaskFileError(f"{where}, field id: {value!r} is not a whole number")
+    if abs(x) > MAX_ID:
+        raise TaskFileError(f"{where}, field id: {value!r} is larger than {MAX_ID}")
     return int(x)
 
 
 def _lat_lon(lat: Any, lon: Any, where: str) -> tuple[float, float]:
     la, lo = _number(lat, where, "lat"), _number(lon, where, "lon")
     if not -90.0 <= la <= 90.0:
-        raise ValueError(f"{where}, field lat: {la:g} is outside [-90, 90]")
+        raise TaskFileError(f"{where}, field lat: {la:g} is outside [-90, 90]")
     if not -180.0 <= lo <= 180.0:
-        raise ValueError(f"{where}, field lon: {lo:g} is outside [-180, 180]")
+        raise TaskFileError(f"{where}, field lon: {lo:g} is outside [-180, 180]")
     return la, lo
 
 
@@ -67,18 +78,25 @@ def _scenario(
     **scenario: Any,
 ) -> Scenario:
     if not rows:
-        raise ValueError(f"{path}: no tasks")
+        raise TaskFileError(f"{path}: no tasks")
     seen: dict[int, str] = {}
     for tid, *_, where in rows:
         if tid in seen:
-            raise ValueError(f"{where}, field id: duplicate id {tid} (also {seen[tid]})")
+            raise TaskFileError(f"{where}, field id: duplicate id {tid} (also {seen[tid]})")
         seen[tid] = where
     if depot_latlon is None:
-        raise ValueError(f"{path}: no depot: give one (--depot LAT,LON)")
-    check_lat_lon(*depot_latlon, where=f"{path}: depot")
+        raise TaskFileError(f"{path}: no depot: give one (--depot LAT,LON)")
+    try:
+        check_lat_lon(*depot_latlon, where=f"{path}: depot")
+    except ValueError as exc:
+        raise TaskFileError(str(exc)) from None
     frame = LocalFrame(float(depot_latlon[0]), float(depot_latlon[1]))
-    ids, lat, lon, deadline, release, _ = (list(c) for c in zip(*rows, strict=True))
+    ids, lat, lon, deadline, release, places = (list(c) for c in zip(*rows, strict=True))
     x, y = frame.to_local(lat, lon)
+    bad = np.flatnonzero(~(np.isfinite(x) & np.isfinite(y)))
+    if bad.size:
+        # The projection has no plane position for the depot's antipode.
+        raise TaskFileError(f"{places[bad[0]]}, field lat/lon: no position in the depot's frame")
     return Scenario(
         tasks=TaskSet(np.column_stack([x, y]), deadline, release, ids),
         depot=np.zeros(2),
@@ -108,30 +126,32 @@ def load_geojson(
     """
     path = Path(path)
     try:
-        doc = json.loads(path.read_text(encoding="utf-8"))
+        doc = json.loads(read_text(path, "task file", TaskFileError))
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{path}: not valid JSON ({exc})") from None
+        raise TaskFileError(f"{path}: not valid JSON ({exc})") from None
+    except RecursionError:
+        raise TaskFileError(f"{path}: JSON nested too deeply to be GeoJSON") from None
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
-        raise ValueError(f"{path}: not a GeoJSON FeatureCollection")
+        raise TaskFileError(f"{path}: not a GeoJSON FeatureCollection")
     features = doc.get("features")
     if not isinstance(features, list):
-        raise ValueError(f"{path}: FeatureCollection has no 'features' list")
+        raise TaskFileError(f"{path}: FeatureCollection has no 'features' list")
     rows = []
     depot = depot_latlon
     for k, feat in enumerate(features):
         where = f"{path}: feature {k}"
         if not isinstance(feat, dict) or feat.get("type") != "Feature":
-            raise ValueError(f"{where}: not a GeoJSON Feature")
+            raise TaskFileError(f"{where}: not a GeoJSON Feature")
         geom = feat.get("geometry")
         if not isinstance(geom, dict) or geom.get("type") != "Point":
-            raise ValueError(f"{where}, field geometry: not a Point")
+            raise TaskFileError(f"{where}, field geometry: not a Point")
         coords = geom.get("coordinates")
         if not isinstance(coords, list) or len(coords) < 2:
-            raise ValueError(f"{where}, field coordinates: must be [lon, lat]")
+            raise TaskFileError(f"{where}, field coordinates: must be [lon, lat]")
         lat, lon = _lat_lon(coords[1], coords[0], where)
         props = feat.get("properties") or {}
         if not isinstance(props, dict):
-            raise ValueError(f"{where}, field properties: not an object")
+            raise TaskFileError(f"{where}, field properties: not an object")
         if props.get("role") == "depot":
             if depot_latlon is None:
                 depot = (lat, lon)
@@ -159,24 +179,27 @@ def load_csv(
         Naming the file, the line (the header is line 1) and the field at fault.
     """
     path = Path(path)
-    with path.open(newline="", encoding="utf-8") as fh:
-        reader = csv.DictReader(fh)
+    reader = csv.DictReader(io.StringIO(read_text(path, "task file", TaskFileError), newline=""))
+    try:
         header = [h.strip() for h in (reader.fieldnames or [])]
         missing = [f for f in ("id", "lat", "lon", "deadline_min") if f not in header]
         if missing:
-            raise ValueError(f"{path}: line 1: header lacks {', '.join(missing)}")
+            raise TaskFileError(f"{path}: line 1: header lacks {', '.join(missing)}")
         reader.fieldnames = header
         rows = []
-        for line, rec in enumerate(reader, start=2):
-            where = f"{path}: line {line}"
+        for rec in reader:
+            # The line the record ends on (blank lines skipped; a quoted field may span lines).
+            where = f"{path}: line {reader.line_num}"
             if None in rec:
-                raise ValueError(f"{where}: more fields than the header has")
+                raise TaskFileError(f"{where}: more fields than the header has")
             rec = {k: (v.strip() if isinstance(v, str) else v) for k, v in rec.items()}
             lat, lon = _lat_lon(rec.get("lat"), rec.get("lon"), where)
             deadline = _number(rec.get("deadline_min"), where, "deadline_min", minimum=0)
             rel = rec.get("release_min")
             release = 0.0 if rel in (None, "") else _number(rel, where, "release_min", minimum=0)
             rows.append((_task_id(rec.get("id"), where), lat, lon, deadline, release, where))
+    except csv.Error as exc:
+        raise TaskFileError(f"{path}: line {reader.line_num}: not CSV ({exc})") from None
     return _scenario(path, rows, depot_latlon, fleet, **scenario)
 
 
@@ -196,4 +219,4 @@ def load_tasks(
         return load_geojson(path, depot_latlon=depot_latlon, fleet=fleet, **scenario)
     if suffix == ".csv":
         return load_csv(path, depot_latlon=depot_latlon, fleet=fleet, **scenario)
-    raise ValueError(f"{path}: unknown task file type {suffix!r} (use .geojson, .json or .csv)")
+    raise TaskFileError(f"{path}: unknown task file type {suffix!r} (use .geojson, .json or .csv)")
