@@ -43,6 +43,11 @@ def _number(value: Any, where: str, field: str, *, minimum: float | None = None)
         raise TaskFileError(f"{where}, field {field}: {value!r} is not a number")
     try:
         x = float(value)
+    except OverflowError:  # an integer beyond any float
+        text = str(value)
+        raise TaskFileError(
+            f"{where}, field {field}: {text[:12]}... ({len(text)} digits) is too large"
+        ) from None
     except (TypeError, ValueError):
         raise TaskFileError(f"{where}, field {field}: {value!r} is not a number") from None
     if not math.isfinite(x):
@@ -131,6 +136,10 @@ def load_geojson(
         raise TaskFileError(f"{path}: not valid JSON ({exc})") from None
     except RecursionError:
         raise TaskFileError(f"{path}: JSON nested too deeply to be GeoJSON") from None
+    except TaskFileError:
+        raise
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise TaskFileError(f"{path}: not usable JSON ({exc})") from None
     if not isinstance(doc, dict) or doc.get("type") != "FeatureCollection":
         raise TaskFileError(f"{path}: not a GeoJSON FeatureCollection")
     features = doc.get("features")

@@ -22,7 +22,12 @@ from uav_bridge.mission_items import MissionItem
 from uav_bridge.planfiles import PlanFileError, read_mission_file, write_mission_file
 
 DEPOT = (47.3977, 8.5456)
-FUZZ = settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+FUZZ = settings(
+    max_examples=100,
+    deadline=None,
+    derandomize=True,  # the same examples on every run: CI is deterministic
+    suppress_health_check=[HealthCheck.too_slow],
+)
 
 
 def _load(loader, error, name: str, data: bytes | str):

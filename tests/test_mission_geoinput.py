@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from pyproj import Geod
 
-from mission.geoinput import load_csv, load_geojson, load_tasks
+from mission.geoinput import TaskFileError, load_csv, load_geojson, load_tasks
 
 DEPOT = (19.7241, -155.0868)
 
@@ -147,3 +147,43 @@ def test_bad_geojson_documents(tmp_path):
         load_tasks(tmp_path / "t.txt", depot_latlon=DEPOT)
     with pytest.raises(FileNotFoundError):
         load_tasks(tmp_path / "none.csv", depot_latlon=DEPOT)
+
+
+@pytest.mark.parametrize(
+    ("name", "data", "message"),
+    [
+        ("inf.csv", CSV_HEADER + "1,inf,-155.0,60\n", "line 2, field lat: 'inf' is not a finite"),
+        ("big.csv", CSV_HEADER + "1,19.7,-155.0,1e400\n", "field deadline_min: '1e400' is not a"),
+        ("word.csv", CSV_HEADER + "1,19.7,-155.0,soon\n", "field deadline_min: 'soon' is not a"),
+        ("id.csv", CSV_HEADER + "1.5,19.7,-155.0,60\n", "field id: '1.5' is not a whole number"),
+        ("id2.csv", CSV_HEADER + "1e30,19.7,-155.0,60\n", "field id: '1e30' is larger than"),
+        ("nul.csv", CSV_HEADER.encode() + b"1,19.7\x00,-155,60\n", "line 2: binary data"),
+        ("zip.csv", b"PK\x03\x04\x14\x00\x00\x00\x08\x00", "line 1: binary data"),
+        ("latin1.csv", CSV_HEADER.encode() + b"1,19.7,-155,60 # \xe9\n", "line 2, column 18: byte"),
+        ("empty.csv", b"", "line 1: header lacks id, lat, lon, deadline_min"),
+        ("huge.geojson", '{"type": "FeatureCollection", "features": [' + "1" * 5000 + "]}", "JSON"),
+        ("deep.geojson", "[" * 100000 + "]" * 100000, "nested too deeply|not a GeoJSON"),
+        ("bin.geojson", b"\xff\xfe{\x00", "binary data"),
+    ],
+)
+def test_bad_bytes_name_file_and_place(tmp_path, name, data, message):
+    path = tmp_path / name
+    path.write_bytes(data.encode() if isinstance(data, str) else data)
+    with pytest.raises(TaskFileError, match=message) as err:
+        load_tasks(path, depot_latlon=DEPOT)
+    assert str(err.value).startswith(str(path)) and "\n" not in str(err.value)
+
+
+def test_size_limit_names_the_limit_and_how_to_raise_it(tmp_path, monkeypatch):
+    path = tmp_path / "big.csv"
+    path.write_text(CSV_HEADER + "1,19.7,-155.0,60\n" * 70_000)  # 1.2 MB
+    monkeypatch.setenv("MRTA_MAX_INPUT_MB", "1")
+    with pytest.raises(
+        TaskFileError,
+        match=r"1\.2 MB is more than the 1 MB allowed for a task "
+        r"file; raise the limit with the environment variable MRTA_MAX_INPUT_MB",
+    ):
+        load_tasks(path, depot_latlon=DEPOT)
+    monkeypatch.setenv("MRTA_MAX_INPUT_MB", "2")
+    with pytest.raises(TaskFileError, match="line 3, field id: duplicate id 1"):
+        load_tasks(path, depot_latlon=DEPOT)  # read, now, to its first real problem

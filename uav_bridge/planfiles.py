@@ -106,7 +106,8 @@ def _number(value, where: str) -> float:
     try:
         x = float(value)
     except OverflowError:  # an integer beyond any float
-        raise PlanFileError(f"{where}: {value} is too large") from None
+        text = str(value)
+        raise PlanFileError(f"{where}: {text[:12]}... ({len(text)} digits) is too large") from None
     if math.isinf(x):
         raise PlanFileError(f"{where}: {value!r} is not finite")
     return x
@@ -186,6 +187,10 @@ def read_plan(path: str | os.PathLike) -> Plan:
         raise PlanFileError(f"{path}: not valid JSON (line {exc.lineno}: {exc.msg})") from None
     except RecursionError:
         raise PlanFileError(f"{path}: JSON nested too deeply to be a plan") from None
+    except PlanFileError:
+        raise
+    except ValueError as exc:  # e.g. an integer of more digits than Python converts
+        raise PlanFileError(f"{path}: not usable JSON ({exc})") from None
     if not isinstance(doc, dict) or doc.get("fileType") != "Plan":
         raise PlanFileError(f"{path}: not a QGroundControl plan (fileType must be 'Plan')")
     mission = doc.get("mission")
