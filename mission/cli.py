@@ -13,6 +13,8 @@ from allocator import IncentiveParams, Robots, Tasks, allocate
 
 from .argtypes import key_value, lat_lon, non_negative, positive, positive_int
 from .domain import AREA_KM, DEPOT_KM, HORIZON_MIN, PAYLOAD, RANGE_KM, SPEED_KM_PER_MIN, Fleet
+from .outputs import print_summary
+from .size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 
 
 def _cmd_allocate(args: argparse.Namespace) -> int:
@@ -112,6 +114,8 @@ def _scenario_from(args: argparse.Namespace):
     from .scenario import dynamic_release, load_scenario
 
     fleet = fleet_from_args(args, args.robots)
+    if args.generate is not None:
+        check_scenario_size(args.generate, args.robots, max_tasks=args.max_tasks)
     if args.depot is not None and args.tasks is None:
         raise ValueError(
             "--depot goes with --tasks; a data set or a generated scenario has its own depot"
@@ -153,9 +157,9 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     if bar:
         bar.close()
     if args.json:
-        print(json.dumps(result.to_dict(routes=not args.no_routes)))
+        print_summary(json.dumps(result.to_dict(routes=not args.no_routes)))
     else:
-        print(result.summary())
+        print_summary(result.summary())
     return 0
 
 
@@ -172,7 +176,7 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
         "--generate",
         type=positive_int,
         metavar="N",
-        help="generate a flood scenario of N tasks (seeded by --seed)",
+        help="generate a flood scenario of N tasks (seeded by --seed; at most --max-tasks)",
     )
     one.add_argument(
         "--tasks",
@@ -187,6 +191,14 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
     )
     src.add_argument(
         "--horizon", type=positive, help=f"mission length, minutes (default {HORIZON_MIN:g})"
+    )
+    src.add_argument(
+        "--max-tasks",
+        type=positive_int,
+        default=DEFAULT_MAX_TASKS,
+        metavar="N",
+        help="refuse to generate more than N tasks, before any memory is taken "
+        f"(default {DEFAULT_MAX_TASKS}; about 0.5 kB per task and 48 B per task and robot)",
     )
     dyn = p.add_argument_group("dynamic case")
     dyn.add_argument(

@@ -380,6 +380,9 @@ def _sizes(text: str) -> dict[int, int]:
 
 
 def _cmd(args: argparse.Namespace) -> int:
+    from .outputs import check_output_dir
+
+    check_output_dir(args.out, "--out")  # before hours of simulation, not after
     bar = ProgressBar(f"experiment {args.experiment}")
     common = dict(generated=args.generate, time_step=args.time_step, progress=bar.update)
     if args.experiment == "compare":

@@ -12,19 +12,21 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
 __all__ = ["check_output_dir", "check_output_file", "print_summary", "write_or_report"]
 
 
-def _writable_dir(folder: Path, option: str, path: Path) -> None:
-    if not folder.exists():
-        raise ValueError(f"{option} {path}: folder {folder} does not exist")
-    if not folder.is_dir():
-        raise ValueError(f"{option} {path}: {folder} is not a folder")
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise ValueError(f"{option} {path}: folder {folder} is not writable")
+def _probe(folder: Path, option: str, path: Path) -> None:
+    """Create and remove a file in `folder`: the only test that holds for root and
+    read-only file systems alike (``os.access`` says yes to root everywhere)."""
+    try:
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".mrta-probe-"):
+            pass
+    except OSError as exc:
+        raise ValueError(f"{option} {path}: cannot write in {folder} ({exc.strerror})") from None
 
 
 def check_output_file(
@@ -53,38 +55,37 @@ def check_output_file(
     path = Path(path)
     if not str(path).strip():
         raise ValueError(f"{option}: empty file name")
-    if suffixes is not None and path.suffix.lower() not in suffixes:
-        raise ValueError(f"{option} {path}: the file name must end in {' or '.join(suffixes)}")
     if path.is_dir():
         raise ValueError(f"{option} {path}: is a folder, give a file name")
+    if suffixes is not None and path.suffix.lower() not in suffixes:
+        raise ValueError(f"{option} {path}: the file name must end in {', '.join(suffixes)}")
+    folder = path.parent
+    if not folder.exists():
+        raise ValueError(f"{option} {path}: folder {folder} does not exist")
+    if not folder.is_dir():
+        raise ValueError(f"{option} {path}: {folder} is not a folder")
     if path.exists() and not os.access(path, os.W_OK):
         raise ValueError(f"{option} {path}: the file is not writable")
-    _writable_dir(path.parent if str(path.parent) else Path("."), option, path)
+    _probe(folder, option, path)
     return path
 
 
 def check_output_dir(path: str | os.PathLike, option: str) -> Path:
-    """Refuse an output folder that could not be made or written (it may not exist yet).
+    """Make the output folder now (it would be made anyway) and check it takes files.
 
     Raises
     ------
     ValueError
-        The path is a file, or its nearest existing ancestor is not a writable folder.
+        The path is a file, or the folder cannot be made or written.
     """
     path = Path(path)
-    if path.exists():
-        if not path.is_dir():
-            raise ValueError(f"{option} {path}: is a file, not a folder")
-        if not os.access(path, os.W_OK | os.X_OK):
-            raise ValueError(f"{option} {path}: folder is not writable")
-        return path
-    ancestor = path.parent
-    while not ancestor.exists() and ancestor != ancestor.parent:
-        ancestor = ancestor.parent
-    if not ancestor.is_dir():
-        raise ValueError(f"{option} {path}: {ancestor} is not a folder")
-    if not os.access(ancestor, os.W_OK | os.X_OK):
-        raise ValueError(f"{option} {path}: cannot create it in {ancestor} (not writable)")
+    if path.exists() and not path.is_dir():
+        raise ValueError(f"{option} {path}: is a file, not a folder")
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise ValueError(f"{option} {path}: cannot create the folder ({exc.strerror})") from None
+    _probe(path, option, path)
     return path
 
 

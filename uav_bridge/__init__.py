@@ -23,26 +23,50 @@ Modules: :mod:`~uav_bridge.connection` (URLs, links, discovery),
 (``mrta upload``, ``download``, ``status``).
 """
 
-from uav_bridge.battery import RangeModel
-from uav_bridge.connection import Connection, Endpoint, parse_url
-from uav_bridge.mission_items import (
-    FlightProfile,
-    Mission,
-    MissionItem,
-    ReleaseAction,
-    build_mission,
-    mission_for_decision,
-    same_mission,
-)
-from uav_bridge.mission_protocol import (
-    MissionAckError,
-    MissionError,
-    MissionTimeoutError,
-    MissionVerifyError,
-)
-from uav_bridge.planfiles import read_mission_file, write_mission_file
-from uav_bridge.telemetry import Telemetry
-from uav_bridge.vehicle import ArmError, CommandError, UploadReport, Vehicle
+import importlib
+
+# Where each public name lives. Imported on first use (PEP 562), so that the
+# `mrta` command, which imports this package before its main() runs, starts
+# with almost nothing imported: Ctrl-C during start-up then reaches main(),
+# which says "interrupted" instead of printing an import traceback.
+_HOME = {
+    "RangeModel": "battery",
+    "Connection": "connection",
+    "Endpoint": "connection",
+    "parse_url": "connection",
+    "FlightProfile": "mission_items",
+    "Mission": "mission_items",
+    "MissionItem": "mission_items",
+    "ReleaseAction": "mission_items",
+    "build_mission": "mission_items",
+    "mission_for_decision": "mission_items",
+    "same_mission": "mission_items",
+    "MissionAckError": "mission_protocol",
+    "MissionError": "mission_protocol",
+    "MissionTimeoutError": "mission_protocol",
+    "MissionVerifyError": "mission_protocol",
+    "read_mission_file": "planfiles",
+    "write_mission_file": "planfiles",
+    "Telemetry": "telemetry",
+    "ArmError": "vehicle",
+    "CommandError": "vehicle",
+    "UploadReport": "vehicle",
+    "Vehicle": "vehicle",
+}
+
+
+def __getattr__(name: str):
+    module = _HOME.get(name)
+    if module is None:
+        raise AttributeError(f"module 'uav_bridge' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"uav_bridge.{module}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(_HOME))
+
 
 __all__ = [
     "ArmError",

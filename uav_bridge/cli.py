@@ -7,13 +7,12 @@ errors a user can cause into one line and a non-zero exit.
 
 from __future__ import annotations
 
-import argparse
-import importlib
 import sys
 from collections.abc import Sequence
-from importlib.metadata import PackageNotFoundError, version
 
-from mission.argtypes import join_negative_values
+# Only these at module level: the `mrta` script imports this module before
+# main() runs, and a Ctrl-C during an import up here would be a traceback. The
+# rest is imported inside main's try (see there).
 
 # Modules that provide subcommands (each has ``add_parser(subparsers)``), in the
 # order `mrta --help` lists them.
@@ -26,13 +25,19 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
 
 
 def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
     try:
         return version("dec-mrta")
     except PackageNotFoundError:
         return "0+unknown"
 
 
-def build_parser() -> argparse.ArgumentParser:
+def build_parser():
+    """The ``mrta`` parser with every subcommand (an ``argparse.ArgumentParser``)."""
+    import argparse
+    import importlib
+
     parser = argparse.ArgumentParser(
         prog="mrta",
         description=(
@@ -49,20 +54,26 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    parser = build_parser()
-    # "--depot -35.36,149.16" as well as "--depot=-35.36,149.16" (see there).
-    args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
-    if not getattr(args, "func", None):
-        parser.print_help()
-        return 2
+    args = None
     try:
+        # Inside the try: the subcommands import numpy, scipy, pymavlink... and a
+        # Ctrl-C during that is an interruption like any other, not a traceback.
+        from mission.argtypes import join_negative_values
+
+        parser = build_parser()
+        # "--depot -35.36,149.16" as well as "--depot=-35.36,149.16" (see there).
+        args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
+        if not getattr(args, "func", None):
+            parser.print_help()
+            return 2
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
         print("mrta: interrupted", file=sys.stderr)
         return 130
     except (ValueError, OSError, TimeoutError) as exc:
         # Bad input, unreachable vehicles, missing files: one line, no traceback.
-        print(f"mrta {args.command}: error: {exc}", file=sys.stderr)
+        command = f"mrta {args.command}" if args is not None else "mrta"
+        print(f"{command}: error: {exc}", file=sys.stderr)
         return 2
 
 

@@ -8,6 +8,8 @@ import sys
 
 from mission.argtypes import lat_lon, non_negative, positive, positive_int
 from mission.cli import add_fleet_options, fleet_from_args
+from mission.outputs import check_output_file, print_summary, write_or_report
+from mission.size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -121,18 +123,36 @@ def _progress(args):
     return table, (1.0 if table.tty else 5.0)
 
 
+#: Image formats the route map may be written in (by the file name's extension).
+MAP_SUFFIXES = (".png", ".svg", ".pdf", ".jpg", ".jpeg")
+
+
+def _check_outputs(args) -> None:
+    """Refuse an output that could not be written, before any vehicle is touched."""
+    if args.map and not args.no_map:
+        check_output_file(args.map, "--map", MAP_SUFFIXES)
+
+
 def _finish(args, result) -> int:
+    """The summary (always), then the map; a map that fails to write loses nothing else."""
+    if args.json:
+        print_summary(json.dumps(result.to_dict(routes=not args.no_routes)))
+    else:
+        print_summary(result.summary())
+    ended = result.live["ended"]
+    code = {"complete": 0, "horizon": 0, "interrupted": 130}.get(ended, 1)
     if args.map and not args.no_map:
         from uav_bridge.live_view import plot_routes
 
-        plot_routes(result, args.map)
-        print(f"map of the routes: {args.map}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(result.to_dict(routes=not args.no_routes)))
-    else:
-        print(result.summary())
-    ended = result.live["ended"]
-    return {"complete": 0, "horizon": 0, "interrupted": 130}.get(ended, 1)
+        if write_or_report(
+            lambda: plot_routes(result, args.map), f"the map {args.map}", f"mrta {args.command}"
+        ):
+            print(f"map of the routes: {args.map}", file=sys.stderr)
+        elif code == 0:
+            code = 2
+    if ended == "interrupted":
+        print(f"mrta {args.command}: interrupted", file=sys.stderr)
+    return code
 
 
 # ----------------------------------------------------------------------------- run
@@ -148,6 +168,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uav_bridge.connection import Connection
     from uav_bridge.live import LiveOptions, run_live
 
+    _check_outputs(args)
     tasks_path = Path(args.tasks)
     if not tasks_path.exists():
         raise FileNotFoundError(f"{tasks_path}: no such task file or folder")
@@ -344,6 +365,8 @@ def _add_run(sub) -> None:
 def _cmd_demo(args: argparse.Namespace) -> int:
     from uav_bridge.demo import DemoOptions, run_demo
 
+    _check_outputs(args)
+    check_scenario_size(args.tasks, args.vehicles, max_tasks=args.max_tasks, option="--tasks")
     table, every = _progress(args)
     if not args.quiet:
         print(
@@ -401,6 +424,14 @@ def _add_demo(sub) -> None:
     )
     p.add_argument(
         "--tasks", type=positive_int, default=100, metavar="N", help="generated tasks (100)"
+    )
+    p.add_argument(
+        "--max-tasks",
+        type=positive_int,
+        default=DEFAULT_MAX_TASKS,
+        metavar="N",
+        help=f"refuse more than N generated tasks, before any memory is taken "
+        f"({DEFAULT_MAX_TASKS})",
     )
     p.add_argument(
         "--speedup",
