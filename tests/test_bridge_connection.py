@@ -49,11 +49,42 @@ def test_parse_both_url_forms(url, expected):
         ("/dev/ttyUSB0,fast", "baud rate"),
         ("serial:///dev/ttyUSB0", "serial://DEVICE:BAUD"),
         ("vehicle", "not a connection URL"),
+        # Issue 13: what int() or a bare socket would have let through.
+        ("udpin:127.0.0.1: 14550", "port ' 14550' is not a number"),
+        ("udpin:127.0.0.1:+14550", "port '\\+14550' is not a number"),
+        ("udpin:127.0.0.1:1_4550", "port '1_4550' is not a number"),
+        ("udpin:127.0.0.1:\uff11\uff14\uff15\uff15\uff10", "is not a number"),
+        ("udpin:127.0.0.1:-1", "port '-1' is not a number"),
+        ("udpin:256.1.1.1:14550", "'256.1.1.1' is not an IPv4 address"),
+        ("udpin:1.2.3:14550", "'1.2.3' is not an IPv4 address"),
+        ("tcp:host name:5760", "'host name' is not a host name"),
+        ("udpin:[::1]:14550", "IPv6 links are not supported"),
+        ("udpin:127.0.0.1:14550:1", "is not a host name or IPv4 address"),
+        ("tcp:127.0.0.1:0", "port 0 is only for udpin/tcpin"),
+        ("udpout://127.0.0.1:0", "port 0 is only for udpin/tcpin"),
+        ("udpout:127.0.0.1:14550?bind=70000", "bind port 70000 is outside 0..65535"),
+        ("udpout:127.0.0.1:14550?bind=x", "bind port 'x' is not a number"),
+        ("udpin:127.0.0.1:14550?bind=1", "only for udpout"),
+        ("udpout:127.0.0.1:14550?speed=1", "unknown option"),
+        ("/dev/ttyUSB0,0", "baud rate must be positive"),
+        ("UDPIN:127.0.0.1:14550", "not a connection URL"),
     ],
 )
 def test_parse_errors_name_the_url(url, fragment):
-    with pytest.raises(ValueError, match=fragment):
+    with pytest.raises(ValueError, match=fragment) as info:
         parse_url(url)
+    assert url.strip() in str(info.value) or not url.strip()
+
+
+def test_opening_errors_name_the_url():
+    import socket
+
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as taken:
+        taken.bind(("127.0.0.1", 0))
+        url = f"udpin:127.0.0.1:{taken.getsockname()[1]}"
+        # Was a bare "[Errno 98] Address already in use", naming no link.
+        with pytest.raises(OSError, match=f"^connection '{url}': Address already in use$"):
+            Connection(url, stream_rates={})
 
 
 @given(
@@ -62,6 +93,8 @@ def test_parse_errors_name_the_url(url, fragment):
     port=st.integers(0, 65535),
 )
 def test_url_forms_round_trip(kind, host, port):
+    if port == 0 and kind in ("udpout", "tcp"):
+        port = 1  # a vehicle's port: 0 is only for the listening kinds
     endpoint = Endpoint(kind, host, port)
     assert parse_url(endpoint.pymavlink_url()) == endpoint
     assert parse_url(endpoint.mavsdk_url()) == endpoint

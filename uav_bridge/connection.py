@@ -105,17 +105,49 @@ class Endpoint:
         return self.pymavlink_url() + bind
 
 
-def _host_port(text: str, url: str) -> tuple[str, int]:
+_HOST_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
+
+
+def _check_host(host: str, url: str) -> None:
+    """A dotted-quad IPv4 address or a host name (RFC 1123); nothing else opens."""
+    if ":" in host or host.startswith("["):
+        raise ValueError(
+            f"connection {url!r}: host {host!r} is not a host name or IPv4 address "
+            "(IPv6 links are not supported)"
+        )
+    labels = host.split(".")
+    if all(label.isascii() and label.isdigit() for label in labels):
+        if len(labels) != 4 or any(int(label) > 255 for label in labels):
+            raise ValueError(f"connection {url!r}: {host!r} is not an IPv4 address")
+        return
+    if len(host) > 253 or not all(_HOST_LABEL.match(label) for label in labels):
+        raise ValueError(f"connection {url!r}: {host!r} is not a host name")
+
+
+def _port(text: str, url: str, what: str = "port") -> int:
+    # int() would take " 14550", "+14550", "1_4550" and other scripts' digits.
+    if not (text.isascii() and text.isdigit()):
+        raise ValueError(f"connection {url!r}: {what} {text!r} is not a number")
+    number = int(text)
+    if not 0 <= number <= 65535:
+        raise ValueError(f"connection {url!r}: {what} {number} is outside 0..65535")
+    return number
+
+
+def _host_port(text: str, url: str, kind: str = "udpin") -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep:
         raise ValueError(f"connection {url!r}: expected HOST:PORT after the scheme")
-    host = host.strip("[]") or "0.0.0.0"
-    try:
-        number = int(port)
-    except ValueError:
-        raise ValueError(f"connection {url!r}: port {port!r} is not a number") from None
-    if not 0 <= number <= 65535:
-        raise ValueError(f"connection {url!r}: port {number} is outside 0..65535")
+    if host.startswith("[") and host.endswith("]"):
+        host = host[1:-1]
+    host = host or "0.0.0.0"
+    _check_host(host, url)
+    number = _port(port, url)
+    if number == 0 and kind in ("udpout", "tcp"):
+        raise ValueError(
+            f"connection {url!r}: port 0 is only for udpin/tcpin (a free local port); "
+            f"{kind} needs the vehicle's port"
+        )
     return host, number
 
 
@@ -133,13 +165,7 @@ def _bind_option(query: str, url: str) -> int:
     name, sep, value = query.partition("=")
     if name != "bind" or not sep:
         raise ValueError(f"connection {url!r}: unknown option {query!r} (udpout takes ?bind=PORT)")
-    try:
-        port = int(value)
-    except ValueError:
-        raise ValueError(f"connection {url!r}: bind port {value!r} is not a number") from None
-    if not 0 <= port <= 65535:
-        raise ValueError(f"connection {url!r}: bind port {port} is outside 0..65535")
-    return port
+    return _port(value, url, "bind port")
 
 
 def parse_url(url: str) -> Endpoint:
@@ -176,12 +202,13 @@ def _parse_address(text: str, url: str) -> Endpoint:
                 f"connection {url!r}: unknown scheme {scheme!r} "
                 "(udpin, udpout, tcpout, tcpin, serial)"
             )
-        host, port = _host_port(rest, url)
+        host, port = _host_port(rest, url, kind)
         return Endpoint(kind, host=host, port=port)
     scheme, sep, rest = text.partition(":")
     if sep and scheme in ("udp", "udpin", "udpout", "tcp", "tcpin"):
-        host, port = _host_port(rest, url)
-        return Endpoint("udpin" if scheme == "udp" else scheme, host=host, port=port)
+        kind = "udpin" if scheme == "udp" else scheme
+        host, port = _host_port(rest, url, kind)
+        return Endpoint(kind, host=host, port=port)
     if text.startswith(("/", "COM", "com")):
         device, sep, baud = text.partition(",")
         return Endpoint("serial", device=device, baud=_baud(baud, url) if sep else _DEFAULT_BAUD)
@@ -374,7 +401,16 @@ class Link:
     ) -> None:
         self.endpoint = parse_url(url)
         self.url = url
-        self._transport = _open_transport(self.endpoint)
+        try:
+            self._transport = _open_transport(self.endpoint)
+        except OSError as exc:
+            if str(exc).startswith(("cannot ", "udpout:")):  # already names the link
+                raise
+            # A bare "[Errno 99] Cannot assign requested address" names nothing.
+            why = exc.strerror or str(exc)
+            if isinstance(exc, socket.gaierror):
+                why = f"cannot resolve host {self.endpoint.host!r} ({why})"
+            raise OSError(f"connection {url!r}: {why}") from None
         self._on_message = on_message
         self._source = (source_system, source_component)
         self._encoder = mavlink.MAVLink(None, source_system, source_component)
