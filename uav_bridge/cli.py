@@ -53,6 +53,16 @@ def build_parser():
     return parser
 
 
+def _settle_interrupt() -> None:
+    """After Ctrl-C was handled, a second one ends the process at once, quietly
+    (the default action), instead of a traceback from wherever the exit is."""
+    import signal
+    import threading
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = None
     try:
@@ -68,6 +78,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
+        _settle_interrupt()
         print("mrta: interrupted", file=sys.stderr)
         return 130
     except (ValueError, OSError, TimeoutError) as exc:
