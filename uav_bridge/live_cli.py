@@ -167,6 +167,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uav_bridge.commands import SETTLE_S
     from uav_bridge.connection import Connection
     from uav_bridge.live import LiveOptions, run_live
+    from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
 
     _check_outputs(args)
     tasks_path = Path(args.tasks)
@@ -190,6 +191,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
         conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
         _wait_for_fix(conn, vehicles, args.fix_timeout)
+        # No task beyond a full battery's range is ever planned; the check's default
+        # bound must not refuse one within it.
+        limits = MissionLimits(max_distance_km=max(DEFAULT_LIMITS.max_distance_km, args.range))
+        for v in vehicles:
+            v.mission_limits = limits
         fleet = fleet_from_args(args, len(vehicles))
         if sc is None:
             if depot is None:
