@@ -266,6 +266,9 @@ def test_writing_refuses_what_would_not_load_back(tmp_path):
     inf = replace(bad, x=474_000_000, z=math.inf)
     with pytest.raises(PlanFileError, match=r"field z \(altitude\): inf is not finite"):
         write_mission_file(tmp_path / "x.plan", [inf])
+    yaw = replace(bad, x=474_000_000, param4=math.inf)  # sendable, not writable
+    with pytest.raises(PlanFileError, match=r"item 0, field param4: inf is not finite"):
+        write_mission_file(tmp_path / "x.waypoints", [yaw])
 
 
 def test_missing_file_is_oserror(tmp_path):

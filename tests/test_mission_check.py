@@ -40,7 +40,7 @@ def test_a_built_mission_passes():
         (_wp(z=math.nan), r"field z \(altitude\): is NaN \(missing\)"),
         (_wp(z=20000.0), r"field z \(altitude\): 20000 m is outside \[-1000, 10000\] m"),
         (_wp(param1=1e300), r"field param1: 1e\+300 does not fit a float32"),
-        (_wp(param4=-math.inf), r"field param4: -inf is not finite"),
+        (_wp(param4=3.5e38), r"field param4: 3.5e\+38 does not fit a float32"),
         (_wp(command=70000), r"field command: 70000 is not a MAV_CMD \(0..65535\)"),
         (_wp(command=9999), r"field command: 9999 is no known MAV_CMD"),
         (_wp(frame=99), r"field frame: 99 is no known MAV_FRAME"),
@@ -55,8 +55,9 @@ def test_each_bad_field_is_named(item, fragment):
     assert isinstance(info.value, ValueError) and isinstance(info.value, MissionError)
 
 
-def test_nan_params_are_unset_not_an_error():
+def test_nan_and_inf_params_are_left_to_the_vehicle():
     check_mission([_wp(param4=math.nan)])  # PX4's "keep the yaw"
+    check_mission([_wp(param4=math.inf)])  # PX4 reads it as NaN; ArduPilot refuses it itself
 
 
 def test_distance_from_home_and_from_the_first_item():

@@ -15,7 +15,8 @@ or crash the encoder half-way through a transfer:
   lat/lon, a typo of one digit);
 * more items than the protocol (MISSION_COUNT is uint16) or the vehicle holds.
 
-A NaN in params 1-4 is allowed: MAVLink uses it for "unset" (e.g. yaw).
+A NaN in params 1-4 is allowed: MAVLink uses it for "unset" (e.g. yaw); so is
+an infinite one, which PX4 reads as NaN and ArduPilot refuses by itself.
 Latitude and longitude 0, 0 on a NAV item mean "here" to both autopilots (a
 takeoff or land in place) and are not a place to check.
 """
@@ -146,14 +147,14 @@ def _is_int(value) -> bool:
     return isinstance(value, int) and not isinstance(value, bool)
 
 
-def _float32(value, *, nan_ok: bool) -> str | None:
+def _float32(value, *, nan_ok: bool, inf_ok: bool = False) -> str | None:
     """Why `value` does not fit a float32 field, or None."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         return f"{value!r} is not a number"
     if math.isnan(value):
         return None if nan_ok else "is NaN (missing)"
     if not math.isfinite(value):
-        return f"{value!r} is not finite"
+        return None if inf_ok else f"{value!r} is not finite"
     if abs(value) > FLOAT32_MAX:
         return f"{value:g} does not fit a float32"
     return None
@@ -190,7 +191,9 @@ def check_item(k: int, item: MissionItem, limits: MissionLimits = DEFAULT_LIMITS
     if item.mission_type not in _MISSION_TYPES:
         _fail(k, item, "mission_type", f"{item.mission_type!r} is no MAV_MISSION_TYPE")
     for n, value in enumerate(item.params, start=1):
-        if (why := _float32(value, nan_ok=True)) is not None:
+        # An infinite param is sent as is: PX4 takes it for NaN (a yaw "unset"),
+        # ArduPilot refuses it with MAV_MISSION_INVALID_PARAMn (both seen on SITL).
+        if (why := _float32(value, nan_ok=True, inf_ok=True)) is not None:
             _fail(k, item, f"param{n}", why)
     for name in ("x", "y"):
         value = getattr(item, name)

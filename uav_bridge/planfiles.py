@@ -463,6 +463,11 @@ def check_writable(items: Sequence[MissionItem], path: str | os.PathLike = "miss
             raise PlanFileError(
                 f"{path}: not written: mission item {k}, field {field}: out of range"
             )
+        for n, value in enumerate(item.params, start=1):
+            if math.isinf(value):  # sendable, but JSON and the readers here have no Infinity
+                raise PlanFileError(
+                    f"{path}: not written: mission item {k}, field param{n}: {value} is not finite"
+                )
         if positioned and math.isnan(item.z):
             raise PlanFileError(f"{path}: not written: mission item {k}, field z (altitude): NaN")
 
