@@ -156,11 +156,8 @@ def _cmd_simulate(args: argparse.Namespace) -> int:
     )
     if bar:
         bar.close()
-    if args.json:
-        print_summary(json.dumps(result.to_dict(routes=not args.no_routes)))
-    else:
-        print_summary(result.summary())
-    return 0
+    text = json.dumps(result.to_dict(routes=not args.no_routes)) if args.json else result.summary()
+    return 0 if print_summary(text) else 2
 
 
 def _add_scenario_options(p: argparse.ArgumentParser) -> None:

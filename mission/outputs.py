@@ -105,14 +105,25 @@ def write_or_report(write: Callable[[], object], what: str, command: str = "mrta
     return True
 
 
-def print_summary(text: str) -> None:
-    """Print the summary on stdout, or on stderr when stdout is gone (a closed pipe)."""
+def print_summary(text: str) -> bool:
+    """Print the summary on stdout; when stdout fails (full disk, closed pipe) put it
+    on stderr instead, with one line saying why.
+
+    Returns
+    -------
+    bool
+        Whether it went to stdout (False: the command should exit non-zero).
+    """
     try:
         print(text, flush=True)
-    except OSError:
-        # Closed or full stdout: the summary is the result of the run, keep it.
+    except OSError as exc:
         try:
+            # Python would flush the broken stdout again at exit and fail a second time.
             sys.stdout = open(os.devnull, "w")
         except OSError:
             pass
         print(text, file=sys.stderr, flush=True)
+        why = exc.strerror or str(exc)
+        print(f"mrta: error: standard output: {why} (the summary is above)", file=sys.stderr)
+        return False
+    return True

@@ -263,3 +263,45 @@ def test_ctrl_c_during_start_up_is_one_line_and_exit_130(tmp_path, argv, wait_fo
     assert "Traceback" not in err and err.endswith("mrta: interrupted\n"), err
     assert "MISSION_COUNT" not in peer.received_types
     assert not [c for c in peer.commands if c.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
+
+
+@pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full on this system")
+def test_summary_goes_to_stderr_when_stdout_fails():
+    with open("/dev/full", "w") as full:
+        proc = subprocess.run(
+            [*MRTA, "simulate", "--generate", "5", "--robots", "2"],
+            cwd=ROOT,
+            stdout=full,
+            stderr=subprocess.PIPE,
+            text=True,
+            timeout=60,
+        )
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    summary, error = proc.stderr.rsplit("\n", 2)[:2]
+    assert "tasks done           5 / 5" in summary
+    assert error == "mrta: error: standard output: No space left on device (the summary is above)"
+
+
+def test_download_keeps_the_mission_when_the_file_fails(vehicle, tmp_path, capsys, monkeypatch):
+    import uav_bridge.commands
+    from uav_bridge.cli import main
+    from uav_bridge.planfiles import read_wpl
+
+    def disk_full(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+
+    peer, url = vehicle
+    good = dict(frame=6, command=16, x=474_000_000, y=85_500_000, z=20.0)
+    peer.mission = [MissionItem(seq=k, **good) for k in range(3)]
+    monkeypatch.setattr(uav_bridge.commands, "write_mission_file", disk_full)
+    out_file = tmp_path / "m.waypoints"
+    assert main(["download", "--connect", url, "--out", str(out_file)]) == 2
+    out, err = capsys.readouterr()
+    assert err == (
+        f"mrta download: error: could not write {out_file}: No space left on device; "
+        "the mission is above, as QGC WPL 110\n"
+    )
+    out_file.write_text(out)  # what was printed is the file that could not be written
+    assert [(i.seq, i.x, i.z) for i in read_wpl(out_file).items] == [
+        (k, 474_000_000, 20.0) for k in range(3)
+    ]

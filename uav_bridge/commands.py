@@ -23,6 +23,7 @@ from uav_bridge.planfiles import (
     PlanFileError,
     items_for_autopilot,
     read_mission_file,
+    wpl_text,
     write_mission_file,
 )
 from uav_bridge.takeover import take_over
@@ -148,6 +149,14 @@ def _cmd_download(args: argparse.Namespace) -> int:
         items = [replace(it, seq=k) for k, it in enumerate(items)]
     try:
         write_mission_file(args.out, items, home=home, autopilot=autopilot)
+    except OSError as exc:
+        # The vehicle's mission is not lost with the file: it goes to stdout.
+        if not args.json:
+            print(wpl_text(items), end="")
+        raise OSError(
+            f"could not write {args.out}: {exc.strerror or exc}"
+            + ("" if args.json else "; the mission is above, as QGC WPL 110")
+        ) from None
     except PlanFileError as exc:
         raise PlanFileError(
             f"vehicle {vehicle.sysid} holds a mission that would not load back: {exc}"

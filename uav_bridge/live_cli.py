@@ -135,12 +135,12 @@ def _check_outputs(args) -> None:
 
 def _finish(args, result) -> int:
     """The summary (always), then the map; a map that fails to write loses nothing else."""
-    if args.json:
-        print_summary(json.dumps(result.to_dict(routes=not args.no_routes)))
-    else:
-        print_summary(result.summary())
+    text = json.dumps(result.to_dict(routes=not args.no_routes)) if args.json else result.summary()
+    printed = print_summary(text)
     ended = result.live["ended"]
     code = {"complete": 0, "horizon": 0, "interrupted": 130}.get(ended, 1)
+    if not printed and code == 0:
+        code = 2
     if args.map and not args.no_map:
         from uav_bridge.live_view import plot_routes
 

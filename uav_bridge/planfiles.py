@@ -39,6 +39,7 @@ __all__ = [
     "read_mission_file",
     "read_plan",
     "read_wpl",
+    "wpl_text",
     "write_mission_file",
     "write_plan",
     "write_wpl",
@@ -370,6 +371,11 @@ def read_wpl(path: str | os.PathLike) -> Plan:
 
 def write_wpl(path: str | os.PathLike, items: Sequence[MissionItem]) -> None:
     """Write `items` as ``QGC WPL 110`` (tab-separated, degrees with 8 decimals)."""
+    Path(path).write_text(wpl_text(items), encoding="utf-8")
+
+
+def wpl_text(items: Sequence[MissionItem]) -> str:
+    """`items` as the text of a ``QGC WPL 110`` file (see :func:`write_wpl`)."""
     out = [WPL_HEADER]
     for k, item in enumerate(items):
         x, y = _file_xy(item)
@@ -379,7 +385,7 @@ def write_wpl(path: str | os.PathLike, items: Sequence[MissionItem]) -> None:
             f"{k}\t{item.current}\t{_TO_FLOAT.get(item.frame, item.frame)}\t{item.command}\t"
             f"{params}\t{xy}\t{float(item.z)!r}\t{item.autocontinue}"
         )
-    Path(path).write_text("\n".join(out) + "\n", encoding="utf-8")
+    return "\n".join(out) + "\n"
 
 
 # ----------------------------------------------------------------------------- dispatch
