@@ -24,6 +24,7 @@ from sim_stub import Swarm
 from tests.sitl import HOME, sitl
 from uav_bridge.cli import main
 from uav_bridge.connection import Connection
+from uav_bridge.mission_check import MissionCheckError, has_position
 from uav_bridge.mission_items import (
     FlightProfile,
     MissionItem,
@@ -372,6 +373,25 @@ def test_build_mission_uploads_verified(backend, variant):
     assert report.verified and report.count == len(mission)
     got = backend.vehicle.download_mission()
     assert same_mission(mission.items, got, autopilot=backend.autopilot) is None
+
+
+def test_an_insane_mission_never_reaches_the_vehicle(backend):
+    """The bridge's outgoing check (uav_bridge.mission_check) stops it before the
+    wire: the vehicle keeps the mission it had, on SITL as on the stub."""
+    mission = build_mission(_targets(2), autopilot=backend.autopilot, depot=DEPOT)
+    backend.vehicle.upload_mission(mission)
+    items = list(mission.items)
+    last = max(k for k, it in enumerate(items) if has_position(it))
+    for change, fragment in [
+        ({"x": 2_140_000_000}, r"field x \(latitude\): 214 is outside \[-90, 90\]"),
+        ({"x": items[last].x + 30_000_000}, r"field x, y \(position\): .* km from"),  # +3 deg
+        ({"z": math.inf}, r"field z \(altitude\): inf is not finite"),
+    ]:
+        bad = [*items[:last], replace(items[last], **change), *items[last + 1 :]]
+        with pytest.raises(MissionCheckError, match=f"mission item {last} .*{fragment}"):
+            backend.vehicle.upload_mission(bad)
+    got = backend.vehicle.download_mission()
+    assert same_mission(items, got, autopilot=backend.autopilot) is None
 
 
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)

@@ -32,7 +32,14 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, MissionItem
 from uav_bridge.mission_protocol import MissionError
 
-__all__ = ["DEFAULT_LIMITS", "MissionCheckError", "MissionLimits", "check_item", "check_mission"]
+__all__ = [
+    "DEFAULT_LIMITS",
+    "MissionCheckError",
+    "MissionLimits",
+    "check_item",
+    "check_mission",
+    "has_position",
+]
 
 #: Largest finite float32 (MISSION_ITEM_INT params and z are float32).
 FLOAT32_MAX = 3.4028234663852886e38
