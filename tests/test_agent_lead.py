@@ -17,6 +17,7 @@ import pytest
 from mission.geodesy import LocalFrame
 from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
+from uav_bridge.mission_check import check_mission
 from uav_bridge.mission_protocol import MissionAckError
 from uav_bridge.peers import ACTIVE, LOST, RETIRED, InProcessBus, PeerState, PeerView, TaskNotice
 from uav_bridge.telemetry import Telemetry
@@ -74,6 +75,9 @@ class ScriptedVehicle:
 
     def gripper(self, action: int) -> None:
         pass
+
+    def check_mission(self, mission) -> None:
+        check_mission(list(mission.items))  # as Vehicle.check_mission, with no home known
 
     def upload_mission(self, mission, *, verify: bool = True):
         if self.refuse:

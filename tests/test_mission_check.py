@@ -96,3 +96,27 @@ def test_vehicle_upload_sends_nothing_of_a_bad_mission():
             assert "MISSION_COUNT" not in peer.received_types
             vehicle.mission_limits = MissionLimits()
             assert vehicle.upload_mission(far).count == len(GOOD)
+
+
+def test_takeover_in_flight_checks_before_it_diverts():
+    """An insane mission must not divert a flying vehicle to one of its items."""
+    from types import SimpleNamespace
+
+    from uav_bridge.takeover import take_over
+    from uav_bridge.vehicle import Vehicle
+
+    calls = []
+    vehicle = SimpleNamespace(
+        sysid=1,
+        mission_limits=MissionLimits(),
+        telemetry=SimpleNamespace(airborne=True, position_ready=False, home=None),
+        reposition=lambda *a: calls.append("reposition"),
+        upload_mission=lambda *a, **k: calls.append("upload"),
+    )
+    vehicle.check_mission = lambda items: Vehicle.check_mission(vehicle, items)
+    mission = build_mission([(47.40, 8.55)], autopilot="ardupilot", depot=DEPOT, on_ground=False)
+    items = list(mission.items)
+    items[-1] = replace(items[-1], x=2_140_000_000)
+    with pytest.raises(MissionCheckError, match="vehicle 1: mission not sent"):
+        take_over(vehicle, replace(mission, items=tuple(items)), start_seq=1)
+    assert calls == []

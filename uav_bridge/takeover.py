@@ -138,12 +138,16 @@ def take_over(
     Raises
     ------
     MissionError, CommandError, TimeoutError
-        As :meth:`~uav_bridge.Vehicle.upload_mission` and :meth:`~uav_bridge.Vehicle.command`.
+        As :meth:`~uav_bridge.Vehicle.upload_mission` and :meth:`~uav_bridge.Vehicle.command`;
+        a :class:`~uav_bridge.mission_check.MissionCheckError` before anything is sent.
     """
     flying = vehicle.telemetry.airborne
     ardupilot = mission.autopilot == "ardupilot"
     if not 0 <= start_seq < len(mission):
         raise ValueError(f"start_seq {start_seq} is not an item of a {len(mission)}-item mission")
+    # Before the divert, which flies to one of its items: a mission refused by the
+    # check (uav_bridge.mission_check) leaves the vehicle on its old one, untouched.
+    vehicle.check_mission(mission)
     old_stopped = None
     if flying:
         lat, lon, alt = _divert_target(vehicle, mission, start_seq)

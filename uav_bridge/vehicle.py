@@ -336,8 +336,8 @@ class Vehicle:
             with :attr:`mission_limits`); nothing was sent.
         """
         items = list(items.items if isinstance(items, Mission) else items)
-        if mission_type == mavlink.MAV_MISSION_TYPE_MISSION and self.mission_limits is not None:
-            self._check_outgoing(items)
+        if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+            self.check_mission(items)
         kw = self._transfer_kw(retries, timeout, item_timeout, mission_type)
         start = time.perf_counter()
         with self._transfer_lock:
@@ -359,7 +359,18 @@ class Vehicle:
                 self._last_reached = None
         return UploadReport(len(items), int(resends), time.perf_counter() - start, verify)
 
-    def _check_outgoing(self, items: list[MissionItem]) -> None:
+    def check_mission(self, items: Mission | Sequence[MissionItem]) -> None:
+        """Refuse a mission this vehicle should not be sent (:attr:`mission_limits`,
+        distances from its home once known); :meth:`upload_mission` calls it first.
+
+        Raises
+        ------
+        MissionCheckError
+            Naming the vehicle, the item and the field.
+        """
+        if self.mission_limits is None:
+            return
+        items = list(items.items if isinstance(items, Mission) else items)
         t = self.telemetry
         home = t.home if t.position_ready else None
         try:
