@@ -7,20 +7,8 @@ every message from a vehicle to its :class:`~uav_bridge.vehicle.Vehicle`
 handle. Several vehicles may share one link (a radio or a router), and one
 connection may hold several links.
 
-Connection URLs are accepted in both usual forms:
-
-========================  =============================  =====================
-link                      pymavlink form                 MAVSDK form
-========================  =============================  =====================
-listen for UDP            ``udpin:HOST:PORT``            ``udpin://HOST:PORT``
-send UDP to a peer        ``udpout:HOST:PORT``           ``udpout://HOST:PORT``
-TCP client                ``tcp:HOST:PORT``              ``tcpout://HOST:PORT``
-TCP server                ``tcpin:HOST:PORT``            ``tcpin://HOST:PORT``
-serial port               ``/dev/ttyUSB0,57600``         ``serial:///dev/ttyUSB0:57600``
-========================  =============================  =====================
-
-``udp:`` / ``udp://`` mean ``udpin`` (as in both libraries) and ``tcp://``
-means a TCP client (MAVSDK 1.x spelling).
+Connection URLs are accepted in the pymavlink and the MAVSDK form
+(:mod:`uav_bridge.urls`, re-exported here: :func:`parse_url`, :class:`Endpoint`).
 
 ``udpout`` sends from a fixed local port, remote + 6000 by default (18570 ->
 24570), as PX4 answers only the first ip:port that talked to a link, for the
@@ -34,19 +22,18 @@ from __future__ import annotations
 import contextlib
 import logging
 import os
-import re
 import select
 import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from uav_bridge.autopilot_habits import udpout_bind_port
 from uav_bridge.battery import RangeModel
 from uav_bridge.sysids import DuplicateSystemIdError, HeartbeatSources
+from uav_bridge.urls import Endpoint, parse_url
 from uav_bridge.vehicle import Vehicle
 
 __all__ = ["Connection", "DuplicateSystemIdError", "Endpoint", "Link", "parse_url"]
@@ -56,167 +43,6 @@ log = logging.getLogger(__name__)
 # A ground station's identity on the wire (MAV_COMP_ID_MISSIONPLANNER).
 GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
-
-_KINDS = ("udpin", "udpout", "tcp", "tcpin", "serial")
-_DEFAULT_BAUD = 57600
-
-
-@dataclass(frozen=True)
-class Endpoint:
-    """A parsed connection URL.
-
-    Attributes
-    ----------
-    kind : {"udpin", "udpout", "tcp", "tcpin", "serial"}
-        ``udpin`` listens and answers whoever sends; ``udpout`` sends to
-        ``host:port``; ``tcp`` connects to a server; ``tcpin`` accepts clients.
-    host, port : str, int
-        Network address (unused for serial). Port 0 with ``udpin``/``tcpin``
-        binds a free port (see :attr:`Link.local_address`).
-    device, baud : str, int
-        Serial device and baud rate (serial only).
-    bind : int or None
-        ``udpout`` only: the local port to send from (``?bind=PORT``); 0 any
-        free port; None the default, :func:`~uav_bridge.autopilot_habits.udpout_bind_port`.
-    """
-
-    kind: str
-    host: str = ""
-    port: int = 0
-    device: str = ""
-    baud: int = 0
-    bind: int | None = None
-
-    def pymavlink_url(self) -> str:
-        """The same endpoint in pymavlink's ``mavlink_connection`` form (without ``bind``)."""
-        if self.kind == "serial":
-            return f"{self.device},{self.baud}"
-        return f"{self.kind}:{self.host}:{self.port}"
-
-    def mavsdk_url(self) -> str:
-        """The same endpoint in MAVSDK's ``add_any_connection`` form (without ``bind``)."""
-        if self.kind == "serial":
-            return f"serial://{self.device}:{self.baud}"
-        kind = "tcpout" if self.kind == "tcp" else self.kind
-        return f"{kind}://{self.host}:{self.port}"
-
-    def __str__(self) -> str:
-        bind = "" if self.bind is None else f"?bind={self.bind}"
-        return self.pymavlink_url() + bind
-
-
-_HOST_LABEL = re.compile(r"^(?!-)[A-Za-z0-9-]{1,63}(?<!-)$")
-
-
-def _check_host(host: str, url: str) -> None:
-    """A dotted-quad IPv4 address or a host name (RFC 1123); nothing else opens."""
-    if ":" in host or host.startswith("["):
-        raise ValueError(
-            f"connection {url!r}: host {host!r} is not a host name or IPv4 address "
-            "(IPv6 links are not supported)"
-        )
-    labels = host.split(".")
-    if all(label.isascii() and label.isdigit() for label in labels):
-        if len(labels) != 4 or any(int(label) > 255 for label in labels):
-            raise ValueError(f"connection {url!r}: {host!r} is not an IPv4 address")
-        return
-    if len(host) > 253 or not all(_HOST_LABEL.match(label) for label in labels):
-        raise ValueError(f"connection {url!r}: {host!r} is not a host name")
-
-
-def _port(text: str, url: str, what: str = "port") -> int:
-    # int() would take " 14550", "+14550", "1_4550" and other scripts' digits.
-    if not (text.isascii() and text.isdigit()):
-        raise ValueError(f"connection {url!r}: {what} {text!r} is not a number")
-    number = int(text)
-    if not 0 <= number <= 65535:
-        raise ValueError(f"connection {url!r}: {what} {number} is outside 0..65535")
-    return number
-
-
-def _host_port(text: str, url: str, kind: str = "udpin") -> tuple[str, int]:
-    host, sep, port = text.rpartition(":")
-    if not sep:
-        raise ValueError(f"connection {url!r}: expected HOST:PORT after the scheme")
-    if host.startswith("[") and host.endswith("]"):
-        host = host[1:-1]
-    host = host or "0.0.0.0"
-    _check_host(host, url)
-    number = _port(port, url)
-    if number == 0 and kind in ("udpout", "tcp"):
-        raise ValueError(
-            f"connection {url!r}: port 0 is only for udpin/tcpin (a free local port); "
-            f"{kind} needs the vehicle's port"
-        )
-    return host, number
-
-
-def _baud(text: str, url: str) -> int:
-    try:
-        baud = int(text)
-    except ValueError:
-        raise ValueError(f"connection {url!r}: baud rate {text!r} is not a number") from None
-    if baud <= 0:
-        raise ValueError(f"connection {url!r}: baud rate must be positive, got {baud}")
-    return baud
-
-
-def _bind_option(query: str, url: str) -> int:
-    name, sep, value = query.partition("=")
-    if name != "bind" or not sep:
-        raise ValueError(f"connection {url!r}: unknown option {query!r} (udpout takes ?bind=PORT)")
-    return _port(value, url, "bind port")
-
-
-def parse_url(url: str) -> Endpoint:
-    """Parse a connection URL in pymavlink or MAVSDK form (see the module docs).
-
-    Raises
-    ------
-    ValueError
-        Naming the URL and what is wrong with it.
-    """
-    text, _, query = url.strip().partition("?")
-    if not text:
-        raise ValueError("connection URL is empty")
-    endpoint = _parse_address(text, url)
-    if not query:
-        return endpoint
-    if endpoint.kind != "udpout":
-        raise ValueError(f"connection {url!r}: ?{query} is only for udpout links")
-    return replace(endpoint, bind=_bind_option(query, url))
-
-
-def _parse_address(text: str, url: str) -> Endpoint:
-    mavsdk_form = re.match(r"^([a-z]+)://(.*)$", text)
-    if mavsdk_form:
-        scheme, rest = mavsdk_form.groups()
-        if scheme == "serial":
-            device, sep, baud = rest.rpartition(":")
-            if not sep or not device:
-                raise ValueError(f"connection {url!r}: expected serial://DEVICE:BAUD")
-            return Endpoint("serial", device=device, baud=_baud(baud, url))
-        kind = {"udp": "udpin", "tcpout": "tcp"}.get(scheme, scheme)
-        if kind not in _KINDS:
-            raise ValueError(
-                f"connection {url!r}: unknown scheme {scheme!r} "
-                "(udpin, udpout, tcpout, tcpin, serial)"
-            )
-        host, port = _host_port(rest, url, kind)
-        return Endpoint(kind, host=host, port=port)
-    scheme, sep, rest = text.partition(":")
-    if sep and scheme in ("udp", "udpin", "udpout", "tcp", "tcpin"):
-        kind = "udpin" if scheme == "udp" else scheme
-        host, port = _host_port(rest, url, kind)
-        return Endpoint(kind, host=host, port=port)
-    if text.startswith(("/", "COM", "com")):
-        device, sep, baud = text.partition(",")
-        return Endpoint("serial", device=device, baud=_baud(baud, url) if sep else _DEFAULT_BAUD)
-    raise ValueError(
-        f"connection {url!r}: not a connection URL (try udpin:127.0.0.1:14550, "
-        "udpout://127.0.0.1:14550, tcp:127.0.0.1:5760 or /dev/ttyUSB0,57600)"
-    )
-
 
 # ----------------------------------------------------------------------------- transports
 # A transport moves bytes; a peer is whatever it needs to address one remote end
