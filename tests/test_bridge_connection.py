@@ -7,7 +7,7 @@ import threading
 import time
 
 import pytest
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -74,6 +74,28 @@ def test_parse_errors_name_the_url(url, fragment):
     with pytest.raises(ValueError, match=fragment) as info:
         parse_url(url)
     assert url.strip() in str(info.value) or not url.strip()
+
+
+@settings(max_examples=300, derandomize=True)
+@given(
+    url=st.text(max_size=30)
+    | st.builds(
+        "{}{}{}".format,
+        st.sampled_from(
+            ["udpin:", "udpout://", "tcp:", "tcpin://", "serial://", "/dev/x,", "udp:"]
+        ),
+        st.text(max_size=12),
+        st.sampled_from(["", ":14550", ":0", ":70000", "?bind=1", ":1?bind=x"]),
+    )
+)
+def test_any_text_parses_or_is_one_line_naming_it(url):
+    try:
+        endpoint = parse_url(url)
+    except ValueError as exc:
+        message = str(exc)
+        assert "\n" not in message and (repr(url) in message or not url.strip()), message
+    else:
+        assert 0 <= endpoint.port <= 65535 and (endpoint.kind != "serial" or endpoint.baud > 0)
 
 
 def test_opening_errors_name_the_url():

@@ -71,7 +71,7 @@ def vehicle():
         ("1e300", 16, 1, "mission item 0, field x (latitude): 1e+300 is outside [-90, 90]"),
         ("47.40", 70000, 1, "mission item 0, field command: 70000 is out of range"),
         ("47.40", 16, 70000, "70000 mission items, more than the 65535"),
-        ("52.0", 16, 1, "is 512 km from home, more than the 200 km allowed"),
+        ("52.0", 16, 1, "is 512 km from the plan's home, more than the 200 km allowed"),
     ],
 )
 def test_bad_plans_are_refused_and_nothing_is_sent(

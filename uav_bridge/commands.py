@@ -78,7 +78,7 @@ def _cmd_upload(args: argparse.Namespace) -> int:
     try:
         # What needs no vehicle, before a link opens (distances from the plan's home);
         # the upload checks again, from the vehicle's home.
-        check_mission(plan.items, home=plan.home, limits=limits)
+        check_mission(plan.items, home=plan.home, limits=limits, home_name="the plan's home")
     except MissionCheckError as exc:
         raise ValueError(f"{args.plan}: {exc}") from None
     with _open(args) as conn, _one_id_per_vehicle(conn):

@@ -229,6 +229,7 @@ def check_mission(
     *,
     home: Sequence[float] | None = None,
     limits: MissionLimits = DEFAULT_LIMITS,
+    home_name: str = "home",
 ) -> None:
     """Refuse a mission no vehicle should be sent.
 
@@ -240,6 +241,8 @@ def check_mission(
         Where distances are measured from; None (or 0, 0): the first item with a
         position.
     limits : MissionLimits
+    home_name : str
+        What `home` is, for the message ("the plan's home").
 
     Raises
     ------
@@ -257,7 +260,7 @@ def check_mission(
             _fail(k, item, "seq", f"{item.seq} out of order (expected {k})")
     ref = None
     if home is not None and all(math.isfinite(v) for v in home[:2]) and any(home[:2]):
-        ref, what = (float(home[0]), float(home[1])), "home"
+        ref, what = (float(home[0]), float(home[1])), home_name
     for k, item in enumerate(items):
         if not has_position(item):
             continue
