@@ -9,6 +9,8 @@ import sys
 
 from mission.argtypes import lat_lon, non_negative, positive, positive_int
 from mission.cli import add_fleet_options, fleet_from_args
+from mission.outputs import check_output_file, print_summary, write_or_report
+from mission.size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 from uav_bridge.journal_cli import add_journal_options, open_journal
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
@@ -127,18 +129,36 @@ def _progress(args):
     return table, (1.0 if table.tty else 5.0)
 
 
+#: Image formats the route map may be written in (by the file name's extension).
+MAP_SUFFIXES = (".png", ".svg", ".pdf", ".jpg", ".jpeg")
+
+
+def _check_outputs(args) -> None:
+    """Refuse an output that could not be written, before any vehicle is touched."""
+    if args.map and not args.no_map:
+        check_output_file(args.map, "--map", MAP_SUFFIXES)
+
+
 def _finish(args, result) -> int:
+    """The summary (always), then the map; a map that fails to write loses nothing else."""
+    text = json.dumps(result.to_dict(routes=not args.no_routes)) if args.json else result.summary()
+    printed = print_summary(text)
+    ended = result.live["ended"]
+    code = {"complete": 0, "horizon": 0, "interrupted": 130}.get(ended, 1)
+    if not printed and code == 0:
+        code = 2
     if args.map and not args.no_map:
         from uav_bridge.live_view import plot_routes
 
-        plot_routes(result, args.map)
-        print(f"map of the routes: {args.map}", file=sys.stderr)
-    if args.json:
-        print(json.dumps(result.to_dict(routes=not args.no_routes)))
-    else:
-        print(result.summary())
-    ended = result.live["ended"]
-    return {"complete": 0, "horizon": 0, "interrupted": 130}.get(ended, 1)
+        if write_or_report(
+            lambda: plot_routes(result, args.map), f"the map {args.map}", f"mrta {args.command}"
+        ):
+            print(f"map of the routes: {args.map}", file=sys.stderr)
+        elif code == 0:
+            code = 2
+    if ended == "interrupted":
+        print(f"mrta {args.command}: interrupted", file=sys.stderr)
+    return code
 
 
 # ----------------------------------------------------------------------------- run
@@ -153,7 +173,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uav_bridge.commands import SETTLE_S
     from uav_bridge.connection import Connection
     from uav_bridge.live import LiveOptions, run_live
+    from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
 
+    _check_outputs(args)
     if args.resume is not None:
         from uav_bridge.resume_cli import run_resumed
 
@@ -182,6 +204,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
         conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
         _wait_for_fix(conn, vehicles, args.fix_timeout)
+        # No task beyond a full battery's range is ever planned; the check's default
+        # bound must not refuse one within it.
+        limits = MissionLimits(max_distance_km=max(DEFAULT_LIMITS.max_distance_km, args.range))
+        for v in vehicles:
+            v.mission_limits = limits
         fleet = fleet_from_args(args, len(vehicles))
         if sc is None:
             if depot is None:
@@ -364,6 +391,8 @@ def _add_run(sub) -> None:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
+    _check_outputs(args)
+    check_scenario_size(args.tasks, args.vehicles, max_tasks=args.max_tasks, option="--tasks")
     table, every = _progress(args)
     journal = open_journal(args, "demo")
     if not args.quiet:
@@ -430,6 +459,14 @@ def _add_demo(sub) -> None:
     )
     p.add_argument(
         "--tasks", type=positive_int, default=100, metavar="N", help="generated tasks (100)"
+    )
+    p.add_argument(
+        "--max-tasks",
+        type=positive_int,
+        default=DEFAULT_MAX_TASKS,
+        metavar="N",
+        help=f"refuse more than N generated tasks, before any memory is taken "
+        f"({DEFAULT_MAX_TASKS})",
     )
     p.add_argument(
         "--speedup",
