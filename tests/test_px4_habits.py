@@ -152,16 +152,23 @@ def _bare_vehicle() -> Vehicle:
     return Vehicle(conn, "link", None, hb)
 
 
+def _reached(seq: int):
+    # As from the vehicle's autopilot (report_filter drops other components' reports).
+    msg = mavlink.MAVLink_mission_item_reached_message(seq)
+    msg._header = SimpleNamespace(srcSystem=1, srcComponent=1)
+    return msg
+
+
 def test_repeats_of_the_last_seq_are_dropped_until_another_seq_or_a_new_mission():
     v = _bare_vehicle()
     seen = []
     v.on_item_reached(seen.append)
     for seq in (0, 0, 0, 1, 1, 2, 2, 2, 0, 0):  # 0 again after 2: a restart
-        v._on_message("link", mavlink.MAVLink_mission_item_reached_message(seq), None)
+        v._on_message("link", _reached(seq), None)
     assert seen == [0, 1, 2, 0]
     assert [v.reached.get_nowait() for _ in range(4)] == [0, 1, 2, 0] and v.reached.empty()
     v._last_reached = None  # what an upload or a clear does (here without a link)
-    v._on_message("link", mavlink.MAVLink_mission_item_reached_message(0), None)
+    v._on_message("link", _reached(0), None)
     assert seen[-1] == 0 and len(seen) == 5
 
 

@@ -212,7 +212,7 @@ class _Flight:
             self.watch = None
             return
         rel = self.release
-        self.watch = ReleaseWatch(rel - 1, rel, since, by_progress)
+        self.watch = ReleaseWatch(rel - 1, rel, since, by_progress, len(self.mission.items))
 
 
 class Agent:

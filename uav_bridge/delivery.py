@@ -26,7 +26,10 @@ So a release is confirmed by, in this order of preference:
   or before it (when allowed: a lost message on a lossy link loses no delivery).
 
 Only reports that arrived after the mission took over (:attr:`ReleaseWatch.since`)
-count: an item of a replaced mission never confirms a task of the new one.
+count: an item of a replaced mission never confirms a task of the new one. Nor
+does a report of an item the mission does not have (:attr:`ReleaseWatch.count`):
+the vehicle filters those already (:mod:`uav_bridge.report_filter`, with where a
+report may come from), and the watch does not rely on it.
 """
 
 from __future__ import annotations
@@ -52,6 +55,8 @@ class ReleaseWatch:
         ``time.perf_counter()`` from which reports belong to this mission.
     by_progress : bool
         Whether MISSION_CURRENT moving past the release item confirms it.
+    count : int or None
+        Items of the mission; a report of seq `count` or beyond confirms nothing.
 
     Attributes
     ----------
@@ -65,10 +70,14 @@ class ReleaseWatch:
     release: int
     since: float
     by_progress: bool = True
+    count: int | None = None
     how: str | None = None
     reached_at: float | None = None
     confirmed_at: float | None = None
     low_seen: bool = False
+
+    def _in_mission(self, seq: int) -> bool:
+        return seq >= 0 and (self.count is None or seq < self.count)
 
     def _confirm(self, how: str, at: float) -> bool:
         self.how, self.confirmed_at = how, at
@@ -76,7 +85,7 @@ class ReleaseWatch:
 
     def reached(self, seq: int, at: float) -> bool:
         """MISSION_ITEM_REACHED `seq` arrived at `at`; True if this confirms the release."""
-        if self.how is not None or at < self.since:
+        if self.how is not None or at < self.since or not self._in_mission(seq):
             return False
         if seq == self.waypoint:
             self.reached_at = at if self.reached_at is None else self.reached_at
@@ -98,6 +107,8 @@ class ReleaseWatch:
     def current(self, seq: int | None, at: float) -> bool:
         """MISSION_CURRENT is `seq` as of `at`; True if it moved past the release item."""
         if self.how is not None or seq is None or at < self.since or not self.by_progress:
+            return False
+        if not self._in_mission(seq):
             return False
         if seq <= self.release:
             self.low_seen = True

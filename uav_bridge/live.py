@@ -35,6 +35,7 @@ from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
 from uav_bridge.naming import error_text
 from uav_bridge.peers import InProcessBus, PeerBus, PeerView, TaskNotice
+from uav_bridge.report_filter import DropCounts
 
 __all__ = ["LiveOptions", "LiveResult", "TaskFeed", "run_live"]
 
@@ -128,6 +129,10 @@ class LiveResult:
                 f"    releases during the upload of the next mission: {lv['lead_races']}; "
                 f"double releases: {lv['double_releases']}"
             )
+        dropped = lv.get("dropped", {})
+        if any(dropped.values()):
+            reasons = ", ".join(f"{k} {v}" for k, v in dropped.items() if v)
+            lines.append(f"    messages not believed (uav_bridge.report_filter): {reasons}")
         if lv["lost"]:
             lines.append(f"    vehicles lost: {', '.join(map(str, lv['lost']))}")
         for text in lv["rejected"]:
@@ -370,6 +375,17 @@ def _progress(agents, status: dict[int, str], now: float) -> dict:
     return {"mission_min": now, "tasks": counts, "vehicles": rows}
 
 
+def _drops(agent: Agent) -> DropCounts:
+    return getattr(agent.vehicle, "drops", None) or DropCounts()
+
+
+def _dropped(agents) -> dict[str, int]:
+    total = DropCounts()
+    for a in agents:
+        total.add(_drops(a))
+    return total.as_dict()
+
+
 def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, wall, ended):
     delivered = ground.delivered()
     for a in agents:  # the agents' own books too, in case the last beat was missed
@@ -454,6 +470,7 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
                 "point_to_ack_ms_median": _percentile(a.point_to_ack_ms, 50),
                 "point_to_ack_ms_p95": _percentile(a.point_to_ack_ms, 95),
                 "uploads": len(a.point_to_ack_ms),
+                "dropped": _drops(a).as_dict(),
                 "events": a.events,
             }
             for a in agents
@@ -464,6 +481,7 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
             k: sum(a.confirmations[k] for a in agents)
             for k in ("item_reached", "gripper", "later_item", "progress")
         },
+        "dropped": _dropped(agents),
         "yields": sum(a.yields for a in agents),
         "lead_min": opts.lead_min,
         "lead_decisions": sum(a.lead_decisions for a in agents),

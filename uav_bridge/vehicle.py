@@ -44,6 +44,7 @@ from uav_bridge.mission_protocol import (
     Upload,
     run_transfer,
 )
+from uav_bridge.report_filter import DropCounts, ReportFilter
 from uav_bridge.telemetry import Telemetry, TelemetryTracker, autopilot_name
 
 __all__ = ["DEFAULT_STREAMS", "ArmError", "CommandError", "UploadReport", "Vehicle"]
@@ -131,6 +132,9 @@ class Vehicle:
     reached : queue.Queue of int
         Sequence numbers from MISSION_ITEM_REACHED, as they arrive, without
         PX4's repeats (see :mod:`uav_bridge.autopilot_habits`).
+    drops : DropCounts
+        Messages of its system id not believed, per reason
+        (:mod:`uav_bridge.report_filter`).
     """
 
     def __init__(self, connection, link, peer, heartbeat) -> None:
@@ -139,8 +143,7 @@ class Vehicle:
         self.compid: int = heartbeat.get_srcComponent()
         self.autopilot = autopilot_name(heartbeat.autopilot)
         self.vehicle_type: int = heartbeat.type
-        self._link = link
-        self._peer = peer
+        self.filter = ReportFilter(link, peer, self.compid, connection.lost_timeout)
         self._own_ids = (connection.source_system, connection.source_component)
         self.tracker = TelemetryTracker(
             self.sysid,
@@ -167,17 +170,19 @@ class Vehicle:
         return f"Vehicle(sysid={self.sysid}, compid={self.compid}, autopilot={self.autopilot!r})"
 
     # ------------------------------------------------------------------ wire
+    @property
+    def drops(self) -> DropCounts:
+        return self.filter.drops
+
     def send(self, msg) -> None:
         """Send one message to this vehicle."""
-        self._link.send(msg, self._peer)
+        self.filter.link.send(msg, self.filter.peer)
 
     def _on_message(self, link, msg, peer) -> None:
         # Reader thread: keep short. Mission replies leave from here.
-        if link is self._link:
-            self._peer = peer
+        if not (self.filter.from_vehicle(link, msg, peer) and self.filter.in_mission(msg)):
+            return
         kind = msg.get_type()
-        if kind == "HEARTBEAT" and msg.get_srcComponent() != self.compid:
-            return  # another component of this system (camera, gimbal)
         self._seen_types.add(kind)
         self.tracker.update(msg)
         transfer = self._transfer
@@ -347,6 +352,7 @@ class Vehicle:
                     raise MissionVerifyError(f"vehicle {self.sysid}: verify failed: {problem}")
             if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
                 self.tracker.reset_mission(len(items))
+                self.filter.mission_count = len(items)
                 self._last_reached = None
         return UploadReport(len(items), int(resends), time.perf_counter() - start, verify)
 
@@ -396,6 +402,7 @@ class Vehicle:
         with self._transfer_lock:
             run_transfer(Clear(self, **kw), self._attach)
             self.tracker.reset_mission(0)
+            self.filter.mission_count = None  # nothing to report on
             self._last_reached = None
 
     # ------------------------------------------------------------------ commands
