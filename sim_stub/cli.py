@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 
+from sim_stub.signing import load_key
 from sim_stub.swarm import DEFAULT_HOME, Swarm
 
 __all__ = ["add_parser", "build_parser", "main", "run"]
@@ -161,6 +162,12 @@ def _configure(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="print a status line on stderr every S seconds (0: never; default 10)",
     )
+    p.add_argument(
+        "--signing-key",
+        metavar="FILE",
+        help="ArduPilot flavour: the vehicles hold this MAVLink 2 signing key from boot "
+        "(64 hex digits), as if keyed before; they sign, and take only signed messages",
+    )
     p.add_argument("--json", action="store_true",
                    help="print the endpoints as one JSON object on stdout")  # fmt: skip
 
@@ -197,6 +204,7 @@ def run(args: argparse.Namespace) -> int:
     """Start the swarm described by `args` and serve until stopped."""
     if args.duration is not None and not args.duration >= 0:
         raise ValueError(f"--duration must be >= 0, got {args.duration}")
+    key = load_key(args.signing_key) if args.signing_key else None
     swarm = Swarm(
         args.vehicles,
         base_port=args.base_port,
@@ -211,6 +219,7 @@ def run(args: argparse.Namespace) -> int:
         garbage=args.garbage,
         dropouts=dict(args.dropout),
         seed=args.seed,
+        signing_key=key,
     )
     stop = threading.Event()
     previous = {}

@@ -168,6 +168,9 @@ class Flavour:
         load releasing", then "... released" once the servo has moved) and a
         mission's DO_GRIPPER says "Gripper Released" / "Gripper Grabbed"; the
         stub's own "Payload released, N left" is not sent.
+    signing : bool
+        MAVLink 2 signing with SETUP_SIGNING, as ArduPilot does it
+        (:mod:`sim_stub.signing`); the PX4 SITL build has none.
     battery : BatteryPack
         The pack a vehicle gets when its VehicleConfig names none.
     disarm_text : str
@@ -204,6 +207,7 @@ class Flavour:
     refills_on_ground: bool = True
     battery_reset: bool = False
     servo_gripper: bool = False
+    signing: bool = False
     battery: BatteryPack = field(default_factory=BatteryPack)
     disarm_text: str = "Landing detected, disarmed"
 
@@ -300,6 +304,7 @@ ARDUPILOT = Flavour(
     refills_on_ground=False,
     battery_reset=True,
     servo_gripper=True,
+    signing=True,
     battery=SITL_COPTER_PACK,
     disarm_text="Disarming motors",
 )

@@ -228,6 +228,9 @@ class Swarm:
         Seed of the loss/corruption generators (vehicle k uses seed * 1000 + k).
     tick_hz : float
         Rate at which the flight of every vehicle advances (wall-clock).
+    signing_key : bytes, optional
+        ArduPilot flavour: a MAVLink 2 signing key every vehicle holds from boot
+        (:mod:`sim_stub.signing`); without it they are keyed by SETUP_SIGNING.
     """
 
     def __init__(
@@ -249,6 +252,7 @@ class Swarm:
         config: VehicleConfig | Sequence[VehicleConfig] | None = None,
         seed: int = 0,
         tick_hz: float = 20.0,
+        signing_key: bytes | None = None,
     ) -> None:
         if not isinstance(n, int) or not 1 <= n <= 250:
             raise ValueError(f"n (vehicles) must be an integer in [1, 250], got {n!r}")
@@ -267,6 +271,13 @@ class Swarm:
         if not (math.isfinite(spacing_m) and spacing_m >= 0):
             raise ValueError(f"spacing_m must be >= 0, got {spacing_m!r}")
         flavour = flavour_named(autopilot)
+        if signing_key is not None:
+            if len(signing_key) != 32 or not any(signing_key):
+                raise ValueError("signing_key must be 32 bytes, not all zero")
+            if not flavour.signing:
+                raise ValueError(
+                    f"the {flavour.name} stub has no MAVLink signing, as its SITL has none"
+                )
         homes = self._homes(home, n, spacing_m)
         configs = self._configs(config, n)
         loss = _check_probability("loss", loss)
@@ -312,7 +323,15 @@ class Swarm:
             ports = free_udp_ports(n) if base_port == 0 else [base_port + k for k in range(n)]
             for k, sock in enumerate(socks):
                 sysid = k + 1
-                v = Vehicle(sysid, flavour, configs[k], (*homes[k], home_alt_m), speedup, now)
+                v = Vehicle(
+                    sysid,
+                    flavour,
+                    configs[k],
+                    (*homes[k], home_alt_m),
+                    speedup,
+                    now,
+                    signing_key=signing_key,
+                )
                 rng = random.Random(seed * 1000 + sysid)
                 v.link = Link(
                     sock,

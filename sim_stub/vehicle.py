@@ -26,6 +26,7 @@ from sim_stub.flight import Flight, Release
 from sim_stub.link import Link
 from sim_stub.mission_protocol import MissionServer
 from sim_stub.mission_store import MissionItem
+from sim_stub.signing import Signing
 
 __all__ = ["Vehicle", "VehicleState"]
 
@@ -90,6 +91,8 @@ class VehicleState:
     uploads_completed: int
     uploads_failed: int
     bad_frames: int
+    signing: bool = False  # signs, and accepts only signed messages
+    signing_rejected: int = 0  # frames dropped for no or a wrong signature
 
 
 class _Out:
@@ -121,6 +124,8 @@ class Vehicle:
         Simulated seconds per wall-clock second.
     now : float
         Wall-clock time (``time.monotonic()``) of boot.
+    signing_key : bytes, optional
+        A signing key given before boot (ArduPilot flavour; :mod:`sim_stub.signing`).
     """
 
     def __init__(
@@ -131,7 +136,10 @@ class Vehicle:
         home: tuple[float, float, float],
         speedup: float,
         now: float,
+        signing_key: bytes | None = None,
     ) -> None:
+        if signing_key is not None and not flavour.signing:
+            raise ValueError(f"the {flavour.name} flavour has no MAVLink signing (nor its SITL)")
         self.sysid = sysid
         self.flavour = flavour
         self.config = config
@@ -141,6 +149,7 @@ class Vehicle:
         self.last_tick = now
         self.link: Link | None = None
         self.mav = mavlink.MAVLink(_Out(self), srcSystem=sysid, srcComponent=1)
+        self.signing = Signing(self.mav, signing_key) if flavour.signing else None
         self._parser = self._new_parser()
         self.flight = Flight(flavour, config, home)
         self.streams = st.Streams(flavour.streams_by_default)
@@ -165,6 +174,8 @@ class Vehicle:
     def _new_parser(self) -> mavlink.MAVLink:
         parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
         parser.robust_parsing = True
+        if self.signing is not None:
+            self.signing.attach(parser)
         return parser
 
     def _load_mission(self, items: list[MissionItem]) -> None:
@@ -198,7 +209,8 @@ class Vehicle:
             return
         for msg in msgs:
             if msg.get_type() == "BAD_DATA":
-                self.bad_frames += 1
+                if msg.reason != "Invalid signature":  # those are signing.rejected
+                    self.bad_frames += 1
                 continue
             try:
                 self.handle(msg, now)
@@ -229,6 +241,8 @@ class Vehicle:
             )
         elif kind == "SET_POSITION_TARGET_GLOBAL_INT":
             self._position_target(msg)
+        elif kind == "SETUP_SIGNING" and self.signing is not None:
+            self.signing.handle_setup(msg)
 
     def _position_target(self, msg) -> None:
         f = self.flight
@@ -570,6 +584,8 @@ class Vehicle:
             uploads_completed=self.missions.uploads_completed,
             uploads_failed=self.missions.uploads_failed,
             bad_frames=self.bad_frames,
+            signing=bool(self.signing and self.signing.enabled),
+            signing_rejected=self.signing.rejected if self.signing else 0,
         )
 
 

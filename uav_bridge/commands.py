@@ -21,6 +21,7 @@ from uav_bridge.planfiles import (
     read_mission_file,
     write_mission_file,
 )
+from uav_bridge.signing import add_key_option, key_from_args, start_signing
 from uav_bridge.takeover import take_over
 
 __all__ = ["add_parser"]
@@ -38,7 +39,10 @@ def _progress(label: str, quiet: bool):
 
 
 def _open(args: argparse.Namespace, streams: dict | None = None) -> Connection:
-    return Connection(args.connect, stream_rates=streams if streams is not None else {})
+    key = key_from_args(args)  # a bad key file fails before any link opens
+    return Connection(
+        args.connect, stream_rates=streams if streams is not None else {}, signing_key=key
+    )
 
 
 #: Seconds after a vehicle's discovery in which a second vehicle with its
@@ -49,6 +53,7 @@ SETTLE_S = 1.5
 def _vehicle(conn: Connection, args: argparse.Namespace):
     vehicle = conn.wait_vehicle(args.sysid, timeout=args.timeout)
     conn.check_system_ids(settle_s=SETTLE_S)  # before anything is sent to two vehicles
+    start_signing([vehicle], conn.signing_key)
     return vehicle
 
 
@@ -149,7 +154,9 @@ def _fmt(value, spec: str, none: str = "-") -> str:
 
 def _cmd_status(args: argparse.Namespace) -> int:
     model = RangeModel(full_range_km=args.full_range, reserve_km=args.reserve)
-    conn = Connection(args.connect, stream_rates=None, range_model=model)
+    conn = Connection(
+        args.connect, stream_rates=None, range_model=model, signing_key=key_from_args(args)
+    )
     with conn, _one_id_per_vehicle(conn):
         conn.wait_vehicles(1, timeout=args.timeout)
         time.sleep(args.listen)  # let the requested streams arrive
@@ -223,6 +230,7 @@ def _common(p: argparse.ArgumentParser, *, many: bool = False) -> None:
         help="seconds to wait for a vehicle's HEARTBEAT (default 5)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
+    add_key_option(p)
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:

@@ -31,12 +31,8 @@ is an error. See :mod:`uav_bridge.autopilot_habits`.
 
 from __future__ import annotations
 
-import contextlib
 import logging
-import os
 import re
-import select
-import socket
 import threading
 import time
 from collections.abc import Callable, Iterable
@@ -44,9 +40,10 @@ from dataclasses import dataclass, replace
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from uav_bridge.autopilot_habits import udpout_bind_port
 from uav_bridge.battery import RangeModel
+from uav_bridge.signing import frame_source, make_codec
 from uav_bridge.sysids import DuplicateSystemIdError, HeartbeatSources
+from uav_bridge.transports import open_transport
 from uav_bridge.vehicle import Vehicle
 
 __all__ = ["Connection", "DuplicateSystemIdError", "Endpoint", "Link", "parse_url"]
@@ -191,168 +188,6 @@ def _parse_address(text: str, url: str) -> Endpoint:
     )
 
 
-# ----------------------------------------------------------------------------- transports
-# A transport moves bytes; a peer is whatever it needs to address one remote end
-# (a UDP address, a TCP socket, None for a serial line).
-
-
-class _UdpTransport:
-    def __init__(self, endpoint: Endpoint) -> None:
-        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
-        self.peers: list[tuple[str, int]] = []
-        if endpoint.kind == "udpin":
-            self.sock.bind((endpoint.host, endpoint.port))
-        else:
-            dest = (socket.gethostbyname(endpoint.host), endpoint.port)
-            # Bind to the interface the peer is reached on, never wider.
-            self._bind_udpout("127.0.0.1" if dest[0].startswith("127.") else "", endpoint)
-            self.peers.append(dest)
-        self.local_address = self.sock.getsockname()
-        self.sock.setblocking(False)
-
-    def _bind_udpout(self, host: str, endpoint: Endpoint) -> None:
-        # A fixed port, so that PX4's peer lock still matches after a reconnect.
-        # No SO_REUSEADDR: a closed UDP port is free again at once, and with it a
-        # second ground station would silently take the first one's datagrams.
-        port = udpout_bind_port(endpoint.port) if endpoint.bind is None else endpoint.bind
-        try:
-            self.sock.bind((host, port))
-        except OSError as exc:
-            where = f"udpout:{endpoint.host}:{endpoint.port}: local port {port}"
-            if endpoint.bind is not None:
-                self.sock.close()
-                raise OSError(f"{where}: {exc.strerror} (?bind=0 picks a free one)") from None
-            log.warning(f"{where} is taken; from a free one a locked PX4 will not answer")
-            self.sock.bind((host, 0))
-
-    def recv(self, timeout: float) -> list[tuple[bytes, object]]:
-        ready, _, _ = select.select([self.sock], [], [], timeout)
-        out = []
-        while ready:
-            try:
-                data, addr = self.sock.recvfrom(65535)
-            except (BlockingIOError, ConnectionRefusedError):
-                # Drained, or an ICMP port-unreachable from a peer not up yet.
-                break
-            if addr not in self.peers:
-                self.peers.append(addr)
-            out.append((data, addr))
-        return out
-
-    def send(self, data: bytes, peer: object | None) -> None:
-        targets = [peer] if peer is not None else self.peers
-        for addr in targets:
-            with contextlib.suppress(OSError):
-                self.sock.sendto(data, addr)
-
-    def close(self) -> None:
-        self.sock.close()
-
-
-class _TcpTransport:
-    def __init__(self, endpoint: Endpoint, timeout: float = 5.0) -> None:
-        self.server: socket.socket | None = None
-        self.clients: list[socket.socket] = []
-        if endpoint.kind == "tcpin":
-            self.server = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-            self.server.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            self.server.bind((endpoint.host, endpoint.port))
-            self.server.listen(8)
-            self.local_address = self.server.getsockname()
-        else:
-            try:
-                sock = socket.create_connection((endpoint.host, endpoint.port), timeout=timeout)
-            except OSError as exc:
-                raise OSError(
-                    f"cannot connect to tcp:{endpoint.host}:{endpoint.port}: {exc}"
-                ) from None
-            sock.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-            self.clients.append(sock)
-            self.local_address = sock.getsockname()
-
-    def recv(self, timeout: float) -> list[tuple[bytes, object]]:
-        watch = [*self.clients, *([self.server] if self.server else [])]
-        if not watch:
-            time.sleep(timeout)
-            return []
-        ready, _, _ = select.select(watch, [], [], timeout)
-        out = []
-        for sock in ready:
-            if sock is self.server:
-                client, _ = sock.accept()
-                client.setsockopt(socket.IPPROTO_TCP, socket.TCP_NODELAY, 1)
-                self.clients.append(client)
-                continue
-            try:
-                data = sock.recv(65535)
-            except OSError:
-                data = b""
-            if not data:
-                self.clients.remove(sock)
-                sock.close()
-                continue
-            out.append((data, sock))
-        return out
-
-    def send(self, data: bytes, peer: object | None) -> None:
-        for sock in [peer] if peer is not None else list(self.clients):
-            with contextlib.suppress(OSError):
-                sock.sendall(data)  # type: ignore[union-attr]
-
-    def close(self) -> None:
-        for sock in [*self.clients, *([self.server] if self.server else [])]:
-            sock.close()
-
-
-class _SerialTransport:
-    """A raw serial line through termios (stdlib only; POSIX)."""
-
-    def __init__(self, endpoint: Endpoint) -> None:
-        import termios
-        import tty
-
-        try:
-            self.fd = os.open(endpoint.device, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
-        except OSError as exc:
-            raise OSError(f"cannot open serial port {endpoint.device}: {exc.strerror}") from None
-        speed = getattr(termios, f"B{endpoint.baud}", None)
-        if speed is None:
-            os.close(self.fd)
-            raise ValueError(f"serial port {endpoint.device}: unsupported baud {endpoint.baud}")
-        with contextlib.suppress(termios.error):  # a pty accepts, a file does not
-            tty.setraw(self.fd)
-            attrs = termios.tcgetattr(self.fd)
-            attrs[4] = attrs[5] = speed
-            termios.tcsetattr(self.fd, termios.TCSANOW, attrs)
-        self.local_address = endpoint.device
-
-    def recv(self, timeout: float) -> list[tuple[bytes, object]]:
-        ready, _, _ = select.select([self.fd], [], [], timeout)
-        if not ready:
-            return []
-        try:
-            data = os.read(self.fd, 65535)
-        except (BlockingIOError, OSError):
-            return []
-        return [(data, None)] if data else []
-
-    def send(self, data: bytes, peer: object | None) -> None:
-        with contextlib.suppress(OSError):
-            os.write(self.fd, data)
-
-    def close(self) -> None:
-        os.close(self.fd)
-
-
-def _open_transport(endpoint: Endpoint):
-    if endpoint.kind in ("udpin", "udpout"):
-        return _UdpTransport(endpoint)
-    if endpoint.kind in ("tcp", "tcpin"):
-        return _TcpTransport(endpoint)
-    return _SerialTransport(endpoint)
-
-
 # ----------------------------------------------------------------------------- link
 
 
@@ -371,13 +206,19 @@ class Link:
         *,
         source_system: int = GCS_SYSTEM_ID,
         source_component: int = GCS_COMPONENT_ID,
+        signing_key: bytes | None = None,
+        link_id: int = 0,
+        on_rejected: Callable[[Link, bytes, object], None] | None = None,
     ) -> None:
         self.endpoint = parse_url(url)
         self.url = url
-        self._transport = _open_transport(self.endpoint)
+        self._transport = open_transport(self.endpoint)
         self._on_message = on_message
+        self._on_rejected = on_rejected
         self._source = (source_system, source_component)
-        self._encoder = mavlink.MAVLink(None, source_system, source_component)
+        self._key = signing_key
+        self._link_id = link_id
+        self._encoder = make_codec(signing_key, *self._source, link_id=link_id)
         self._send_lock = threading.Lock()
         self._parsers: dict[object, mavlink.MAVLink] = {}
         self._closed = threading.Event()
@@ -389,6 +230,11 @@ class Link:
         """Where this link is bound: ``(host, port)`` for network links."""
         return self._transport.local_address
 
+    @property
+    def signing_timestamp(self) -> int:
+        """The signing timestamp of the next message sent (0 when not signing)."""
+        return self._encoder.signing.timestamp if self._key else 0
+
     def send(self, msg, peer: object | None = None) -> None:
         """Encode and send one message to `peer`, or to every known peer."""
         with self._send_lock:
@@ -398,7 +244,10 @@ class Link:
     def _parser(self, peer: object) -> mavlink.MAVLink:
         parser = self._parsers.get(peer)
         if parser is None:
-            parser = mavlink.MAVLink(None, *self._source)
+            parser = make_codec(self._key, *self._source, link_id=self._link_id)
+            # One signing state per link, as the C library keeps: one timestamp
+            # (never behind what was received) and one table of streams seen.
+            parser.signing = self._encoder.signing
             parser.robust_parsing = True
             self._parsers[peer] = parser
         return parser
@@ -419,6 +268,8 @@ class Link:
                     continue
                 for msg in msgs:
                     if msg.get_type() == "BAD_DATA":
+                        if msg.reason == "Invalid signature" and self._on_rejected:
+                            self._on_rejected(self, bytes(msg.data), peer)
                         continue
                     try:
                         self._on_message(self, msg, peer)
@@ -471,6 +322,10 @@ class Connection:
     range_model : RangeModel, optional
         Battery -> range model given to each new vehicle (change one vehicle's
         with ``vehicle.range_model = ...``).
+    signing_key : bytes, optional
+        The fleet's 32-byte MAVLink 2 signing key (:mod:`uav_bridge.signing`):
+        everything sent is signed, only what is signed with it is believed, and
+        vehicles found unsigned are given it with SETUP_SIGNING.
 
     Examples
     --------
@@ -489,11 +344,15 @@ class Connection:
         heartbeat_interval: float = 1.0,
         stream_rates: dict[str, float] | None = None,
         range_model: RangeModel | None = None,
+        signing_key: bytes | None = None,
     ) -> None:
         if not 1 <= source_system <= 255:
             raise ValueError(f"source_system must be in 1..255, got {source_system}")
         if lost_timeout <= 0:
             raise ValueError(f"lost_timeout must be positive, got {lost_timeout}")
+        if signing_key is not None and (len(signing_key) != 32 or not any(signing_key)):
+            raise ValueError("signing_key must be 32 bytes, not all zero")
+        self.signing_key = signing_key
         self.source_system = source_system
         self.source_component = source_component
         self.lost_timeout = lost_timeout
@@ -504,6 +363,7 @@ class Connection:
         self._sources = HeartbeatSources(lost_timeout)
         self._duplicates: dict[int, DuplicateSystemIdError] = {}
         self._found_at: dict[int, float] = {}  # sysid -> time.monotonic() of discovery
+        self._refused_ids: set[int] = set()  # bad signatures from ids not found
         self._vehicles_changed = threading.Condition()
         self._new_vehicle_callbacks: list[Callable[[Vehicle], None]] = []
         self._closed = threading.Event()
@@ -525,6 +385,9 @@ class Connection:
             self._dispatch,
             source_system=self.source_system,
             source_component=self.source_component,
+            signing_key=self.signing_key,
+            link_id=len(self.links),
+            on_rejected=self._rejected,
         )
         self.links.append(link)
         self._send_heartbeat(link)
@@ -561,7 +424,7 @@ class Connection:
                 self._vehicles_changed.notify_all()
             for callback in list(self._new_vehicle_callbacks):
                 callback(vehicle)
-            vehicle._on_discovered()
+            vehicle._on_discovered(msg)
         if (
             msg.get_type() == "HEARTBEAT"
             and msg.get_srcComponent() == vehicle.compid
@@ -569,6 +432,24 @@ class Connection:
         ):
             self._heard(sysid, link, peer)
         vehicle._on_message(link, msg, peer)
+
+    def _rejected(self, link: Link, frame: bytes, peer: object) -> None:
+        source = frame_source(frame)
+        vehicle = self._vehicles.get(source[0]) if source else None
+        if vehicle is not None:
+            vehicle.filter.rejected(signed=source[2])
+        elif source is not None and source[2]:
+            self._refused_ids.add(source[0])
+
+    def _refused_note(self) -> str:
+        # A vehicle signing with another key is never found: say why.
+        ids = sorted(self._refused_ids - set(self._vehicles))
+        if not ids:
+            return ""
+        return (
+            f"; frames signed with another key came from system id(s) "
+            f"{', '.join(map(str, ids))}: check --signing-key"
+        )
 
     def _heard(self, sysid: int, link: Link, peer: object) -> None:
         if sysid in self._duplicates:
@@ -623,7 +504,7 @@ class Connection:
                     links = ", ".join(link.url for link in self.links) or "no links"
                     raise TimeoutError(
                         f"heard {len(self._vehicles)} of {count} vehicle(s) on {links} "
-                        f"within {timeout:g} s (no HEARTBEAT)"
+                        f"within {timeout:g} s (no HEARTBEAT){self._refused_note()}"
                     )
                 self._vehicles_changed.wait(left)
             self.check_system_ids()
@@ -650,6 +531,7 @@ class Connection:
                     raise TimeoutError(
                         f"no HEARTBEAT from {which} on {links} within {timeout:g} s"
                         + (f" (heard system ids {heard})" if heard else "")
+                        + self._refused_note()
                     )
                 self._vehicles_changed.wait(left)
 

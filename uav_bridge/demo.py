@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 from mission.domain import Fleet
 from mission.generator import generate
 from uav_bridge.live import LiveOptions, LiveResult, run_live
+from uav_bridge.signing import start_signing
 
 __all__ = ["DemoOptions", "run_demo"]
 
@@ -54,6 +55,9 @@ class DemoOptions:
     confirm_by_progress : bool
         Also count MISSION_CURRENT moving past a release item as its report
         (``mrta demo --confirm progress``); False: MISSION_ITEM_REACHED only.
+    signing_key : bytes or None
+        MAVLink 2 signing (:mod:`uav_bridge.signing`): the stubs boot unsigned and
+        are keyed with SETUP_SIGNING (ArduPilot flavour only).
     """
 
     vehicles: int = 10
@@ -73,6 +77,7 @@ class DemoOptions:
     confirm_by_progress: bool = True
     battery_swap: str = "command"
     swap_confirmed: object = None  # callable(vehicle_id) -> bool, for "confirm"
+    signing_key: bytes | None = None
 
 
 def run_demo(
@@ -91,6 +96,10 @@ def run_demo(
         raise ValueError("demo: --vehicles and --tasks must be at least 1")
     if not (math.isfinite(o.lead_min) and o.lead_min >= 0):
         raise ValueError(f"demo: lead time must be a number of minutes >= 0, got {o.lead_min}")
+    if o.signing_key is not None and o.autopilot == "px4":
+        raise ValueError(
+            "demo: --signing-key needs --autopilot ardupilot (PX4 SITL has no MAVLink signing)"
+        )
     fleet = replace(o.fleet or Fleet(), size=o.vehicles)
     scenario = generate(o.tasks, o.seed, fleet=fleet)
     frame = scenario.frame
@@ -123,8 +132,9 @@ def run_demo(
         for sysid in o.refuse:
             swarm.vehicle(int(sysid)).refuse_uploads()
         urls = [url for _, url in swarm.endpoints]
-        with Connection(urls, lost_timeout=o.lost_timeout_s) as conn:
+        with Connection(urls, lost_timeout=o.lost_timeout_s, signing_key=o.signing_key) as conn:
             vehicles = conn.wait_vehicles(o.vehicles, timeout=15.0)
+            start_signing(vehicles, o.signing_key)
             # Wait for every vehicle's position and battery, as an operator would.
             deadline = threading.Event()
             for _ in range(300):

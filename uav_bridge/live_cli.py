@@ -8,6 +8,7 @@ import sys
 
 from mission.argtypes import lat_lon, non_negative, positive, positive_int
 from mission.cli import add_fleet_options, fleet_from_args
+from uav_bridge.signing import add_key_option, key_from_args, start_signing
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -50,6 +51,7 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="seconds without heartbeat after which a vehicle is lost and its task handed back (5)",
     )
+    add_key_option(g)
     g.add_argument(
         "--battery-swap",
         choices=("command", "wait", "confirm"),
@@ -148,6 +150,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uav_bridge.connection import Connection
     from uav_bridge.live import LiveOptions, run_live
 
+    key = key_from_args(args)  # a bad key file fails before any vehicle is touched
     tasks_path = Path(args.tasks)
     if not tasks_path.exists():
         raise FileNotFoundError(f"{tasks_path}: no such task file or folder")
@@ -164,10 +167,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         except ValueError as exc:
             if depot is not None or "no depot" not in str(exc):
                 raise
-    with Connection(args.connect, lost_timeout=args.lost_timeout) as conn:
+    with Connection(args.connect, lost_timeout=args.lost_timeout, signing_key=key) as conn:
         print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
         conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
+        start_signing(vehicles, key)
         _wait_for_fix(conn, vehicles, args.fix_timeout)
         fleet = fleet_from_args(args, len(vehicles))
         if sc is None:
@@ -369,6 +373,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             confirm_by_progress=args.confirm == "progress",
             battery_swap=args.battery_swap,
             swap_confirmed=_confirmations(args),
+            signing_key=key_from_args(args),
         ),
         progress=table,
         progress_s=every,

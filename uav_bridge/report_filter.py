@@ -41,6 +41,8 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass
 
+from uav_bridge.signing import UNSIGNED_ALLOWED
+
 __all__ = ["REPORTS", "DropCounts", "ReportFilter"]
 
 #: Messages that say how far the vehicle is in its mission.
@@ -81,9 +83,19 @@ class ReportFilter:
     silent_s : float
         How long the vehicle's address must be silent before a HEARTBEAT from
         another one moves it there.
+    signing : bool
+        Whether the connection signs (:mod:`uav_bridge.signing`).
+
+    Attributes
+    ----------
+    signs : bool
+        A message signed with the fleet key came from the vehicle: from then on
+        its unsigned messages are dropped, HEARTBEATs included.
     """
 
-    def __init__(self, link, peer, compid: int, silent_s: float) -> None:
+    def __init__(self, link, peer, compid: int, silent_s: float, signing: bool = False) -> None:
+        self.signing = signing
+        self.signs = False
         self.link = link
         self.peer = peer
         self.compid = compid
@@ -113,6 +125,27 @@ class ReportFilter:
         if heartbeat:
             self._last_heartbeat = now
         return True
+
+    def signed_enough(self, msg) -> bool:
+        """With signing on: whether `msg` (from the vehicle) is signed, or may be unsigned."""
+        if not self.signing:
+            return True
+        if getattr(msg, "_signed", False):
+            self.signs = True
+            return True
+        if msg.get_msgId() in UNSIGNED_ALLOWED:
+            return True
+        if msg.get_type() == "HEARTBEAT" and not self.signs:
+            return True  # not keyed yet: found, then keyed (uav_bridge.signing)
+        self.drops.unsigned += 1
+        return False
+
+    def rejected(self, *, signed: bool) -> None:
+        """The link's parser refused a frame of this vehicle's id for its signature."""
+        if signed:
+            self.drops.bad_signature += 1
+        else:
+            self.drops.unsigned += 1
 
     def in_mission(self, msg) -> bool:
         """Whether a mission report names an item of the mission uploaded last."""

@@ -50,7 +50,8 @@ def turn_around(vehicle, mode: str = "command") -> str:
     str
         What happened, for the event log (e.g. ``"battery 56% -> 100%"``).
     """
-    from uav_bridge.vehicle import CommandError, VehicleError, _result_name
+    from uav_bridge.command_ack import CommandError, result_name
+    from uav_bridge.vehicle import VehicleError
 
     if mode not in SWAP_MODES:
         raise ValueError(f"battery swap mode must be one of {SWAP_MODES}, got {mode!r}")
@@ -60,7 +61,7 @@ def turn_around(vehicle, mode: str = "command") -> str:
         try:
             vehicle.reset_battery(100.0)
         except VehicleError as exc:
-            why = _result_name(exc.result) if isinstance(exc, CommandError) else "no answer"
+            why = result_name(exc.result) if isinstance(exc, CommandError) else "no answer"
             note = f" (BATTERY_RESET not taken: {why}; flying with the battery reported)"
         else:
             deadline = time.monotonic() + REPORT_TIMEOUT_S

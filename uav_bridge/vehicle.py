@@ -28,6 +28,7 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from uav_bridge.autopilot_habits import COMMAND_PROGRESS_TIMEOUT_S
 from uav_bridge.battery import RangeModel
+from uav_bridge.command_ack import AckWaiter, ArmError, CommandError, command_name, result_name
 from uav_bridge.mission_items import Mission, MissionItem, same_mission
 from uav_bridge.mission_protocol import (
     ITEM_TIMEOUT_S,
@@ -45,6 +46,7 @@ from uav_bridge.mission_protocol import (
     run_transfer,
 )
 from uav_bridge.report_filter import DropCounts, ReportFilter
+from uav_bridge.signing import key_vehicle
 from uav_bridge.telemetry import Telemetry, TelemetryTracker, autopilot_name
 
 __all__ = ["DEFAULT_STREAMS", "ArmError", "CommandError", "UploadReport", "Vehicle"]
@@ -68,18 +70,6 @@ VERIFY_READS = 3
 VERIFY_PAUSE_S = 0.2
 
 
-class CommandError(ValueError):
-    """A COMMAND_LONG was refused (COMMAND_ACK result other than ACCEPTED)."""
-
-    def __init__(self, message: str, result: int) -> None:
-        super().__init__(message)
-        self.result = result
-
-
-class ArmError(CommandError):
-    """The vehicle would not arm within the time allowed; names its reason."""
-
-
 @dataclass(frozen=True)
 class UploadReport:
     """What an upload took: item count, re-sent messages (read-back included),
@@ -89,35 +79,6 @@ class UploadReport:
     resends: int
     seconds: float
     verified: bool
-
-
-def _result_name(result: int) -> str:
-    entry = mavlink.enums["MAV_RESULT"].get(result)
-    return entry.name if entry else f"MAV_RESULT({result})"
-
-
-def _command_name(command: int) -> str:
-    entry = mavlink.enums["MAV_CMD"].get(command)
-    return entry.name if entry else f"MAV_CMD({command})"
-
-
-class _AckWaiter:
-    def __init__(self) -> None:
-        self.event = threading.Event()  # set by the final ACK
-        self.result: int | None = None
-        self.progress_at: float | None = None  # monotonic time of the last IN_PROGRESS
-
-    def wait(self, timeout: float, progress_timeout: float) -> bool:
-        """Wait for the final ACK: `timeout`, then on while IN_PROGRESS is fresh."""
-        if self.event.wait(timeout):
-            return True
-        while self.progress_at is not None:
-            left = self.progress_at + progress_timeout - time.monotonic()
-            if left <= 0:
-                return False
-            if self.event.wait(left):
-                return True
-        return False
 
 
 class Vehicle:
@@ -143,7 +104,13 @@ class Vehicle:
         self.compid: int = heartbeat.get_srcComponent()
         self.autopilot = autopilot_name(heartbeat.autopilot)
         self.vehicle_type: int = heartbeat.type
-        self.filter = ReportFilter(link, peer, self.compid, connection.lost_timeout)
+        self.filter = ReportFilter(
+            link,
+            peer,
+            self.compid,
+            connection.lost_timeout,
+            signing=getattr(connection, "signing_key", None) is not None,
+        )
         self._own_ids = (connection.source_system, connection.source_component)
         self.tracker = TelemetryTracker(
             self.sysid,
@@ -160,7 +127,7 @@ class Vehicle:
         self._statustexts: deque[str] = deque(maxlen=100)
         self._transfer: Transfer | None = None
         self._transfer_lock = threading.Lock()
-        self._acks: dict[int, _AckWaiter] = {}
+        self._acks: dict[int, AckWaiter] = {}
         self._acks_lock = threading.Lock()
         self._command_lock = threading.Lock()
         self.rtt = RttEstimator()
@@ -180,7 +147,8 @@ class Vehicle:
 
     def _on_message(self, link, msg, peer) -> None:
         # Reader thread: keep short. Mission replies leave from here.
-        if not (self.filter.from_vehicle(link, msg, peer) and self.filter.in_mission(msg)):
+        f = self.filter
+        if not (f.from_vehicle(link, msg, peer) and f.signed_enough(msg) and f.in_mission(msg)):
             return
         kind = msg.get_type()
         self._seen_types.add(kind)
@@ -213,7 +181,11 @@ class Vehicle:
             for callback in list(self._text_callbacks):
                 callback(text)
 
-    def _on_discovered(self) -> None:
+    def _on_discovered(self, heartbeat=None) -> None:
+        key = getattr(self.connection, "signing_key", None)
+        if key is not None:
+            args = (self, key, heartbeat)
+            threading.Thread(target=key_vehicle, args=args, daemon=True).start()
         rates = self.connection.stream_rates
         rates = DEFAULT_STREAMS if rates is None else rates
         if rates:
@@ -486,7 +458,7 @@ class Vehicle:
         progress_timeout: float,
     ) -> int:
         with self._command_lock:  # COMMAND_ACK names only the command
-            waiter = _AckWaiter()
+            waiter = AckWaiter()
             with self._acks_lock:
                 self._acks[command] = waiter
             try:
@@ -500,12 +472,12 @@ class Vehicle:
                         if waiter.wait(0.0, progress_timeout):
                             break
                         raise TimeoutError(
-                            f"vehicle {self.sysid}: {_command_name(command)} IN_PROGRESS, "
+                            f"vehicle {self.sysid}: {command_name(command)} IN_PROGRESS, "
                             f"but no final COMMAND_ACK within {progress_timeout:g} s"
                         )
                 else:
                     raise TimeoutError(
-                        f"vehicle {self.sysid}: no COMMAND_ACK for {_command_name(command)} "
+                        f"vehicle {self.sysid}: no COMMAND_ACK for {command_name(command)} "
                         f"after {retries} retries"
                     )
             finally:
@@ -514,7 +486,7 @@ class Vehicle:
         result = int(waiter.result)  # type: ignore[arg-type]
         if check and result != mavlink.MAV_RESULT_ACCEPTED:
             raise CommandError(
-                f"vehicle {self.sysid}: {_command_name(command)} refused: {_result_name(result)}",
+                f"vehicle {self.sysid}: {command_name(command)} refused: {result_name(result)}",
                 result,
             )
         return result
@@ -563,7 +535,7 @@ class Vehicle:
                 reason = f" ({texts[-1]})" if texts else ""
                 raise ArmError(
                     f"vehicle {self.sysid} did not {what} within {timeout:.2g} s: "
-                    f"{_result_name(last.result)}{reason}",
+                    f"{result_name(last.result)}{reason}",
                     last.result,
                 )
             time.sleep(retry_interval)
