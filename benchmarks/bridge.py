@@ -55,7 +55,7 @@ def _items(n: int) -> list[MissionItem]:
 def _vehicle_address(url: str) -> tuple[str, int]:
     """The address the stub vehicle sends from (and answers on)."""
     with Connection(url, stream_rates={}) as conn:
-        return conn.wait_vehicle(1, timeout=10)._peer
+        return conn.wait_vehicle(1, timeout=10).filter.peer
 
 
 def bench_single(rounds: int, n_items: int) -> dict:

@@ -147,6 +147,13 @@ class ReportFilter:
         else:
             self.drops.unsigned += 1
 
+    def uploading(self, count: int) -> None:
+        """A mission of `count` items is going up: until it is verified, the vehicle
+        may report from either (PX4 flies the new one from its ACK on, ArduPilot
+        holds a mix while the upload runs), so the larger count holds meanwhile."""
+        if self.mission_count is not None:
+            self.mission_count = max(self.mission_count, count)
+
     def in_mission(self, msg) -> bool:
         """Whether a mission report names an item of the mission uploaded last."""
         count = self.mission_count

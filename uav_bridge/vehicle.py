@@ -309,6 +309,8 @@ class Vehicle:
         kw = self._transfer_kw(retries, timeout, item_timeout, mission_type)
         start = time.perf_counter()
         with self._transfer_lock:
+            if mission_type == mavlink.MAV_MISSION_TYPE_MISSION:
+                self.filter.uploading(len(items))
             upload = Upload(self, items, progress=progress, **kw)
             try:
                 resends = run_transfer(upload, self._attach)
