@@ -94,6 +94,12 @@ def test_signing_on_arducopter_sitl():
                     [(home[0] + 0.0005, home[1])], autopilot="ardupilot", depot=home
                 )
                 assert vehicle.upload_mission(mission).verified
+            # A new ground station (every mrta command is one) finds it signing: no
+            # SETUP_SIGNING needed, its first HEARTBEAT is signed with the key.
+            with Connection(v.observer_url, signing_key=KEY) as conn:
+                vehicle = conn.wait_vehicle(1, timeout=10)
+                start_signing([vehicle], KEY, timeout=5)
+                assert len(vehicle.download_mission()) == len(mission.items)
                 vehicle.set_mode("ALT_HOLD")
                 assert _wait(lambda: vehicle.telemetry.mode == "ALT_HOLD", 5)
 
