@@ -4,6 +4,7 @@ dropped on both sides, signing switched off again, PX4 refused."""
 
 from __future__ import annotations
 
+import json
 import secrets
 import socket
 import subprocess
@@ -246,3 +247,23 @@ def test_a_vehicle_signing_with_another_key_is_not_found_and_the_error_says_why(
         with Connection([swarm.endpoints[0][1]], signing_key=other) as conn:
             with pytest.raises(TimeoutError, match=r"another key came from system id\(s\) 1"):
                 conn.wait_vehicles(1, timeout=1.5)
+
+
+def test_mrta_upload_and_download_signed(tmp_path, capsys):
+    key_file = _key_file(tmp_path)
+    plan = tmp_path / "m.waypoints"
+    lat, lon = DEFAULT_HOME
+    plan.write_text(
+        "QGC WPL 110\n"
+        f"0\t1\t0\t16\t0\t0\t0\t0\t{lat}\t{lon}\t0\t1\n"
+        f"1\t0\t3\t16\t0\t0\t0\t0\t{lat + 0.001}\t{lon}\t20\t1\n"
+    )
+    with Swarm(1, autopilot="ardupilot", speedup=50, config=FAST) as swarm:
+        url = swarm.endpoints[0][1]
+        key = ["--signing-key", str(key_file)]
+        assert main(["upload", "--connect", url, "--plan", str(plan), "--json", *key]) == 0
+        assert json.loads(capsys.readouterr().out)["verified"]
+        assert swarm.state(1).signing and len(swarm.state(1).mission) == 2
+        out = tmp_path / "back.waypoints"
+        assert main(["download", "--connect", url, "--out", str(out), *key]) == 0
+        assert out.read_text().count("\n") == 3
