@@ -1,5 +1,5 @@
 """Cost of MAVLink 2 signing (prints JSON): the same mission uploads to one ArduPilot-flavour
-stub vehicle, unsigned then signed (uav_bridge.signing), median of `--rounds` each;
+stub vehicle, unsigned and signed (uav_bridge.signing), taking turns, median of `--rounds`;
 and the CPU time to pack and to parse one signed message against an unsigned one.
 
 Run: python benchmarks/signing.py [--rounds 15] [--items 100]
@@ -38,17 +38,24 @@ def _items(n: int) -> list[MissionItem]:
     ]  # fmt: skip
 
 
-def _uploads(key: bytes | None, items, rounds: int) -> list[float]:
-    with Swarm(1, autopilot="ardupilot", speedup=50) as swarm:
-        with Connection(swarm.endpoints[0][1], stream_rates={}, signing_key=key) as conn:
-            vehicle = conn.wait_vehicle(1, timeout=10)
-            start_signing([vehicle], key)
-            out = []
-            for _ in range(rounds):
+def _uploads(items, rounds: int) -> dict[str, list[float]]:
+    """Upload times (ms) to two vehicles at once, one unsigned and one signed, taking
+    turns, so that both see the same load on the machine."""
+    out: dict[str, list[float]] = {"unsigned": [], "signed": []}
+    with (
+        Swarm(1, autopilot="ardupilot", speedup=50) as plain_swarm,
+        Swarm(1, autopilot="ardupilot", speedup=50) as signed_swarm,
+        Connection(plain_swarm.endpoints[0][1], stream_rates={}) as plain,
+        Connection(signed_swarm.endpoints[0][1], stream_rates={}, signing_key=KEY) as signed,
+    ):
+        vehicles = {"unsigned": plain.wait_vehicle(1, 10), "signed": signed.wait_vehicle(1, 10)}
+        start_signing([vehicles["signed"]], KEY)
+        for _ in range(rounds):
+            for name, vehicle in vehicles.items():
                 t = time.perf_counter()
                 vehicle.upload_mission(items, verify=False)
-                out.append((time.perf_counter() - t) * 1e3)
-            return out
+                out[name].append((time.perf_counter() - t) * 1e3)
+    return out
 
 
 def _codec_us(key: bytes | None, n: int = 20000) -> tuple[float, float]:
@@ -76,8 +83,8 @@ def main() -> None:
     ap.add_argument("--items", type=int, default=100)
     args = ap.parse_args()
     items = _items(args.items)
-    plain = _uploads(None, items, args.rounds)
-    signed = _uploads(KEY, items, args.rounds)
+    times = _uploads(items, args.rounds)
+    plain, signed = times["unsigned"], times["signed"]
     pack0, parse0 = _codec_us(None)
     pack1, parse1 = _codec_us(KEY)
     print(json.dumps({
