@@ -24,12 +24,13 @@ A key file holds 64 hex digits (the bridge's format, ``uav_bridge.signing``).
 
 from __future__ import annotations
 
+import hashlib
 import time
 from pathlib import Path
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["KEY_BYTES", "Signing", "load_key"]
+__all__ = ["KEY_BYTES", "Parser", "Signing", "load_key"]
 
 KEY_BYTES = 32
 _ACCEPT_UNSIGNED = frozenset({mavlink.MAVLINK_MSG_ID_RADIO_STATUS, mavlink.MAVLINK_MSG_ID_RADIO})
@@ -56,6 +57,17 @@ def load_key(path: str | Path) -> bytes:
     if not any(key):
         raise ValueError(f"{p}: the all-zero key switches signing off")
     return key
+
+
+class Parser(mavlink.MAVLink):
+    """pymavlink's parser, checking a signature before its timestamp, as the C library
+    (``mavlink_signature_check``) does: a forged frame cannot move a stream's timestamp."""
+
+    def check_signature(self, msgbuf: bytearray, srcSystem: int, srcComponent: int) -> bool:
+        key = self.signing.secret_key
+        if hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6] != bytes(msgbuf[-6:]):
+            return False
+        return super().check_signature(msgbuf, srcSystem, srcComponent)
 
 
 def _now_timestamp() -> int:

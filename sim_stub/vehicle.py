@@ -26,7 +26,7 @@ from sim_stub.flight import Flight, Release
 from sim_stub.link import Link
 from sim_stub.mission_protocol import MissionServer
 from sim_stub.mission_store import MissionItem
-from sim_stub.signing import Signing
+from sim_stub.signing import Parser, Signing
 
 __all__ = ["Vehicle", "VehicleState"]
 
@@ -172,7 +172,8 @@ class Vehicle:
         self.gripper_open = False  # PX4 SITL boots grabbed: a first GRAB is ACCEPTED at once
 
     def _new_parser(self) -> mavlink.MAVLink:
-        parser = mavlink.MAVLink(None, srcSystem=self.sysid, srcComponent=1)
+        codec = Parser if self.signing is not None else mavlink.MAVLink
+        parser = codec(None, srcSystem=self.sysid, srcComponent=1)
         parser.robust_parsing = True
         if self.signing is not None:
             self.signing.attach(parser)

@@ -267,3 +267,28 @@ def test_mrta_upload_and_download_signed(tmp_path, capsys):
         out = tmp_path / "back.waypoints"
         assert main(["download", "--connect", url, "--out", str(out), *key]) == 0
         assert out.read_text().count("\n") == 3
+
+
+def test_python_m_sim_stub_with_a_key_signs_from_boot(tmp_path):
+    key_file = _key_file(tmp_path)
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "sim_stub", "--autopilot", "ardupilot", "--base-port", "0",
+         "--json", "--duration", "8", "--signing-key", str(key_file)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        url = json.loads(proc.stdout.readline())["vehicles"][0]["pymavlink"]
+        with Connection([url], signing_key=KEY) as conn:
+            vehicle = conn.wait_vehicle(1, timeout=10)
+            assert _wait(lambda: vehicle.filter.signs, 3)
+            vehicle.set_mode("GUIDED")  # signed, answered
+    finally:
+        proc.kill()
+        proc.wait()
+    r = subprocess.run(
+        [sys.executable, "-m", "sim_stub", "--base-port", "0", "--duration", "0",
+         "--signing-key", str(key_file)],
+        capture_output=True, text=True, timeout=30,
+    )  # fmt: skip
+    lines = r.stderr.strip().splitlines()
+    assert r.returncode == 2 and len(lines) == 1 and "px4 stub has no MAVLink signing" in lines[0]

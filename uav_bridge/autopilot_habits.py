@@ -58,6 +58,16 @@ ArduPilot SITL (TCP in the tests, so no peer lock): MISSION_ITEM_REACHED for
 navigation items only, item 0 is home (``shared/sitl/README.md``); mission
 readback is ``uav_bridge.readback``'s business.
 
+Signing (``tests/test_sitl_signing.py``): ArduCopter SITL takes SETUP_SIGNING on
+any port and signs on every port at once; it ignores unsigned messages except on
+serial0 (channel 0, taken as a secure USB link: an unsigned DO_SET_MODE there was
+obeyed with the key set), and the all-zero key switches signing off. PX4 SITL
+(this build) ignores SETUP_SIGNING and never signs; ``--signing-key`` is refused
+for PX4 vehicles (:mod:`uav_bridge.signing`). On PX4 SITL's GCS link every message
+of system 1 came from component 1 and from the link's one UDP port (18570+N), so
+:mod:`uav_bridge.report_filter` drops none of them; a few frames of system 0
+(unknown message ids) come along and are ignored.
+
 Repeated MISSION_ITEM_REACHED
 -----------------------------
 A report is dropped when its seq equals the last one reported since the last

@@ -27,6 +27,12 @@ means a TCP client (MAVSDK 1.x spelling).
 whole run. ``udpout:HOST:PORT?bind=LOCAL`` picks it, ``?bind=0`` any free port.
 A default port that is taken gives a warning and a free port; a taken ``bind``
 is an error. See :mod:`uav_bridge.autopilot_habits`.
+
+Which messages of a vehicle are believed (its autopilot component, on the link
+and address of its heartbeats, items of its mission) is
+:mod:`uav_bridge.report_filter`'s business; MAVLink 2 signing of a link
+(``signing_key``) is :mod:`uav_bridge.signing`'s. The byte transports are in
+:mod:`uav_bridge.transports`.
 """
 
 from __future__ import annotations
