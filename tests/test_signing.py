@@ -292,3 +292,24 @@ def test_python_m_sim_stub_with_a_key_signs_from_boot(tmp_path):
     )  # fmt: skip
     lines = r.stderr.strip().splitlines()
     assert r.returncode == 2 and len(lines) == 1 and "px4 stub has no MAVLink signing" in lines[0]
+
+
+def test_unsigned_heartbeats_with_a_signing_vehicles_id_are_no_second_vehicle():
+    with Swarm(1, autopilot="ardupilot", speedup=50, config=FAST, signing_key=KEY) as swarm:
+        url = swarm.endpoints[0][1]
+        with Connection([url], signing_key=KEY) as conn:
+            vehicle = conn.wait_vehicle(1, timeout=10)
+            start_signing([vehicle], KEY)
+            out = Outsider(None, sysid=1, compid=1)
+            try:
+                beat = mavlink.MAVLink_heartbeat_message(
+                    mavlink.MAV_TYPE_QUADROTOR, mavlink.MAV_AUTOPILOT_ARDUPILOTMEGA, 0, 0, 4, 3
+                )
+                for _ in range(15):
+                    out.send(beat, ("127.0.0.1", parse_url(url).port))
+                    time.sleep(0.1)
+            finally:
+                out.close()
+            conn.check_system_ids(settle_s=0.5)  # raises DuplicateSystemIdError if taken
+            assert vehicle.drops.unsigned >= 15 or vehicle.drops.address >= 15
+            assert not vehicle.lost

@@ -435,6 +435,8 @@ class Connection:
             msg.get_type() == "HEARTBEAT"
             and msg.get_srcComponent() == vehicle.compid
             and _is_vehicle_heartbeat(msg)
+            # Once it signs, an unsigned copy of its id is no second vehicle.
+            and not (vehicle.filter.signs and not getattr(msg, "_signed", False))
         ):
             self._heard(sysid, link, peer)
         vehicle._on_message(link, msg, peer)
