@@ -112,6 +112,10 @@ def test_spoofed_reports_book_no_delivery(tmp_path, autopilot):
     drops = vehicle.drops
     assert drops.address > 100 and drops.component > 100
     assert r.live["dropped"]["address"] == drops.address
+    assert r.live["vehicles"][0]["dropped"] == drops.as_dict()
+    assert f"messages not believed (uav_bridge.report_filter): component {drops.component}" in (
+        r.summary()
+    )
 
 
 def test_reports_beyond_the_mission_are_dropped_from_the_vehicle_itself():
