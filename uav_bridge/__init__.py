@@ -20,7 +20,8 @@ Modules: :mod:`~uav_bridge.connection` (URLs, links, discovery),
 :mod:`~uav_bridge.mission_items` (assignment -> items, PX4 vs ArduPilot),
 :mod:`~uav_bridge.mission_protocol` (client side, typed MISSION_ACK errors),
 :mod:`~uav_bridge.planfiles` (.plan and WPL), :mod:`~uav_bridge.commands`
-(``mrta upload``, ``download``, ``status``).
+(``mrta upload``, ``download``, ``status``), :mod:`~uav_bridge.report_filter`
+(which reports are believed), :mod:`~uav_bridge.signing` (MAVLink 2 signing).
 """
 
 from uav_bridge.battery import RangeModel
@@ -41,6 +42,8 @@ from uav_bridge.mission_protocol import (
     MissionVerifyError,
 )
 from uav_bridge.planfiles import read_mission_file, write_mission_file
+from uav_bridge.report_filter import DropCounts
+from uav_bridge.signing import load_key
 from uav_bridge.telemetry import Telemetry
 from uav_bridge.vehicle import ArmError, CommandError, UploadReport, Vehicle
 
@@ -48,6 +51,7 @@ __all__ = [
     "ArmError",
     "CommandError",
     "Connection",
+    "DropCounts",
     "Endpoint",
     "FlightProfile",
     "Mission",
@@ -62,6 +66,7 @@ __all__ = [
     "UploadReport",
     "Vehicle",
     "build_mission",
+    "load_key",
     "mission_for_decision",
     "parse_url",
     "read_mission_file",
