@@ -123,6 +123,10 @@ def test_signing_on_arducopter_sitl():
                 usb.send(_set_mode_unsigned(usb, 0))
                 assert _wait(lambda: vehicle.telemetry.mode == "STABILIZE", 5)
 
+                # Nothing of the vehicle's own was taken for a stranger's.
+                d = vehicle.drops
+                assert d.component == d.address == d.seq == d.bad_signature == 0, d
+
                 # The zero key switches signing off: the vehicle's messages come
                 # unsigned, and the bridge, still signing, drops them.
                 before = vehicle.drops.unsigned
@@ -151,7 +155,8 @@ def test_px4_sitl_ignores_setup_signing_so_the_bridge_refuses_a_key():
             # so all but its HEARTBEATs are dropped.
             time.sleep(3.0)
             assert not vehicle.filter.signs and vehicle.drops.unsigned > 10
-            assert vehicle.drops.bad_signature == 0
+            assert vehicle.drops.bad_signature == vehicle.drops.component == 0
+            assert vehicle.drops.address == 0
             try:
                 start_signing([vehicle], KEY)
             except SigningError as exc:
