@@ -68,6 +68,15 @@ of system 1 came from component 1 and from the link's one UDP port (18570+N), so
 :mod:`uav_bridge.report_filter` drops none of them; a few frames of system 0
 (unknown message ids) come along and are ignored.
 
+ArduCopter SITL's signing timestamp starts 60 s past the SETUP_SIGNING one and then
+follows its GPS time, which runs at the simulation's speed: at speedup 5 it was
+240 s ahead of the wall clock after 70 s. A link takes the larger of its own and
+the received timestamps (pymavlink), so the bridge keeps up; a new ground station
+is still heard, as ArduPilot knows its stream (link id, system, component) from
+before. A vehicle whose timestamps are over a minute *behind* (rebooted, no GPS
+time yet) is refused as a replay; :class:`~uav_bridge.connection.Connection`'s
+timeout says so.
+
 Repeated MISSION_ITEM_REACHED
 -----------------------------
 A report is dropped when its seq equals the last one reported since the last

@@ -236,6 +236,10 @@ class Link:
         """Where this link is bound: ``(host, port)`` for network links."""
         return self._transport.local_address
 
+    def stale_ids(self) -> set[int]:
+        """System ids heard signed with the key but with a timestamp refused."""
+        return set().union(*(getattr(p, "stale_ids", ()) for p in list(self._parsers.values())))
+
     @property
     def signing_timestamp(self) -> int:
         """The signing timestamp of the next message sent (0 when not signing)."""
@@ -451,13 +455,21 @@ class Connection:
 
     def _refused_note(self) -> str:
         # A vehicle signing with another key is never found: say why.
-        ids = sorted(self._refused_ids - set(self._vehicles))
-        if not ids:
-            return ""
-        return (
-            f"; frames signed with another key came from system id(s) "
-            f"{', '.join(map(str, ids))}: check --signing-key"
-        )
+        found = set(self._vehicles)
+        stale = set().union(*(link.stale_ids() for link in self.links)) - found
+        ids = sorted(self._refused_ids - found - stale)
+        note = ""
+        if stale:
+            note += (
+                f"; system id(s) {', '.join(map(str, sorted(stale)))} signed with the key, but "
+                "with timestamps over a minute old (a vehicle rebooted without GPS time yet?)"
+            )
+        if ids:
+            note += (
+                f"; frames signed with another key came from system id(s) "
+                f"{', '.join(map(str, ids))}: check --signing-key"
+            )
+        return note
 
     def _heard(self, sysid: int, link: Link, peer: object) -> None:
         if sysid in self._duplicates:

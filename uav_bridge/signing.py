@@ -170,6 +170,12 @@ class SigningCodec(mavlink.MAVLink):
 
     bad_signature = False  # of the frame being decoded
 
+    def __init__(self, *args, **kw) -> None:
+        super().__init__(*args, **kw)
+        #: System ids whose frames had the right signature but a timestamp refused
+        #: (a new stream over a minute behind ours: a vehicle rebooted, no GPS time yet).
+        self.stale_ids: set[int] = set()
+
     def decode(self, msgbuf: bytearray):
         self.bad_signature = False
         return super().decode(msgbuf)
@@ -178,9 +184,10 @@ class SigningCodec(mavlink.MAVLink):
         key = self.signing.secret_key
         assert key is not None
         digest = hashlib.sha256(key + bytes(msgbuf[:-6])).digest()[:6]
-        ok = digest == bytes(msgbuf[-6:]) and super().check_signature(
-            msgbuf, srcSystem, srcComponent
-        )
+        ok = digest == bytes(msgbuf[-6:])
+        if ok and not super().check_signature(msgbuf, srcSystem, srcComponent):
+            self.stale_ids.add(srcSystem)
+            ok = False
         self.bad_signature = not ok
         return ok
 
