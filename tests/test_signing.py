@@ -317,7 +317,9 @@ def test_unsigned_heartbeats_with_a_signing_vehicles_id_are_no_second_vehicle():
 
 def test_a_vehicle_whose_clock_is_far_behind_is_named_as_such():
     with Swarm(1, autopilot="ardupilot", speedup=50, config=FAST, signing_key=KEY) as swarm:
-        # As after a reboot without GPS time: its timestamps start from one stored long ago.
+        # As after a reboot without GPS time: its timestamps start from one stored long
+        # ago. Hearing nothing from the bridge, it does not catch up with its timestamps.
+        swarm.vehicle(1).set_link(loss_in=1.0)
         swarm.vehicle(1)._v.mav.signing.timestamp -= 10 * 60 * 100_000
         with Connection([swarm.endpoints[0][1]], signing_key=KEY) as conn:
             with pytest.raises(TimeoutError, match="timestamps over a minute old"):

@@ -74,8 +74,9 @@ follows its GPS time, which runs at the simulation's speed: at speedup 5 it was
 the received timestamps (pymavlink), so the bridge keeps up; a new ground station
 is still heard, as ArduPilot knows its stream (link id, system, component) from
 before. A vehicle whose timestamps are over a minute *behind* (rebooted, no GPS
-time yet) is refused as a replay; :class:`~uav_bridge.connection.Connection`'s
-timeout says so.
+time yet) is refused as a replay until it hears a signed message from the bridge,
+which moves its timestamp up (the C library, and the stub, take the larger one
+too); if it never does, :class:`~uav_bridge.connection.Connection`'s timeout says so.
 
 Repeated MISSION_ITEM_REACHED
 -----------------------------
