@@ -20,7 +20,8 @@ Modules: :mod:`~uav_bridge.connection` (URLs, links, discovery),
 :mod:`~uav_bridge.mission_items` (assignment -> items, PX4 vs ArduPilot),
 :mod:`~uav_bridge.mission_protocol` (client side, typed MISSION_ACK errors),
 :mod:`~uav_bridge.planfiles` (.plan and WPL), :mod:`~uav_bridge.commands`
-(``mrta upload``, ``download``, ``status``).
+(``mrta upload``, ``download``, ``status``), :mod:`~uav_bridge.report_filter`
+(which reports are believed), :mod:`~uav_bridge.signing` (MAVLink 2 signing).
 """
 
 import importlib
@@ -46,6 +47,8 @@ _HOME = {
     "MissionTimeoutError": "mission_protocol",
     "MissionVerifyError": "mission_protocol",
     "read_mission_file": "planfiles",
+    "DropCounts": "report_filter",
+    "load_key": "signing",
     "write_mission_file": "planfiles",
     "Telemetry": "telemetry",
     "ArmError": "vehicle",
@@ -72,6 +75,7 @@ __all__ = [
     "ArmError",
     "CommandError",
     "Connection",
+    "DropCounts",
     "Endpoint",
     "FlightProfile",
     "Mission",
@@ -86,6 +90,7 @@ __all__ = [
     "UploadReport",
     "Vehicle",
     "build_mission",
+    "load_key",
     "mission_for_decision",
     "parse_url",
     "read_mission_file",

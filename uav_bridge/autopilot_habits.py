@@ -58,6 +58,26 @@ ArduPilot SITL (TCP in the tests, so no peer lock): MISSION_ITEM_REACHED for
 navigation items only, item 0 is home (``shared/sitl/README.md``); mission
 readback is ``uav_bridge.readback``'s business.
 
+Signing (``tests/test_sitl_signing.py``): ArduCopter SITL takes SETUP_SIGNING on
+any port and signs on every port at once; it ignores unsigned messages except on
+serial0 (channel 0, taken as a secure USB link: an unsigned DO_SET_MODE there was
+obeyed with the key set), and the all-zero key switches signing off. PX4 SITL
+(this build) ignores SETUP_SIGNING and never signs; ``--signing-key`` is refused
+for PX4 vehicles (:mod:`uav_bridge.signing`). On PX4 SITL's GCS link every message
+of system 1 came from component 1 and from the link's one UDP port (18570+N), so
+:mod:`uav_bridge.report_filter` drops none of them; a few frames of system 0
+(unknown message ids) come along and are ignored.
+
+ArduCopter SITL's signing timestamp starts 60 s past the SETUP_SIGNING one and then
+follows its GPS time, which runs at the simulation's speed: at speedup 5 it was
+240 s ahead of the wall clock after 70 s. A link takes the larger of its own and
+the received timestamps (pymavlink), so the bridge keeps up; a new ground station
+is still heard, as ArduPilot knows its stream (link id, system, component) from
+before. A vehicle whose timestamps are over a minute *behind* (rebooted, no GPS
+time yet) is refused as a replay until it hears a signed message from the bridge,
+which moves its timestamp up (the C library, and the stub, take the larger one
+too); if it never does, :class:`~uav_bridge.connection.Connection`'s timeout says so.
+
 Repeated MISSION_ITEM_REACHED
 -----------------------------
 A report is dropped when its seq equals the last one reported since the last

@@ -12,6 +12,7 @@ from mission.cli import add_fleet_options, fleet_from_args
 from mission.outputs import check_output_file, print_summary, write_or_report
 from mission.size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 from uav_bridge.journal_cli import add_journal_options, open_journal
+from uav_bridge.signing import add_key_option, key_from_args, start_signing
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -54,6 +55,7 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         metavar="S",
         help="seconds without heartbeat after which a vehicle is lost and its task handed back (5)",
     )
+    add_key_option(g)
     g.add_argument(
         "--battery-swap",
         choices=("command", "wait", "confirm"),
@@ -176,6 +178,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
 
     _check_outputs(args)
+    key = key_from_args(args)  # a bad key file fails before any vehicle is touched
     if args.resume is not None:
         from uav_bridge.resume_cli import run_resumed
 
@@ -199,10 +202,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
             if depot is not None or "no depot" not in str(exc):
                 raise
     journal = open_journal(args, "run")
-    with _closing(journal), Connection(args.connect, lost_timeout=args.lost_timeout) as conn:
+    with (
+        _closing(journal),
+        Connection(args.connect, lost_timeout=args.lost_timeout, signing_key=key) as conn,
+    ):
         print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
         conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
+        start_signing(vehicles, key)
         _wait_for_fix(conn, vehicles, args.fix_timeout)
         # No task beyond a full battery's range is ever planned; the check's default
         # bound must not refuse one within it.
@@ -428,6 +435,7 @@ def _demo(args, journal, table, every):
             battery_swap=args.battery_swap,
             swap_confirmed=_confirmations(args),
             journal=journal,
+            signing_key=key_from_args(args),
         ),
         progress=table,
         progress_s=every,

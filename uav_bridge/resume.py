@@ -189,6 +189,9 @@ def reconcile(plan: ResumePlan, vehicles: Sequence, *, download_timeout: float =
                 "go up to it: not adopted"
             )
             continue
+        report_filter = getattr(v, "filter", None)
+        if report_filter is not None:  # its reports of that mission are believed from now
+            report_filter.mission_count = len(items)
         ahead = []
         for seq, tid in sorted(m["releases"].items()):
             if tid in plan.delivered:

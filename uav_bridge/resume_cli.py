@@ -23,6 +23,7 @@ def run_resumed(args: argparse.Namespace) -> int:
     from uav_bridge.live import LiveOptions, run_live
     from uav_bridge.live_cli import _confirmations, _finish, _progress, _wait_for_fix
     from uav_bridge.resume import plan_resume, reconcile
+    from uav_bridge.signing import key_from_args, start_signing
 
     contents = read_journal(args.resume)
     if contents.damage:
@@ -42,6 +43,7 @@ def run_resumed(args: argparse.Namespace) -> int:
         )
 
     plan_resume(contents, fleet(1))  # a journal that cannot be resumed is said now
+    key = key_from_args(args)
     want = args.vehicles or len(args.connect)
     journal = Journal(args.resume, append=True)
     with (
@@ -51,6 +53,7 @@ def run_resumed(args: argparse.Namespace) -> int:
         print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(want, timeout=args.wait)
         conn.check_system_ids(settle_s=SETTLE_S)
+        start_signing(vehicles, key)
         _wait_for_fix(conn, vehicles, args.fix_timeout)
         plan = plan_resume(contents, fleet(len(vehicles)))  # the clock as of now
         reconcile(plan, vehicles)
