@@ -150,7 +150,7 @@ def _wait(predicate, timeout: float) -> bool:
 def test_px4_sitl_ignores_setup_signing_so_the_bridge_refuses_a_key():
     with sitl("px4", 1) as (v,):
         with Connection(v.url, signing_key=KEY) as conn:
-            vehicle = conn.wait_vehicle(1, timeout=30)
+            vehicle = conn.wait_vehicle(v.sysid, timeout=30)  # PX4 instance N is N+1
             # Discovery sent SETUP_SIGNING; a PX4 without MAV_SIGN_CFG goes on unsigned,
             # so all but its HEARTBEATs are dropped.
             time.sleep(3.0)
@@ -160,6 +160,6 @@ def test_px4_sitl_ignores_setup_signing_so_the_bridge_refuses_a_key():
             try:
                 start_signing([vehicle], KEY)
             except SigningError as exc:
-                assert "vehicle 1 is PX4" in str(exc)
+                assert f"vehicle {v.sysid} is PX4" in str(exc)
             else:
                 raise AssertionError("a key was accepted for PX4")
