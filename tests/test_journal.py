@@ -89,7 +89,7 @@ def test_not_a_journal_and_a_newer_schema_are_refused_by_name(tmp_path):
         read_journal(path)
 
 
-def test_a_damaged_event_stops_the_read_there_and_names_the_last_good_one(tmp_path):
+def test_a_damaged_event_is_skipped_and_named_with_the_last_good_one(tmp_path):
     path = tmp_path / "a.journal"
     with Journal(path) as j:
         for k in range(5):
@@ -99,7 +99,7 @@ def test_a_damaged_event_stops_the_read_there_and_names_the_last_good_one(tmp_pa
     db.commit()
     db.close()
     c = read_journal(path)
-    assert [e.seq for e in c.events] == [1, 2, 3]
+    assert [e.seq for e in c.events] == [1, 2, 3, 5]  # the bad one skipped, the rest read
     assert "event 4 is unreadable" in c.damage and "last good event 3 (note)" in c.damage
     assert main(["report", str(path)]) == 0  # still reported, with the warning
 
@@ -119,7 +119,8 @@ def test_a_truncated_file_is_refused_or_read_to_its_last_good_event(tmp_path):
             assert "not an mrta journal" in str(exc)
             continue
         seqs = [e.seq for e in c.events]
-        assert seqs == list(range(1, len(seqs) + 1))  # a prefix, never a hole
+        assert seqs == sorted(set(seqs)) and seqs[0] == 1  # in order, each once
+        assert all(e.data["text"].startswith(f"event {e.seq - 1} ") for e in c.events)
         assert c.damage is not None and "last good event" in c.damage
 
 

@@ -68,7 +68,7 @@ def _kill_when(proc, path, ready, timeout=60.0) -> None:
     proc.wait(10)
 
 
-def _fly_killed_and_resumed(tmp_path, ready, latency_ms=0.0, scale=1.0):
+def _fly_killed_and_resumed(tmp_path, ready, latency_ms=0.0, scale=1.0, damage=None):
     tasks = tmp_path / "victims.csv"
     where = _victims_csv(tasks, scale)
     journal = tmp_path / "run.journal"
@@ -78,6 +78,8 @@ def _fly_killed_and_resumed(tmp_path, ready, latency_ms=0.0, scale=1.0):
         first = _mrta("run", *common, "--tasks", str(tasks), "--speedup", str(SPEEDUP),
                       "--depot", f"{DEPOT[0]},{DEPOT[1]}", "--journal", str(journal))  # fmt: skip
         _kill_when(first, journal, ready)
+        if damage is not None:
+            damage(journal)
         before = read_journal(journal)
         second = _mrta("run", *common, "--resume", str(journal), "--json")
         out, err = second.communicate(timeout=150)
@@ -187,3 +189,39 @@ def test_a_flight_under_way_is_adopted_not_flown_again(tmp_path):
     resumed = next(c.of_kind("run_resumed")).seq
     again = [e for e in c.of_kind("mission_uploading") if e.seq > resumed and e.task == 5]
     assert again == []  # the flight on board was kept, not replaced by a new upload
+
+
+def test_a_damaged_journal_is_resumed_from_its_last_good_event_and_serves_no_victim_twice(
+    tmp_path,
+):
+    import sqlite3
+
+    kept: dict = {}
+
+    def damage(path) -> None:
+        # The tail lost (as a torn write would) and the new last event unreadable.
+        db = sqlite3.connect(path)
+        last = db.execute("SELECT max(seq) FROM events").fetchone()[0]
+        db.execute("DELETE FROM events WHERE seq > ?", (last - 3,))
+        db.execute("UPDATE events SET data = '{torn' WHERE seq = ?", (last - 3,))
+        db.commit()
+        db.close()
+        c = read_journal(path)
+        assert c.damage and f"last good event {last - 4}" in c.damage
+        kept["delivered"] = {e.task: e.vehicle for e in c.of_kind("delivered")}
+
+    out, err, _, after, releases, where = _fly_killed_and_resumed(
+        tmp_path, lambda c: len(list(c.of_kind("delivered"))) >= 2, damage=damage
+    )
+    assert any(after.of_kind("run_ended"))  # what the resumed run wrote reads back
+    assert "last good event" in err  # said, and the run went on
+    assert out["live"]["ended"] == "complete"
+    served: dict[int, list[int]] = {}
+    for sysid, r in releases:
+        for t, ll in where.items():
+            if _metres(ll, (r.lat, r.lon)) <= 30.0:
+                served.setdefault(t, []).append(sysid)
+    assert kept["delivered"]
+    for task, vehicle in kept["delivered"].items():  # a delivery the journal kept: one kit
+        assert served[task] == [vehicle], (task, served)
+    assert set(served) == set(where)  # and every victim got one

@@ -114,7 +114,13 @@ def test_bad_key_file_is_one_line_naming_the_file_exit_2(
         "run": ["run", "--connect", "udpin:127.0.0.1:0", "--tasks", str(tasks)],
         "demo": ["demo", "--autopilot", "ardupilot", "--quiet", "--no-map"],
         "upload": ["upload", "--connect", "udpin:127.0.0.1:0", "--plan", str(tasks)],
-        "download": ["download", "--connect", "udpin:127.0.0.1:0", "--out", str(tmp_path / "o.plan")],
+        "download": [
+            "download",
+            "--connect",
+            "udpin:127.0.0.1:0",
+            "--out",
+            str(tmp_path / "o.plan"),
+        ],
     }[command]
     if command == "upload":
         plan = tmp_path / "m.waypoints"

@@ -290,8 +290,9 @@ class JournalContents:
 def read_journal(path: str | os.PathLike) -> JournalContents:
     """Every good event of a journal, in order.
 
-    A damaged journal (a torn page, a bad row) is read up to the last good
-    event; :attr:`JournalContents.damage` then says where it stopped.
+    A damaged file (a torn page) is read up to the last good event; an
+    unreadable event is skipped. :attr:`JournalContents.damage` then names the
+    first damage and the last good event before it.
 
     Raises
     ------
@@ -328,8 +329,8 @@ def read_journal(path: str | os.PathLike) -> JournalContents:
             try:
                 events.append(_event(row))
             except (ValueError, TypeError) as exc:
-                damage = _where(events, f"event {row[0]} is unreadable ({exc})")
-                break
+                # One bad row (a resumed run appends after it): skipped, said, read on.
+                damage = damage or _where(events, f"event {row[0]} is unreadable ({exc})")
     except sqlite3.DatabaseError as exc:
         damage = _where(events, f"the file is damaged ({exc})")
     finally:
