@@ -148,12 +148,22 @@ def test_resume_refuses_a_finished_or_foreign_journal_with_one_line(tmp_path):
         assert len(err.strip().splitlines()) == 1
 
 
-def test_a_flight_under_way_is_adopted_not_flown_again(tmp_path):
+@pytest.mark.parametrize(
+    "km, says",
+    [
+        # 6 km out: still on its way when the resumed run is up: the flight is kept.
+        ((4.8, 3.6), "vehicle 1: flies on to task 5 (flight adopted)"),
+        # 0.5 km out: released (between its release and a confirmation nobody heard).
+        ((0.3, 0.4), "vehicle 1: past the release of task 5 (item 2) while no ground "
+         "station listened: delivered"),
+    ],
+)  # fmt: skip
+def test_a_flight_the_journal_promised_is_adopted_or_counted_never_flown_again(tmp_path, km, says):
     from uav_bridge.connection import Connection
     from uav_bridge.mission_items import build_mission
 
     frame = LocalFrame(*DEPOT)
-    x, y = 4.8, 3.6  # 6 km out: still on its way when the resumed run is up
+    x, y = km
     lat, lon = (float(v) for v in frame.to_wgs84(x, y))
     path = tmp_path / "run.journal"
     with Swarm(1, speedup=50, home=DEPOT, config=FAST) as swarm:
@@ -181,7 +191,7 @@ def test_a_flight_under_way_is_adopted_not_flown_again(tmp_path):
         releases = [r for s in swarm.states() for r in s.releases]
     assert proc.returncode == 0, err[-3000:]
     d = json.loads(out)
-    assert "vehicle 1: flies on to task 5 (flight adopted)" in d["live"]["notes"]
+    assert says in d["live"]["notes"], d["live"]["notes"]
     assert d["tasks_done"] == 1 and d["live"]["ended"] == "complete"
     (r,) = releases  # one kit, at the victim
     assert _metres((lat, lon), (r.lat, r.lon)) <= 30.0
