@@ -59,6 +59,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from uav_bridge.journal import read_journal
     from uav_bridge.journal_report import rebuild, timeline
 
+    if args.map:
+        from mission.outputs import check_output_file
+        from uav_bridge.live_cli import MAP_SUFFIXES
+
+        check_output_file(args.map, "--map", MAP_SUFFIXES)
     contents = read_journal(args.journal_file)
     if contents.damage:
         print(f"mrta report: warning: {contents.path}: {contents.damage}", file=sys.stderr)
