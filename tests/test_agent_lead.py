@@ -377,15 +377,34 @@ def test_slow_uploads_move_the_lead_point_earlier(upload_s, fires):
     assert len(vehicle.uploads) == (2 if fires else 1)
 
 
-def test_lost_vehicle_hands_both_tasks_back():
+def test_lost_vehicle_holds_both_tasks_until_expected_there_then_hands_them_back():
+    # Silent, it still flies the mission [A, release, B, release, depot, land] on
+    # board: peers may not take A or B before it is expected there plus the margin.
     vehicle, agent, ground = _lead_choice(peer_claims=False)
-    assert agent.next_task is not None
-    vehicle.telemetry = replace(vehicle.telemetry, lost=True)
+    a, b = agent.task, agent.next_task
+    assert b is not None
+    vehicle.telemetry = replace(vehicle.telemetry, lost=True, last_heartbeat=1.0)
     agent._step()
-    assert agent.task is None and agent.next_task is None
     mine = ground.snapshot()[1][0]
-    assert mine.status == LOST and mine.claim is None and mine.next_claim is None
-    assert "next task" in agent.events[-1] and "handed back" in agent.events[-1]
+    assert mine.status == LOST and (mine.claim, mine.next_claim) == (a, b)
+    now = agent.clock.now_min()
+    # 1 km to A at 40 km/h, then the service time and the leg A-B, plus 5 minutes.
+    assert mine.hold_until_min > now + 1.5 + 5.0 and mine.holds_at(now)
+    assert "holds task" in agent.events[-1] and "handed back" not in agent.events[-1]
+    agent.clock.start -= (mine.hold_until_min - now + 0.1) * 60.0  # speedup 1
+    agent._step()
+    mine = ground.snapshot()[1][0]
+    assert mine.claim is None and mine.next_claim is None and not mine.holds_at(now)
+    assert agent.task is None and agent.next_task is None
+    assert sum("handed back: no word" in e for e in agent.events) == 2
+
+
+def test_lost_vehicle_that_was_not_flying_to_a_task_holds_nothing():
+    _, ground, vehicle, agent = _setup([(1, 2.0, 0.0)])
+    vehicle.telemetry = replace(vehicle.telemetry, lost=True, last_heartbeat=1.0)
+    agent._step()
+    mine = ground.snapshot()[1][0]
+    assert mine.status == LOST and mine.claim is None and mine.hold_until_min is None
 
 
 def test_ardupilot_is_diverted_before_the_upload_and_resumed_at_the_new_item():

@@ -65,12 +65,17 @@ def test_dropped_vehicle_hands_its_task_to_another():
     _every_task_settled(d)
     assert d["live"]["lost"] == [1]
     events = " ".join(d["live"]["vehicles"][0]["events"])
-    handed = re.search(r"lost \(no heartbeat\); task (\d+) handed back", events)
-    assert handed, events
-    tid = int(handed.group(1))
+    # It never comes back: its task is held until its expected arrival plus the
+    # margin (it may still be flying there), then handed back and re-served.
+    held = re.search(r"lost \(no heartbeat\)[^;]*; holds task (\d+) until ([\d.]+) min", events)
+    assert held, events
+    tid, until = int(held.group(1)), float(held.group(2))
+    assert re.search(rf"task {tid} handed back: no word by", events), events
     ids = [int(i) for i in generate(20, 0).tasks.ids]
     k = ids.index(tid)
     assert r.result.done_by[k] in (1, 2)  # rows of vehicles 2 and 3, not the lost one
+    assert r.result.done_time[k] > until
+    assert d["live"]["returned"] == []
     # Nothing lost: the two others do what two robots do in simulation, or better.
     two = simulate(generate(20, 0), "dec", robots=2)
     assert d["completion_rate"] >= two.completion_rate - 0.05

@@ -141,7 +141,13 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self._min_at_stop = 0.0
         self.events: list[str] = []
         self.rejections: list[str] = []
-        self.confirmations = {"item_reached": 0, "gripper": 0, "later_item": 0, "progress": 0}
+        self.confirmations = {
+            "item_reached": 0,
+            "gripper": 0,
+            "later_item": 0,
+            "progress": 0,
+            "after_silence": 0,
+        }
         self.conflicts = 0
         self.yields = 0
         self.lead_decisions = 0
@@ -160,6 +166,9 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.error: BaseException | None = None
         self._retry_at = 0.0
         self._flown = False  # since the last turn-around
+        self.holds: dict = {}  # task -> silent.Hold, while the vehicle is silent
+        self._expected: dict[int, float] = {}  # task -> expected arrival, while silent
+        self.silences: list[list] = []  # [lost at, back at or None], mission minutes
 
     # ------------------------------------------------------------------ life cycle
     def start(self) -> Agent:
@@ -218,9 +227,11 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         if self.state == "retired":
             self._beat()
             return
-        if t.lost:
+        # last_heartbeat 0: the first HEARTBEAT is still being handled, not a loss.
+        if t.lost and t.last_heartbeat > 0:
             if self.state != "lost":
                 self._lose(now)
+            self._expire_holds(now)
             self._beat()
             return
         if self.state == "lost":

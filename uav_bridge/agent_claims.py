@@ -39,6 +39,7 @@ class ClaimsMixin:
         pos, free, rng, pay = self._next_free
         self._seq += 1
         active = self.status == ACTIVE
+        holds = getattr(self, "holds", {})
         stamp = self.bus.publish(
             PeerState(
                 agent=self.id,
@@ -49,11 +50,12 @@ class ClaimsMixin:
                 free_min=float(free),
                 range_km=float(rng),
                 payload=int(pay),
-                claim=self.task if active else None,
+                claim=self.task if active or self.task in holds else None,
                 claim_stamp=self.claim_stamp,
                 delivered=tuple(self.delivered),
-                next_claim=self.next_task if active else None,
+                next_claim=self.next_task if active or self.next_task in holds else None,
                 next_claim_stamp=self.next_stamp,
+                hold_until_min=None if active else self._hold_until(),
             )
         )
         if self.task is not None and self.claim_stamp == 0:
@@ -71,9 +73,10 @@ class ClaimsMixin:
     ) -> tuple[Robots, Tasks, list]:
         """The allocator's input from this agent's view; `own` is its own row
         (position, free time, range, payload), `exclude` tasks it may not take."""
-        active, _, notices = self.view.snapshot()
+        active, gone, notices = self.view.snapshot()
         taken = set(self.view.delivered()) | {tid for tid, _ in self.delivered} | self._excluded
         taken |= {tid for p in active for tid in p.claims()}
+        taken |= {tid for p in gone if p.holds_at(now) for tid in p.claims()}
         taken |= set(exclude)
         open_ = [
             n

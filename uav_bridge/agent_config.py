@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from allocator import IncentiveParams
 from mission.domain import HORIZON_MIN, PAYLOAD, SPEED_KM_PER_MIN
 from uav_bridge.mission_items import FlightProfile
+from uav_bridge.silent import SILENT_MARGIN_MIN
 from uav_bridge.turnaround import SWAP_MODES
 
 __all__ = ["ARM_RETRY_S", "AgentConfig", "MissionClock"]
@@ -80,6 +81,9 @@ class AgentConfig:
     swap_confirmed : callable, optional
         With ``"confirm"``: ``swap_confirmed(vehicle_id)`` is True once the operator
         confirmed the swap (:class:`~uav_bridge.turnaround.OperatorConfirmations`).
+    silent_margin_min : float
+        Mission minutes a silent vehicle keeps its claims after its expected
+        arrival at the victim (:mod:`uav_bridge.silent`).
     """
 
     speed_km_min: float = SPEED_KM_PER_MIN
@@ -98,9 +102,14 @@ class AgentConfig:
     start_grace_s: float = 5.0
     battery_swap: str = "command"
     swap_confirmed: Callable[[int], bool] | None = None
+    silent_margin_min: float = SILENT_MARGIN_MIN
 
     def __post_init__(self) -> None:
         if self.battery_swap not in SWAP_MODES:
             raise ValueError(f"battery_swap must be one of {SWAP_MODES}, got {self.battery_swap!r}")
+        if not (math.isfinite(self.silent_margin_min) and self.silent_margin_min >= 0):
+            raise ValueError(
+                f"silent_margin_min must be a number of minutes >= 0, got {self.silent_margin_min}"
+            )
         if not (math.isfinite(self.lead_min) and self.lead_min >= 0):
             raise ValueError(f"lead_min must be a number of minutes >= 0, got {self.lead_min}")

@@ -84,7 +84,9 @@ class DeliveryMixin:
             if f.watch.current(cur, perf):
                 self._deliver(t, now, "progress", trigger or perf)
 
-    def _deliver(self, t, now: float, how: str, trigger: float, *, decide: bool = True) -> None:
+    def _deliver(
+        self, t, now: float, how: str, trigger: float, *, decide: bool = True, where=None
+    ) -> None:
         """The vehicle reported the current task's release: book it, then fly on.
 
         With a next task on board it becomes the task (no upload); otherwise,
@@ -94,12 +96,14 @@ class DeliveryMixin:
         assert f is not None and f.task is not None
         tid = f.task
         f.confirmed = True
-        self.confirmations[how] += 1
+        self.confirmations[how] = self.confirmations.get(how, 0) + 1
         self.payload = max(0, self.payload - 1)
         notice = self.view.snapshot()[2].get(tid)
         deadline = min(notice.deadline_min, self.cfg.horizon_min) if notice else math.inf
         by_peer = self.view.delivered().get(tid)
-        conflict = by_peer is not None
+        # A peer's kit counts first only if it was earlier: a silent vehicle's
+        # release is booked when it is known, at its (past) expected arrival.
+        conflict = by_peer is not None and by_peer[1] <= now
         on_time = now <= deadline + 1e-9
         if conflict:
             self.conflicts += 1
@@ -108,7 +112,9 @@ class DeliveryMixin:
             self.delivered.append((tid, now))
         else:
             self._log(f"reached task {tid} after its deadline ({now:.1f} > {deadline:g} min)")
-        self._stop_here(t, now, tid, delivered=on_time and not conflict, conflict=conflict)
+        self._stop_here(
+            t, now, tid, delivered=on_time and not conflict, conflict=conflict, where=where
+        )
         if f.next_task is not None:
             self._promote(f, now, trigger)
             return
@@ -134,8 +140,10 @@ class DeliveryMixin:
         self.release_gaps_s.append(0.0)
         self._log(f"on to task {self.task}, on board since the lead point (no upload)")
 
-    def _stop_here(self, t, now: float, task, *, delivered: bool, conflict: bool) -> None:
-        pos = t.position_km(self.frame) or (float("nan"), float("nan"))
+    def _stop_here(
+        self, t, now: float, task, *, delivered: bool, conflict: bool, where=None
+    ) -> None:
+        pos = where or t.position_km(self.frame) or (float("nan"), float("nan"))
         self.stops.append(
             Stop(
                 task=task,

@@ -266,7 +266,7 @@ class FlightMixin:
             if race is not None:
                 self._deliver_raced(old, race, now)
             if self.vehicle.telemetry.lost:
-                self._lose(now)
+                self._lose(now, mid_upload=True)
                 return
             back = [k for k in (task, queued) if k is not None]
             self.task = self.next_task = None

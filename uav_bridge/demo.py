@@ -21,6 +21,7 @@ from dataclasses import dataclass, replace
 from mission.domain import Fleet
 from mission.generator import generate
 from uav_bridge.live import LiveOptions, LiveResult, run_live
+from uav_bridge.silent import SILENT_MARGIN_MIN
 
 __all__ = ["DemoOptions", "run_demo"]
 
@@ -54,6 +55,9 @@ class DemoOptions:
     confirm_by_progress : bool
         Also count MISSION_CURRENT moving past a release item as its report
         (``mrta demo --confirm progress``); False: MISSION_ITEM_REACHED only.
+    silent_margin_min : float
+        Mission minutes a silent vehicle keeps its task after its expected
+        arrival there (:mod:`uav_bridge.silent`).
     """
 
     vehicles: int = 10
@@ -73,6 +77,7 @@ class DemoOptions:
     confirm_by_progress: bool = True
     battery_swap: str = "command"
     swap_confirmed: object = None  # callable(vehicle_id) -> bool, for "confirm"
+    silent_margin_min: float = SILENT_MARGIN_MIN
 
 
 def run_demo(
@@ -149,6 +154,7 @@ def run_demo(
                     confirm_by_progress=o.confirm_by_progress,
                     battery_swap=o.battery_swap,
                     swap_confirmed=o.swap_confirmed,
+                    silent_margin_min=o.silent_margin_min,
                 ),
                 stop_event=stop_event,
             )

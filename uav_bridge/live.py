@@ -23,7 +23,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -35,6 +35,7 @@ from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
 from uav_bridge.naming import error_text
 from uav_bridge.peers import InProcessBus, PeerBus, PeerView, TaskNotice
+from uav_bridge.silent import SILENT_MARGIN_MIN
 
 __all__ = ["LiveOptions", "LiveResult", "TaskFeed", "run_live"]
 
@@ -67,6 +68,9 @@ class LiveOptions:
         How a landed vehicle's battery comes back (:mod:`uav_bridge.turnaround`).
     swap_confirmed : callable, optional
         ``swap_confirmed(vehicle_id)`` for ``"confirm"`` (the operator's word).
+    silent_margin_min : float
+        Mission minutes a silent vehicle keeps its task after its expected
+        arrival there (:mod:`uav_bridge.silent`).
     """
 
     speedup: float = 1.0
@@ -83,6 +87,7 @@ class LiveOptions:
     lead_min: float = 0.0
     battery_swap: str = "command"
     swap_confirmed: Callable[[int], bool] | None = None
+    silent_margin_min: float = SILENT_MARGIN_MIN
 
 
 @dataclass
@@ -110,6 +115,11 @@ class LiveResult:
             f"{lv['confirmed']['item_reached']}, by the vehicle's gripper report "
             f"{lv['confirmed']['gripper']}, by MISSION_ITEM_REACHED of a later item "
             f"{lv['confirmed']['later_item']}, by MISSION_CURRENT {lv['confirmed']['progress']}"
+            + (
+                f", by MISSION_CURRENT once back from silence {lv['confirmed']['after_silence']}"
+                if lv["confirmed"]["after_silence"]
+                else ""
+            )
         )
         ack = lv["point_to_ack_ms"]
         lines.append(
@@ -129,7 +139,20 @@ class LiveResult:
                 f"double releases: {lv['double_releases']}"
             )
         if lv["lost"]:
-            lines.append(f"    vehicles lost: {', '.join(map(str, lv['lost']))}")
+            spans = "; ".join(
+                f"{s['vehicle']} at {s['lost_min']:.1f} min, "
+                + ("not back" if s["back_min"] is None else f"back at {s['back_min']:.1f} min")
+                for s in lv["silences"]
+            )
+            lines.append(f"    vehicles lost: {', '.join(map(str, lv['lost']))} ({spans})")
+            returned = ", ".join(map(str, lv["returned"])) or "none"
+            lines.append(f"    vehicles returned: {returned}")
+        for d in lv["duplicates"]:
+            lines.append(
+                f"    duplicate kit: task {d['task']} by vehicle {d['vehicle']} at "
+                f"{d['lat']:.6f},{d['lon']:.6f} ({d['min']:.1f} min); first delivered by "
+                f"vehicle {d['first_vehicle']} at {d['first_min']:.1f} min"
+            )
         for text in lv["rejected"]:
             lines.append(f"    upload refused: {text}")
         if lv["notes"]:
@@ -270,6 +293,7 @@ def run_live(
         lead_min=opts.lead_min,
         battery_swap=opts.battery_swap,
         swap_confirmed=opts.swap_confirmed,
+        silent_margin_min=opts.silent_margin_min,
     )
     model = RangeModel(full_range_km=fleet.full_range, reserve_km=opts.reserve_km)
     agents = []
@@ -291,6 +315,7 @@ def run_live(
     for a in agents:
         a.start()
     next_progress = 0.0
+    scanned = {a.id: 0 for a in agents}
     try:
         while True:
             if stop_event.wait(0.05):
@@ -301,7 +326,7 @@ def run_live(
             announce(now)
             status = _task_status(feed.notices, ground, now, scenario.horizon)
             if opts.progress is not None and time.perf_counter() >= next_progress:
-                opts.progress(_progress(agents, status, now))
+                opts.progress(_progress(agents, status, now, scanned))
                 next_progress = time.perf_counter() + opts.progress_s
             unresolved = sum(1 for s in status.values() if s == "open")
             in_mission = [a for a in agents if a.state not in ("lost",)]
@@ -350,7 +375,17 @@ def _task_status(notices, ground: PeerView, now: float, horizon: float) -> dict[
     return out
 
 
-def _progress(agents, status: dict[int, str], now: float) -> dict:
+#: Agent events shown as they happen in the live table (a vehicle lost or back).
+_NEWS = ("lost (no heartbeat)", "link back", "handed back: no word", "released while silent")
+
+
+def _progress(agents, status: dict[int, str], now: float, scanned: dict | None = None) -> dict:
+    news = []
+    if scanned is not None:
+        for a in agents:
+            events = list(a.events)
+            news += [e.strip() for e in events[scanned[a.id] :] if any(k in e for k in _NEWS)]
+            scanned[a.id] = len(events)
     counts = {k: sum(1 for s in status.values() if s == k) for k in ("done", "open", "expired")}
     rows = []
     for a in agents:
@@ -367,7 +402,39 @@ def _progress(agents, status: dict[int, str], now: float) -> dict:
                 "delivered": len(a.delivered),
             }
         )
-    return {"mission_min": now, "tasks": counts, "vehicles": rows}
+    return {"mission_min": now, "tasks": counts, "vehicles": rows, "news": news}
+
+
+def _duplicates(agents, delivered: dict, frame) -> tuple[list[dict], dict[int, list[Stop]]]:
+    """Kits booked as delivered by two vehicles (a silent one's, reconciled when it
+    came back, and the one re-serving its task): the ground's earliest delivery
+    counts; every other is listed with the vehicle and where its kit went, and its
+    stop becomes a conflict. Returns (duplicates, every agent's stops)."""
+    out: list[dict] = []
+    stops = {}
+    for a in agents:
+        route = []
+        for s in a.stops:
+            first = delivered.get(s.task)
+            if s.delivered and first is not None and (first[0], first[1]) != (a.id, s.arrive_min):
+                lat, lon = frame.to_wgs84(s.x_km, s.y_km)
+                out.append(
+                    {
+                        "task": int(s.task),
+                        "vehicle": a.id,
+                        "min": float(s.arrive_min),
+                        "x_km": float(s.x_km),
+                        "y_km": float(s.y_km),
+                        "lat": float(lat),
+                        "lon": float(lon),
+                        "first_vehicle": int(first[0]),
+                        "first_min": float(first[1]),
+                    }
+                )
+                s = replace(s, delivered=False, conflict=True)
+            route.append(s)
+        stops[a.id] = route
+    return sorted(out, key=lambda d: (d["min"], d["vehicle"])), stops
 
 
 def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, wall, ended):
@@ -389,9 +456,10 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
     ack = [ms for a in agents for ms in a.point_to_ack_ms]
     gaps = [g for a in agents for g in a.release_gaps_s]
     index = {a.id: k for k, a in enumerate(agents)}
+    duplicates, stops = _duplicates(agents, delivered, feed.frame)
     routes: list[list[Stop]] = []
     for a in agents:
-        route = list(a.stops)
+        route = stops[a.id]
         if a.state != "lost" and a.telemetry is not None:
             pos = a.telemetry.position_km(a.frame)
             if pos is not None and (
@@ -426,7 +494,7 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
         decision_time_ms_median=float(np.median(decision_ms)) if decision_ms else 0.0,
         compute_time_s_per_robot=float(np.mean([sum(a.decision_ms) / 1e3 for a in agents])),
         compute_time_s_total=float(sum(decision_ms) / 1e3),
-        conflicts=int(sum(a.conflicts for a in agents)),
+        conflicts=int(sum(a.conflicts for a in agents)) + len(duplicates),
         wall_time_s=wall,
         latency_min=opts.peer_latency_s * opts.speedup / 60.0,
         horizon_min=sc.horizon,
@@ -458,11 +526,19 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
             }
             for a in agents
         ],
-        "lost": [a.id for a in agents if any("lost" in e for e in a.events)],
+        "lost": [a.id for a in agents if a.silences],
+        "returned": [a.id for a in agents if any(b is not None for _, b in a.silences)],
+        "silences": [
+            {"vehicle": a.id, "lost_min": lost, "back_min": back}
+            for a in agents
+            for lost, back in a.silences
+        ],
+        "silent_margin_min": opts.silent_margin_min,
+        "duplicates": duplicates,
         "rejected": [r for a in agents for r in a.rejections],
         "confirmed": {
             k: sum(a.confirmations[k] for a in agents)
-            for k in ("item_reached", "gripper", "later_item", "progress")
+            for k in ("item_reached", "gripper", "later_item", "progress", "after_silence")
         },
         "yields": sum(a.yields for a in agents),
         "lead_min": opts.lead_min,

@@ -8,6 +8,7 @@ import sys
 
 from mission.argtypes import lat_lon, non_negative, positive, positive_int
 from mission.cli import add_fleet_options, fleet_from_args
+from uav_bridge.silent import SILENT_MARGIN_MIN
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -49,6 +50,16 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         default=5.0,
         metavar="S",
         help="seconds without heartbeat after which a vehicle is lost and its task handed back (5)",
+    )
+    g.add_argument(
+        "--silent-margin",
+        type=non_negative,
+        default=SILENT_MARGIN_MIN,
+        metavar="MIN",
+        help="a vehicle that goes silent while flying to its task keeps it (peers do not "
+        "re-serve it) until its expected arrival there plus MIN mission minutes; then the "
+        "task is handed back. A vehicle that comes back is reconciled: a kit it released "
+        f"while silent counts once (default: {SILENT_MARGIN_MIN:g})",
     )
     g.add_argument(
         "--battery-swap",
@@ -198,6 +209,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 confirm_by_progress=args.confirm == "progress",
                 battery_swap=args.battery_swap,
                 swap_confirmed=_confirmations(args),
+                silent_margin_min=args.silent_margin,
             ),
         )
     return _finish(args, result)
@@ -369,6 +381,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             confirm_by_progress=args.confirm == "progress",
             battery_swap=args.battery_swap,
             swap_confirmed=_confirmations(args),
+            silent_margin_min=args.silent_margin,
         ),
         progress=table,
         progress_s=every,

@@ -2,7 +2,8 @@
 
 :class:`ProgressTable` redraws a table per vehicle (state, battery, range,
 payload, current task and the next one on board, tasks delivered) and the task counts in place on a
-terminal; on a pipe or a log it prints one line per update instead.
+terminal; on a pipe or a log it prints one line per update instead. A vehicle
+lost or back is a line of its own at the time it happens, kept above the table.
 :func:`plot_routes` draws the tracks the vehicles reported (GLOBAL_POSITION_INT)
 over the tasks, done / expired / open, into a PNG (matplotlib, Agg backend).
 """
@@ -29,8 +30,9 @@ class ProgressTable:
             f"mission {snap['mission_min']:6.1f} min   tasks done {t['done']}, "
             f"open {t['open']}, expired {t['expired']}"
         )
+        news = snap.get("news", [])
         if not self.tty:
-            self.stream.write(head + "\n")
+            self.stream.write("".join(f"{n}\n" for n in news) + head + "\n")
             self.stream.flush()
             return
         lines = [
@@ -49,7 +51,8 @@ class ProgressTable:
                 f"{task:>9} {r['delivered']:>4}"
             )
         up = f"\x1b[{self._lines}F" if self._lines else ""
-        self.stream.write(up + "".join(f"\x1b[2K{line}\n" for line in lines))
+        # News (a vehicle lost or back) stays on the screen above the table.
+        self.stream.write(up + "".join(f"\x1b[2K{line}\n" for line in [*news, *lines]))
         self.stream.flush()
         self._lines = len(lines)
 

@@ -89,6 +89,10 @@ class PeerState:
         lead time before reaching `claim`); None if none yet.
     next_claim_stamp : int
         The carrier's stamp of `next_claim` (0: new, to be stamped).
+    hold_until_min : float or None
+        With status ``lost``: the mission minute until which its claims still
+        hold (its vehicle is silent but flying to them, :mod:`uav_bridge.silent`);
+        peers do not take them before.
     delivered : tuple of (task id, mission minute)
         Every task it delivered (MISSION_ITEM_REACHED of the release item).
     """
@@ -106,6 +110,7 @@ class PeerState:
     delivered: tuple[tuple[int, float], ...] = ()
     next_claim: int | None = None
     next_claim_stamp: int = 0
+    hold_until_min: float | None = None
 
     def __post_init__(self) -> None:
         if self.status not in _STATUSES:
@@ -114,6 +119,14 @@ class PeerState:
             raise ValueError(
                 f"PeerState of agent {self.agent}: next_claim repeats claim {self.claim}"
             )
+
+    def holds_at(self, now_min: float) -> bool:
+        """A lost agent's claims still hold at mission minute `now_min`."""
+        return (
+            self.status == LOST
+            and self.hold_until_min is not None
+            and now_min <= self.hold_until_min
+        )
 
     def claims(self) -> dict[int, tuple[int, int]]:
         """Every task it holds -> the key ``(stamp, agent)`` of that claim."""

@@ -1,0 +1,143 @@
+"""The silent-vehicle policy (uav_bridge.silent) on stub vehicles over loopback.
+
+A stub whose link goes silent keeps flying its mission and releases its kit, as
+PX4 and ArduPilot do without a ground link. Its task must not be flown by a
+peer while it is expected there (plus the margin); once it is back its kit is
+booked once; a task re-served after the hold ran out is reported as a
+duplicate, with the vehicle that released the second kit and where.
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+import pytest
+
+from mission.geodesy import LocalFrame
+from mission.scenario import load_scenario
+from sim_stub import Swarm, VehicleConfig
+from uav_bridge.connection import Connection
+from uav_bridge.live import LiveOptions, run_live
+from uav_bridge.peers import LOST, PeerState
+from uav_bridge.silent import holds_for
+
+DEPOT = (47.397742, 8.545594)
+SPEEDUP = 120
+VICTIM = (4.5, 0.0)  # km from the depot: 6.75 mission min at 40 km/h
+
+
+def _scenario(tmp_path):
+    frame = LocalFrame(*DEPOT)
+    lat, lon = frame.to_wgs84(*VICTIM)
+    path = tmp_path / "one.csv"
+    path.write_text(f"id,lat,lon,deadline_min\n1,{float(lat):.7f},{float(lon):.7f},200\n")
+    return frame, load_scenario(tasks_file=path, depot_latlon=DEPOT)
+
+
+def _fly(tmp_path, margin_min: float, resume_when):
+    """Two PX4 stubs, one task; the vehicle that takes off goes silent 0.5 km out
+    and comes back when `resume_when(swarm, silent_index)` is true."""
+    frame, sc = _scenario(tmp_path)
+    config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
+    with Swarm(2, speedup=SPEEDUP, home=DEPOT, config=config) as swarm:
+        out: dict = {}
+
+        def script():
+            def away(s):
+                for k, st in enumerate(s.states()):
+                    if st.landed:  # also before the GPS fix (lat, lon 0)
+                        continue
+                    x, y = frame.to_local(st.lat, st.lon)
+                    if math.hypot(float(x), float(y)) > 0.5:
+                        out["silent"] = k
+                        return True
+                return False
+
+            if not swarm.wait_until(away, timeout=60):
+                return
+            k = out["silent"]
+            swarm.vehicle(k + 1).go_silent()
+            if swarm.wait_until(lambda s: resume_when(s, k), timeout=90):
+                swarm.vehicle(k + 1).resume()
+                out["resumed"] = True
+
+        th = threading.Thread(target=script, daemon=True)
+        th.start()
+        with Connection([url for _, url in swarm.endpoints], lost_timeout=1.5) as conn:
+            vehicles = conn.wait_vehicles(2, timeout=10)
+            r = run_live(
+                vehicles,
+                sc,
+                LiveOptions(speedup=SPEEDUP, timeout_s=120, silent_margin_min=margin_min),
+            )
+        th.join(timeout=1)
+        states = swarm.states()
+    assert out.get("resumed"), "the script never resumed the silent vehicle"
+    return r, states, out["silent"]
+
+
+def test_a_silent_vehicle_keeps_its_task_and_its_kit_counts_once_when_back(tmp_path):
+    # A long margin: the hold lasts past the vehicle's landing at the depot.
+    r, states, k = _fly(
+        tmp_path, 30.0, lambda s, k: s.states()[k].landed and len(s.states()[k].releases) == 1
+    )
+    lv, res = r.live, r.result
+    sid = k + 1
+    # One kit in all, from the silent vehicle; its peer never flew there.
+    assert [len(st.releases) for st in states] == [1 if i == k else 0 for i in range(2)]
+    assert lv["ended"] == "complete" and res.tasks_done == 1
+    assert res.done_by.tolist() == [k]
+    assert lv["lost"] == [sid] and lv["returned"] == [sid], lv["vehicles"]
+    assert lv["duplicates"] == [] and res.conflicts == 0
+    assert lv["confirmed"]["after_silence"] == 1
+    events = " | ".join(lv["vehicles"][k]["events"])
+    assert "holds task 1 until" in events and "task 1 released while silent" in events
+    assert "handed back" not in events
+    # Booked at its expected arrival, not when the link came back.
+    sil = lv["silences"][0]
+    assert sil["vehicle"] == sid and sil["lost_min"] < res.done_time[0] < sil["back_min"]
+    assert "vehicles returned: " + str(sid) in r.summary()
+
+
+def test_a_task_re_served_after_the_hold_is_reported_as_a_duplicate(tmp_path):
+    # A short margin: the peer takes the task over; the silent vehicle comes back
+    # once the peer's kit is out too.
+    r, states, k = _fly(tmp_path, 0.5, lambda s, k: len(s.states()[1 - k].releases) == 1)
+    lv, res = r.live, r.result
+    sid, peer = k + 1, 2 - k
+    assert [len(st.releases) for st in states] == [1, 1]  # two kits, truly
+    assert res.tasks_done == 1 and res.done_by.tolist() == [k]  # the first one counts
+    assert lv["lost"] == [sid] and lv["returned"] == [sid], lv["vehicles"]
+    events = " | ".join(lv["vehicles"][k]["events"])
+    assert "task 1 handed back: no word by" in events
+    [dup] = lv["duplicates"]
+    assert dup["task"] == 1 and dup["vehicle"] == peer and dup["first_vehicle"] == sid
+    # Where the second kit went: the peer's position when its release was reported
+    # (positions lag 0.5 s, a mission minute at this speedup: up to ~0.1 km behind).
+    rel = states[1 - k].releases[0]
+    x, y = LocalFrame(*DEPOT).to_local(rel.lat, rel.lon)
+    assert math.dist((dup["x_km"], dup["y_km"]), (float(x), float(y))) < 0.15
+    lx, ly = LocalFrame(*DEPOT).to_local(dup["lat"], dup["lon"])
+    assert math.dist((float(lx), float(ly)), (dup["x_km"], dup["y_km"])) < 1e-3
+    assert f"duplicate kit: task 1 by vehicle {peer}" in r.summary()
+    # The books: one delivered stop, the duplicate's a conflict.
+    delivered = [s.task for route in res.routes for s in route if s.delivered]
+    assert delivered == [1]
+
+
+def test_holds_follow_the_route_and_lost_peers_hold_only_until_then():
+    holds = holds_for(
+        (0.0, 0.0),
+        10.0,
+        [(1, 3.0, 4.0), (2, 3.0, 0.0)],
+        speed_km_min=0.5,
+        service_min=1.0,
+        margin_min=2.0,
+    )
+    assert [(h.task, h.eta_min, h.until_min) for h in holds] == [(1, 20.0, 22.0), (2, 29.0, 31.0)]
+    with pytest.raises(ValueError, match="margin_min"):
+        holds_for((0, 0), 0.0, [], speed_km_min=1.0, service_min=0.0, margin_min=-1)
+    p = PeerState(3, 1, LOST, 0, 0, 0, 10, 1, claim=1, next_claim=2, hold_until_min=31.0)
+    assert p.holds_at(30.0) and not p.holds_at(31.5)
+    assert not PeerState(3, 1, LOST, 0, 0, 0, 10, 1, claim=1).holds_at(0.0)
