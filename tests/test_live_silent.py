@@ -9,6 +9,7 @@ duplicate, with the vehicle that released the second kit and where.
 
 from __future__ import annotations
 
+import io
 import math
 import threading
 
@@ -19,6 +20,7 @@ from mission.scenario import load_scenario
 from sim_stub import Swarm, VehicleConfig
 from uav_bridge.connection import Connection
 from uav_bridge.live import LiveOptions, run_live
+from uav_bridge.live_view import ProgressTable
 from uav_bridge.peers import LOST, PeerState
 from uav_bridge.silent import holds_for
 
@@ -64,16 +66,24 @@ def _fly(tmp_path, margin_min: float, resume_when):
 
         th = threading.Thread(target=script, daemon=True)
         th.start()
+        log = io.StringIO()
         with Connection([url for _, url in swarm.endpoints], lost_timeout=1.5) as conn:
             vehicles = conn.wait_vehicles(2, timeout=10)
             r = run_live(
                 vehicles,
                 sc,
-                LiveOptions(speedup=SPEEDUP, timeout_s=120, silent_margin_min=margin_min),
+                LiveOptions(
+                    speedup=SPEEDUP,
+                    timeout_s=120,
+                    silent_margin_min=margin_min,
+                    progress=ProgressTable(log),
+                    progress_s=0.2,
+                ),
             )
         th.join(timeout=1)
         states = swarm.states()
     assert out.get("resumed"), "the script never resumed the silent vehicle"
+    r.log = log.getvalue()
     return r, states, out["silent"]
 
 
@@ -98,6 +108,12 @@ def test_a_silent_vehicle_keeps_its_task_and_its_kit_counts_once_when_back(tmp_p
     sil = lv["silences"][0]
     assert sil["vehicle"] == sid and sil["lost_min"] < res.done_time[0] < sil["back_min"]
     assert "vehicles returned: " + str(sid) in r.summary()
+    # The live log says so when it happens, between the progress lines.
+    lines = r.log.splitlines()
+    lost = next(i for i, s in enumerate(lines) if f"vehicle {sid}: lost (no heartbeat)" in s)
+    back = next(i for i, s in enumerate(lines) if f"vehicle {sid}: link back" in s)
+    assert 0 < lost < back < len(lines) - 1
+    assert lines[lost + 1].startswith("mission ") and lines[-1].startswith("mission ")
 
 
 def test_a_task_re_served_after_the_hold_is_reported_as_a_duplicate(tmp_path):
