@@ -78,6 +78,7 @@ class DemoOptions:
     battery_swap: str = "command"
     swap_confirmed: object = None  # callable(vehicle_id) -> bool, for "confirm"
     silent_margin_min: float = SILENT_MARGIN_MIN
+    warn: object = None  # callable(line), as LiveOptions.warn
 
 
 def run_demo(
@@ -155,6 +156,7 @@ def run_demo(
                     battery_swap=o.battery_swap,
                     swap_confirmed=o.swap_confirmed,
                     silent_margin_min=o.silent_margin_min,
+                    warn=o.warn,
                 ),
                 stop_event=stop_event,
             )

@@ -35,6 +35,7 @@ from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
 from uav_bridge.naming import error_text
 from uav_bridge.peers import InProcessBus, PeerBus, PeerView, TaskNotice
+from uav_bridge.preflight import ClockWatch, depot_warnings
 from uav_bridge.silent import SILENT_MARGIN_MIN
 
 __all__ = ["LiveOptions", "LiveResult", "TaskFeed", "run_live"]
@@ -71,6 +72,10 @@ class LiveOptions:
     silent_margin_min : float
         Mission minutes a silent vehicle keeps its task after its expected
         arrival there (:mod:`uav_bridge.silent`).
+    warn : callable, optional
+        ``warn(line)`` at once for each warning (:mod:`uav_bridge.preflight`: a
+        far depot, a vehicle clock that does not match `speedup`); they are in
+        the result's ``live["warnings"]`` too.
     """
 
     speedup: float = 1.0
@@ -88,6 +93,7 @@ class LiveOptions:
     battery_swap: str = "command"
     swap_confirmed: Callable[[int], bool] | None = None
     silent_margin_min: float = SILENT_MARGIN_MIN
+    warn: Callable[[str], None] | None = None
 
 
 @dataclass
@@ -153,6 +159,7 @@ class LiveResult:
                 f"{d['lat']:.6f},{d['lon']:.6f} ({d['min']:.1f} min); first delivered by "
                 f"vehicle {d['first_vehicle']} at {d['first_min']:.1f} min"
             )
+        lines += [f"    {w}" for w in lv.get("warnings", [])]
         for text in lv["rejected"]:
             lines.append(f"    upload refused: {text}")
         if lv["notes"]:
@@ -311,6 +318,15 @@ def run_live(
             announced.update(n.id for n in due)
             bus.publish(due)
 
+    warnings: list[str] = []
+
+    def warn(lines: list[str]) -> None:
+        warnings.extend(lines)
+        for line in lines if opts.warn is not None else ():
+            opts.warn(line)
+
+    warn(depot_warnings(vehicles, scenario.frame, fleet.full_range))
+    clocks = ClockWatch(vehicles, opts.speedup)
     announce(0.0)
     for a in agents:
         a.start()
@@ -322,6 +338,8 @@ def run_live(
                 ended = "stopped"
                 break
             now = clock.now_min()
+            if not clocks.done:
+                warn(clocks.poll())
             feed.poll(now)
             announce(now)
             status = _task_status(feed.notices, ground, now, scenario.horizon)
@@ -354,7 +372,10 @@ def run_live(
     for a in agents:
         a.stop(send_home=send_home)
     now = clock.now_min()
-    return _result(agents, feed, ground, scenario, opts, now, time.perf_counter() - t0, ended)
+    out = _result(agents, feed, ground, scenario, opts, now, time.perf_counter() - t0, ended)
+    out.live["warnings"] = warnings
+    out.live["clock_rates"] = {str(k): v for k, v in clocks.rates.items()}
+    return out
 
 
 def _grounded(agent: Agent) -> bool:

@@ -210,9 +210,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 battery_swap=args.battery_swap,
                 swap_confirmed=_confirmations(args),
                 silent_margin_min=args.silent_margin,
+                warn=_warn,
             ),
         )
     return _finish(args, result)
+
+
+def _warn(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 def _confirmations(args):
@@ -382,6 +387,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             battery_swap=args.battery_swap,
             swap_confirmed=_confirmations(args),
             silent_margin_min=args.silent_margin,
+            warn=_warn,
         ),
         progress=table,
         progress_s=every,

@@ -118,6 +118,9 @@ class Telemetry:
     lost : bool
         No HEARTBEAT for longer than the connection's ``lost_timeout``.
     last_statustext : str or None
+    boot_clock : (int, float) or None
+        The vehicle's last ``time_boot_ms`` (GLOBAL_POSITION_INT, ATTITUDE or
+        SYSTEM_TIME) and the ``time.monotonic()`` it arrived at.
     """
 
     sysid: int
@@ -146,6 +149,7 @@ class Telemetry:
     heartbeat_age_s: float = 0.0
     lost: bool = False
     last_statustext: str | None = None
+    boot_clock: tuple[int, float] | None = None
 
     @property
     def airborne(self) -> bool:
@@ -204,10 +208,15 @@ class TelemetryTracker:
         """Fold one message into the state (unknown message types are ignored)."""
         kind = msg.get_type()
         handler = _HANDLERS.get(kind)
-        if handler is None:
+        if handler is None and kind not in _BOOT_CLOCK_TYPES:
             return
+        now = time.monotonic() if now is None else now
         with self._lock:
-            handler(self, msg, time.monotonic() if now is None else now)
+            if kind in _BOOT_CLOCK_TYPES:
+                # The vehicle's clock (ms since boot) as it arrived: how fast it runs.
+                self._state["boot_clock"] = (int(msg.time_boot_ms), now)
+            if handler is not None:
+                handler(self, msg, now)
 
     #: MISSION_CURRENT messages taken so far (to tell a fresh report from an old one).
     current_reports: int = 0
@@ -433,6 +442,9 @@ def _statustext(t: TelemetryTracker, msg, now: float) -> None:
         text = text.decode("utf-8", "replace")
     t._state["last_statustext"] = text.rstrip("\x00")
 
+
+#: Messages whose ``time_boot_ms`` is the vehicle's clock (uav_bridge.preflight).
+_BOOT_CLOCK_TYPES = frozenset({"GLOBAL_POSITION_INT", "ATTITUDE", "SYSTEM_TIME"})
 
 _HANDLERS = {
     "HEARTBEAT": _heartbeat,
