@@ -21,7 +21,24 @@ __all__ = [
     "non_negative",
     "positive",
     "positive_int",
+    "seed",
 ]
+
+#: Seeds numpy and random both take: 0 .. 2**32 - 1.
+MAX_SEED = 2**32 - 1
+
+
+def seed(text: str) -> int:
+    """A seed of random choices: a whole number from 0 to 2**32 - 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= MAX_SEED:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a seed: a whole number from 0 to {MAX_SEED}"
+        )
+    return value
 
 
 def positive_int(text: str) -> int:

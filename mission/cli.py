@@ -11,7 +11,7 @@ import numpy as np
 
 from allocator import IncentiveParams, Robots, Tasks, allocate
 
-from .argtypes import key_value, lat_lon, non_negative, positive, positive_int
+from .argtypes import key_value, lat_lon, non_negative, positive, positive_int, seed
 from .domain import AREA_KM, DEPOT_KM, HORIZON_MIN, PAYLOAD, RANGE_KM, SPEED_KM_PER_MIN, Fleet
 
 
@@ -38,7 +38,7 @@ def _cmd_allocate(args: argparse.Namespace) -> int:
     for r, i in enumerate(result.task_index.tolist()):
         rows.append(
             {
-                "robot": r,
+                "robot": r + 1,  # from 1, as vehicles are numbered
                 "task": None if i < 0 else int(tasks.ids[i]),
                 "finish_min": None if i < 0 else round(float(result.graph.finish_time[r, i]), 3),
                 "incentive": None if i < 0 else round(float(result.graph.weights[r, i]), 6),
@@ -247,7 +247,7 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         help="an option of the method's constructor (e.g. time_limit=30 for a planner); repeatable",
     )
     p.add_argument(
-        "--seed", type=int, default=0, help="seed of the generator and of random choices (0)"
+        "--seed", type=seed, default=0, help="seed of the generator and of random choices (0)"
     )
     p.add_argument(
         "--latency",
@@ -287,7 +287,7 @@ def _add_allocate(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--robots", type=positive_int, default=5, help="number of robots (default 5)")
     p.add_argument("--tasks", type=positive_int, default=20, help="number of tasks (default 20)")
-    p.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
     p.add_argument("--epsilon", type=float, default=0.0, help="range margin ε in km (default 0)")
     p.add_argument(
         "--alpha", type=float, default=300.0, help="time scale α in minutes (default 300)"

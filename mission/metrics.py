@@ -57,6 +57,10 @@ class Result:
     of it added up; for a centralized method both are its planning time.
     ``total_distance_km`` includes every leg flown, those still in flight at the
     horizon, and each robot's flight home at the end.
+
+    Robots are numbered from 1, as vehicles' MAVLink system ids are:
+    ``robot_ids`` (``None``: 1..robots) names the robot of each route, in the
+    summary and the JSON; a live run gives its vehicles' ids.
     """
 
     method: str
@@ -82,6 +86,9 @@ class Result:
     horizon_min: float = 300.0
     plan_info: dict[str, Any] = field(default_factory=dict)
     routes: list[list[Stop]] = field(default_factory=list)
+    robot_ids: list[int] | None = None
+    #: Mission minute a run was stopped at before its end (interrupted, timed out), else None.
+    stopped_min: float | None = None
     # Per task (in scenario order), for checks: robot that did it (-1) and when (NaN).
     done_by: np.ndarray = field(default_factory=lambda: np.empty(0, dtype=np.int64), repr=False)
     done_time: np.ndarray = field(default_factory=lambda: np.empty(0), repr=False)
@@ -93,9 +100,16 @@ class Result:
             if k in ("routes", "done_by", "done_time"):
                 continue
             out[k] = v
+        out["robot_ids"] = self.numbered()
         if routes:
             out["routes"] = [[asdict(s) for s in route] for route in self.routes]
         return out
+
+    def numbered(self) -> list[int]:
+        """The id of each robot (route), from 1."""
+        if self.robot_ids is not None:
+            return [int(i) for i in self.robot_ids]
+        return list(range(1, max(self.robots, len(self.routes)) + 1))
 
     def summary(self) -> str:
         """A readable multi-line summary."""
@@ -109,7 +123,12 @@ class Result:
             f"  tasks done      {self.tasks_done:>6} / {self.tasks_total}  "
             f"({100 * self.completion_rate:.1f} %)",
             f"  tasks expired   {self.tasks_expired:>6}   (deadline passed, not reached)",
-            f"  tasks open      {self.tasks_open:>6}   (still open at the horizon)",
+            f"  tasks open      {self.tasks_open:>6}   "
+            + (
+                "(still open at the horizon)"
+                if self.stopped_min is None
+                else f"(open when stopped at {self.stopped_min:.1f} min)"
+            ),
         ]
         if self.tasks_released != self.tasks_total:
             lines.append(f"  tasks released  {self.tasks_released:>6}   (known before the horizon)")
@@ -126,7 +145,7 @@ class Result:
         if self.routes:
             lines.append("  per robot:  delivered  sorties   km")
             shown = self.routes if len(self.routes) <= 12 else self.routes[:10]
-            for r, route in enumerate(shown):
+            for r, route in zip(self.numbered(), shown, strict=False):
                 done = sum(s.delivered for s in route)
                 sorties = sum(1 for s in route if s.task is None)
                 km = sum(s.km for s in route)

@@ -48,6 +48,19 @@ def _dropout(text: str) -> tuple[int, float]:
     return sysid, seconds
 
 
+def _seed(text: str) -> int:
+    # As mission.argtypes.seed (the stub imports nothing of the bridge).
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 2**32 - 1:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a seed: a whole number from 0 to {2**32 - 1}"
+        )
+    return value
+
+
 def _probability(text: str) -> float:
     try:
         p = float(text)
@@ -146,7 +159,7 @@ def _configure(p: argparse.ArgumentParser) -> None:
         metavar="VEHICLE:SECONDS",
         help="vehicle VEHICLE goes silent (lost link) after SECONDS of simulated time; repeatable",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of loss and corruption (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of loss and corruption (default 0)")
     p.add_argument(
         "--duration",
         type=float,

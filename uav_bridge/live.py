@@ -518,8 +518,11 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
         conflicts=int(sum(a.conflicts for a in agents)) + len(duplicates),
         wall_time_s=wall,
         latency_min=opts.peer_latency_s * opts.speedup / 60.0,
+        lead_time_min=opts.lead_min,  # what the agents flew (the live table's lead time)
         horizon_min=sc.horizon,
         routes=routes,
+        robot_ids=[a.id for a in agents],
+        stopped_min=None if ended in ("complete", "horizon") else now,
         done_by=np.array([index.get(delivered[i][0], -1) if i in delivered else -1 for i in ids]),
         done_time=np.array([delivered[i][1] if i in delivered else np.nan for i in ids]),
     )

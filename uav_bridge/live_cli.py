@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 
-from mission.argtypes import lat_lon, non_negative, positive, positive_int
+from mission.argtypes import lat_lon, non_negative, positive, positive_int, seed
 from mission.cli import add_fleet_options, fleet_from_args
 from uav_bridge.silent import SILENT_MARGIN_MIN
 
@@ -347,7 +347,7 @@ def _add_run(sub) -> None:
         default="dec",
         help="dec: Dec-MRTA; rnd: random feasible task (dec)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of random choices (0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of random choices (0)")
     _add_lead(p, 0.0)
     _add_confirm(p)
     _add_fleet(p)
@@ -428,7 +428,7 @@ def _add_demo(sub) -> None:
         metavar="K",
         help="simulated time runs K times real time, 1..1000 (200)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the scenario generator (0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of the scenario generator (0)")
     p.add_argument(
         "--autopilot",
         choices=("px4", "ardupilot"),
