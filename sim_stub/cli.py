@@ -35,17 +35,28 @@ def _lat_lon(text: str) -> tuple[float, float]:
     return lat, lon
 
 
-def _dropout(text: str) -> tuple[int, float]:
-    parts = text.split(":")
-    try:
-        if len(parts) != 2:
-            raise ValueError
-        sysid, seconds = int(parts[0]), float(parts[1])
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:SECONDS") from None
-    if sysid < 1 or not seconds >= 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: vehicle must be >= 1 and seconds >= 0")
-    return sysid, seconds
+def _vehicle_time(unit: str):
+    def parse(text: str) -> tuple[int, float]:
+        parts = text.split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            sysid, value = int(parts[0]), float(parts[1])
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:{unit}") from None
+        if sysid < 1 or not value >= 0:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: vehicle must be >= 1 and {unit.lower()} >= 0"
+            )
+        return sysid, value
+
+    return parse
+
+
+# The one spelling, as `mrta demo --drop`: simulated (mission) minutes.
+_drop = _vehicle_time("MINUTES")
+# The old spelling, kept hidden with its old meaning: simulated seconds.
+_dropout = _vehicle_time("SECONDS")
 
 
 def _seed(text: str) -> int:
@@ -152,13 +163,17 @@ def _configure(p: argparse.ArgumentParser) -> None:
         help="probability that a datagram sent by a vehicle is corrupted (default 0)",
     )
     p.add_argument(
-        "--dropout",
-        type=_dropout,
+        "--drop",
+        type=_drop,
         action="append",
         default=[],
-        metavar="VEHICLE:SECONDS",
-        help="vehicle VEHICLE goes silent (lost link) after SECONDS of simulated time; repeatable",
+        metavar="VEHICLE:MIN",
+        help="vehicle VEHICLE goes silent (lost link) after MIN minutes of simulated time, as "
+        "in 'mrta demo --drop'; repeatable",
     )
+    p.add_argument(
+        "--dropout", type=_dropout, action="append", default=[], help=argparse.SUPPRESS
+    )  # the old spelling: VEHICLE:SECONDS of simulated time
     p.add_argument("--seed", type=_seed, default=0, help="seed of loss and corruption (default 0)")
     p.add_argument(
         "--duration",
@@ -222,7 +237,7 @@ def run(args: argparse.Namespace) -> int:
         loss_out=args.loss_out,
         latency_ms=args.latency,
         garbage=args.garbage,
-        dropouts=dict(args.dropout),
+        dropouts={**dict(args.dropout), **{v: m * 60.0 for v, m in args.drop}},
         seed=args.seed,
     )
     stop = threading.Event()

@@ -36,6 +36,8 @@ def test_json_lists_endpoints_and_duration_ends_the_run(capsys):
         (["--home", "abc"], "is not LAT,LON"),
         (["--loss", "1.5"], "not a probability"),
         (["--dropout", "2"], "is not VEHICLE:SECONDS"),
+        (["--drop", "2"], "is not VEHICLE:MINUTES"),
+        (["--seed", "-1"], "argument --seed: '-1' is not a seed"),
         (["--vehicles", "2", "--dropout", "3:10"], "dropout: vehicle 3 is not in 1..2"),
         (["--speedup", "5000"], "speedup must be in [1, 1000]"),
         (["--vehicles", "0"], "n (vehicles) must be"),
@@ -51,6 +53,28 @@ def test_bad_input_is_one_line_and_exit_2(capsys, argv, needle):
     assert needle in err[-1]
     assert err[-1].startswith("mrta stub: error:") or "usage" in err[0]
     assert not any("Traceback" in line for line in err)
+
+
+def test_drop_is_in_minutes_as_in_demo_and_the_old_dropout_still_in_seconds(monkeypatch, capsys):
+    import sim_stub.cli
+
+    seen = {}
+
+    class Recorder(sim_stub.cli.Swarm):
+        def __init__(self, *a, **kw):
+            seen.update(kw["dropouts"])
+            super().__init__(*a, **kw)
+
+    monkeypatch.setattr(sim_stub.cli, "Swarm", Recorder)
+    argv = ["stub", "--vehicles", "3", "--base-port", "0", "--duration", "0", "--json"]
+    assert main([*argv, "--drop", "1:2.5", "--dropout", "3:30"]) == 0
+    assert seen == {1: 150.0, 3: 30.0}
+    capsys.readouterr()
+    with pytest.raises(SystemExit):
+        main(["stub", "--help"])
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--drop VEHICLE:MIN" in text and "MIN minutes of simulated time" in text
+    assert "--dropout" not in text
 
 
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])

@@ -451,7 +451,7 @@ def _add_demo(sub) -> None:
         action="append",
         default=[],
         metavar="VEHICLE:MIN",
-        help="vehicle goes silent after MIN mission minutes",
+        help="vehicle VEHICLE goes silent (lost link) after MIN mission minutes; repeatable",
     )
     f.add_argument(
         "--refuse",
