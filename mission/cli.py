@@ -80,19 +80,24 @@ def _cmd_allocate(args: argparse.Namespace) -> int:
 def add_fleet_options(group) -> None:
     """Add ``--speed``, ``--range``, ``--payload`` and ``--turnaround``, the options
     :func:`fleet_from_args` reads, to an argparse parser or group."""
-    group.add_argument("--speed", type=positive, default=40.0, help="cruise speed, km/h (40)")
     group.add_argument(
-        "--range", type=positive, default=RANGE_KM, help="range on a full battery, km (140)"
+        "--speed", type=positive, default=40.0, help="cruise speed, km/h (default: 40)"
     )
     group.add_argument(
-        "--payload", type=positive_int, default=PAYLOAD, help="kits per sortie, Q (5)"
+        "--range",
+        type=positive,
+        default=RANGE_KM,
+        help="range on a full battery, km (default: 140)",
+    )
+    group.add_argument(
+        "--payload", type=positive_int, default=PAYLOAD, help="kits per sortie, Q (default: 5)"
     )
     group.add_argument(
         "--turnaround",
         type=non_negative,
         default=0.0,
         help="minutes on the ground at the depot to reload and swap the battery, before the "
-        "payload counts as refilled (0)",
+        "payload counts as refilled (default: 0)",
     )
 
 
@@ -166,7 +171,7 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
         "--dataset",
         metavar="PATH",
         help="one of the paper's .mat files: a path, a file name in $MRTA_DATASETS "
-        "(default ../shared/datasets/bigmrta), or a short name such as n100_run_3",
+        "(default: ../shared/datasets/bigmrta), or a short name such as n100_run_3",
     )
     one.add_argument(
         "--generate",
@@ -186,7 +191,7 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
         help="depot in WGS84 degrees (for --tasks, unless the file has a depot feature)",
     )
     src.add_argument(
-        "--horizon", type=positive, help=f"mission length, minutes (default {HORIZON_MIN:g})"
+        "--horizon", type=positive, help=f"mission length, minutes (default: {HORIZON_MIN:g})"
     )
     dyn = p.add_argument_group("dynamic case")
     dyn.add_argument(
@@ -196,10 +201,14 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
         "at the start, the others in deadline order, --batch every --every minutes",
     )
     dyn.add_argument(
-        "--initial-tasks", type=int, default=500, help="tasks known at the start (default 500)"
+        "--initial-tasks", type=int, default=500, help="tasks known at the start (default: 500)"
     )
-    dyn.add_argument("--batch", type=positive_int, default=13, help="tasks per release (13)")
-    dyn.add_argument("--every", type=positive, default=13.0, help="minutes between releases (13)")
+    dyn.add_argument(
+        "--batch", type=positive_int, default=13, help="tasks per release (default: 13)"
+    )
+    dyn.add_argument(
+        "--every", type=positive, default=13.0, help="minutes between releases (default: 13)"
+    )
     uav = p.add_argument_group("robots")
     uav.add_argument(
         "--robots", type=positive_int, required=True, metavar="M", help="number of robots"
@@ -236,7 +245,8 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         default="dec",
         help="dec: Dec-MRTA (maximum weight matching); rnd: RND-Feas (random feasible task); "
         "ilp: the paper's centralized ILP (HiGHS; small cases; --method-option time_limit=S); "
-        "vrp: OR-Tools multi-trip routing (--method-option time_limit=S, default 60)",
+        "vrp: OR-Tools multi-trip routing (--method-option time_limit=S, 60 if not given) "
+        "(default: dec)",
     )
     p.add_argument(
         "--method-option",
@@ -247,21 +257,25 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         help="an option of the method's constructor (e.g. time_limit=30 for a planner); repeatable",
     )
     p.add_argument(
-        "--seed", type=seed, default=0, help="seed of the generator and of random choices (0)"
+        "--seed",
+        type=seed,
+        default=0,
+        help="seed of the generator and of random choices (default: 0)",
     )
     p.add_argument(
         "--latency",
         type=non_negative,
         default=0.0,
         metavar="MIN",
-        help="communication latency: peers' states and the task list are MIN minutes old (0)",
+        help="communication latency: peers' states and the task list are MIN minutes old "
+        "(default: 0)",
     )
     p.add_argument(
         "--lead-time",
         type=non_negative,
         default=0.0,
         metavar="MIN",
-        help="decide MIN minutes before reaching the current task (0)",
+        help="decide MIN minutes before reaching the current task (default: 0)",
     )
     p.add_argument(
         "--time-step",
@@ -285,12 +299,12 @@ def _add_allocate(sub: argparse._SubParsersAction) -> None:
             "Eq. (1) incentives that every robot would compute at mission start."
         ),
     )
-    p.add_argument("--robots", type=positive_int, default=5, help="number of robots (default 5)")
-    p.add_argument("--tasks", type=positive_int, default=20, help="number of tasks (default 20)")
-    p.add_argument("--seed", type=seed, default=0, help="random seed (default 0)")
-    p.add_argument("--epsilon", type=float, default=0.0, help="range margin ε in km (default 0)")
+    p.add_argument("--robots", type=positive_int, default=5, help="number of robots (default: 5)")
+    p.add_argument("--tasks", type=positive_int, default=20, help="number of tasks (default: 20)")
+    p.add_argument("--seed", type=seed, default=0, help="random seed (default: 0)")
+    p.add_argument("--epsilon", type=float, default=0.0, help="range margin ε in km (default: 0)")
     p.add_argument(
-        "--alpha", type=float, default=300.0, help="time scale α in minutes (default 300)"
+        "--alpha", type=float, default=300.0, help="time scale α in minutes (default: 300)"
     )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of a table")
     p.set_defaults(func=_cmd_allocate)

@@ -444,17 +444,17 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=int_list,
         default=list(SWEEP),
         metavar="LIST",
-        help="swarm sizes of the sweeps (default " + ",".join(map(str, SWEEP)) + ")",
+        help="swarm sizes of the sweeps (default: " + ",".join(map(str, SWEEP)) + ")",
     )
     p.add_argument(
         "--sizes",
         type=_sizes,
         default=dict(COMPARE_ROBOTS),
         metavar="N:M,...",
-        help="compare: tasks:robots per set size (default 10:4,50:10,100:20)",
+        help="compare: tasks:robots per set size (default: 10:4,50:10,100:20)",
     )
     p.add_argument(
-        "--runs", type=positive_int, default=10, help="compare: sets per size (default 10)"
+        "--runs", type=positive_int, default=10, help="compare: sets per size (default: 10)"
     )
     p.add_argument(
         "--methods",
@@ -475,14 +475,14 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=float_list,
         default=[0.0, 1.0],
         metavar="LIST",
-        help="latency: minutes of latency to compare (default 0,1)",
+        help="latency: minutes of latency to compare (default: 0,1)",
     )
     p.add_argument(
         "--time-step",
         type=positive,
         default=None,
         metavar="MIN",
-        help="decide only every MIN minutes like the reference code (default event-driven)",
+        help="decide only every MIN minutes like the reference code (default: event-driven)",
     )
     p.set_defaults(func=_with_defaults)
 

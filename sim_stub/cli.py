@@ -88,7 +88,7 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="number of vehicles, system ids 1..N (default 1)",
+        help="number of vehicles, system ids 1..N (default: 1)",
     )
     p.add_argument(
         "--base-port",
@@ -96,28 +96,28 @@ def _configure(p: argparse.ArgumentParser) -> None:
         default=14540,
         metavar="PORT",
         help="vehicle k sends to 127.0.0.1:PORT+k-1, where a client listens with "
-        "udpin (PX4 SITL convention; default 14540; 0 picks free ports)",
+        "udpin (PX4 SITL convention; 0 picks free ports) (default: 14540)",
     )
     p.add_argument(
         "--autopilot",
         choices=("px4", "ardupilot"),
         default="px4",
         help="wire flavour: PX4 (streams at once, PX4 modes) or ArduPilot "
-        "(home at mission seq 0, streams on request; default px4)",
+        "(home at mission seq 0, streams on request) (default: px4)",
     )
     p.add_argument(
         "--speedup",
         type=float,
         default=1.0,
         metavar="K",
-        help="simulated seconds per wall second, 1 to 1000 (default 1)",
+        help="simulated seconds per wall second, 1 to 1000 (default: 1)",
     )
     p.add_argument(
         "--home",
         type=_lat_lon,
         default=DEFAULT_HOME,
         metavar="LAT,LON",
-        help=f"home (depot) of every vehicle in degrees (default "
+        help=f"home (depot) of every vehicle in degrees (default: "
         f"{DEFAULT_HOME[0]},{DEFAULT_HOME[1]})",
     )
     p.add_argument(
@@ -125,14 +125,14 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar="M",
-        help="place vehicles M metres apart east-west around home (default 0)",
+        help="place vehicles M metres apart east-west around home (default: 0)",
     )
     p.add_argument(
         "--loss",
         type=_probability,
         default=0.0,
         metavar="P",
-        help="packet loss probability in each direction (default 0)",
+        help="packet loss probability in each direction (default: 0)",
     )
     p.add_argument(
         "--loss-in",
@@ -153,14 +153,14 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar="MS",
-        help="added one-way latency in milliseconds (default 0)",
+        help="added one-way latency in milliseconds (default: 0)",
     )
     p.add_argument(
         "--garbage",
         type=_probability,
         default=0.0,
         metavar="P",
-        help="probability that a datagram sent by a vehicle is corrupted (default 0)",
+        help="probability that a datagram sent by a vehicle is corrupted (default: 0)",
     )
     p.add_argument(
         "--drop",
@@ -174,7 +174,7 @@ def _configure(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--dropout", type=_dropout, action="append", default=[], help=argparse.SUPPRESS
     )  # the old spelling: VEHICLE:SECONDS of simulated time
-    p.add_argument("--seed", type=_seed, default=0, help="seed of loss and corruption (default 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="seed of loss and corruption (default: 0)")
     p.add_argument(
         "--duration",
         type=float,
@@ -187,7 +187,7 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=float,
         default=10.0,
         metavar="S",
-        help="print a status line on stderr every S seconds (0: never; default 10)",
+        help="print a status line on stderr every S seconds, 0: never (default: 10)",
     )
     p.add_argument("--json", action="store_true",
                    help="print the endpoints as one JSON object on stdout")  # fmt: skip

@@ -220,7 +220,7 @@ def _common(p: argparse.ArgumentParser, *, many: bool = False) -> None:
         "--timeout",
         type=non_negative,
         default=5.0,
-        help="seconds to wait for a vehicle's HEARTBEAT (default 5)",
+        help="seconds to wait for a vehicle's HEARTBEAT (default: 5)",
     )
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
 
@@ -246,13 +246,13 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--retries",
         type=int,
         default=RETRIES,
-        help=f"re-sends per protocol message before giving up (default {RETRIES})",
+        help=f"re-sends per protocol message before giving up (default: {RETRIES})",
     )
     up.add_argument(
         "--arm-timeout",
         type=non_negative,
         default=30.0,
-        help="with --start: seconds to keep trying to arm (default 30)",
+        help="with --start: seconds to keep trying to arm (default: 30)",
     )
     up.set_defaults(func=_cmd_upload)
 
@@ -269,7 +269,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--out", required=True, metavar="FILE", help="output file; .plan or .waypoints by extension"
     )
     down.add_argument(
-        "--retries", type=int, default=RETRIES, help=f"re-sends per request (default {RETRIES})"
+        "--retries", type=int, default=RETRIES, help=f"re-sends per request (default: {RETRIES})"
     )
     down.set_defaults(func=_cmd_download)
 
@@ -287,15 +287,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         "--listen",
         type=non_negative,
         default=1.5,
-        help="seconds to collect telemetry after the first vehicle is heard (default 1.5)",
+        help="seconds to collect telemetry after the first vehicle is heard (default: 1.5)",
     )
     st.add_argument(
         "--full-range",
         type=non_negative,
         default=140.0,
-        help="range on a full battery, km (default 140)",
+        help="range on a full battery, km (default: 140)",
     )
     st.add_argument(
-        "--reserve", type=non_negative, default=14.0, help="range kept in reserve, km (default 14)"
+        "--reserve", type=non_negative, default=14.0, help="range kept in reserve, km (default: 14)"
     )
     st.set_defaults(func=_cmd_status)

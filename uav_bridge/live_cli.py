@@ -42,14 +42,16 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         "--reserve",
         type=non_negative,
         default=14.0,
-        help="range kept back, never planned with, km (14): l^r = battery x range - reserve",
+        help="range kept back, never planned with, km: l^r = battery x range - reserve "
+        "(default: 14)",
     )
     g.add_argument(
         "--lost-timeout",
         type=positive,
         default=5.0,
         metavar="S",
-        help="seconds without heartbeat after which a vehicle is lost and its task handed back (5)",
+        help="seconds without heartbeat after which a vehicle is lost (see --silent-margin "
+        "for its task) (default: 5)",
     )
     g.add_argument(
         "--silent-margin",
@@ -71,7 +73,7 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         "battery it reports (a pack swapped by hand); 'confirm', as 'wait' once the operator "
         "types the vehicle's id (or 'all') on standard input. In every case l^r comes from "
         "the battery reported, so a vehicle that is not full flies what its range allows "
-        "(command)",
+        "(default: command)",
     )
 
 
@@ -85,7 +87,7 @@ def _add_lead(p: argparse.ArgumentParser, default: float) -> None:
         "current one (remaining distance / planning speed; plus the time its slowest "
         "recent upload took), on the state it will have there, and upload both in one "
         "mission so it flies on over the victim without stopping; 0: decide when the "
-        f"release is reached ({default:g})",
+        f"release is reached (default: {default:g})",
     )
 
 
@@ -97,7 +99,7 @@ def _add_confirm(p: argparse.ArgumentParser) -> None:
         help="what counts as a vehicle's report that a kit was released: 'reached', "
         "MISSION_ITEM_REACHED of the release item or of a later item of the same mission "
         "(items run in order); 'progress', also MISSION_CURRENT moving past the release "
-        "item, so that one lost message on a lossy link loses no delivery (progress)",
+        "item, so that one lost message on a lossy link loses no delivery (default: progress)",
     )
 
 
@@ -111,7 +113,7 @@ def _add_output(p: argparse.ArgumentParser, map_default: str | None) -> None:
         metavar="FILE.png",
         default=map_default,
         help="write a PNG map of the routes flown"
-        + (f" (default {map_default})" if map_default else ""),
+        + (f" (default: {map_default})" if map_default else ""),
     )
     p.add_argument("--no-map", action="store_true", help="write no map")
     p.add_argument(
@@ -323,7 +325,7 @@ def _add_run(sub) -> None:
         type=positive,
         default=10.0,
         metavar="S",
-        help="seconds to wait for their heartbeats (10)",
+        help="seconds to wait for their heartbeats (default: 10)",
     )
     p.add_argument(
         "--fix-timeout",
@@ -331,23 +333,26 @@ def _add_run(sub) -> None:
         default=120.0,
         metavar="S",
         help="then seconds to wait for every vehicle's GPS fix and EKF origin, before which "
-        "no position (depot, start) is taken from it (120)",
+        "no position (depot, start) is taken from it (default: 120)",
     )
-    p.add_argument("--horizon", type=positive, metavar="MIN", help="mission length, minutes (300)")
+    p.add_argument(
+        "--horizon", type=positive, metavar="MIN", help="mission length, minutes (default: 300)"
+    )
     p.add_argument(
         "--speedup",
         type=positive,
         default=1.0,
         metavar="K",
-        help="the vehicles' clock runs K times real time (SITL or stub speedup; 1)",
+        help="the vehicles' clock runs K times real time: SITL's or the stub's speedup; a "
+        "vehicle clock that runs otherwise is warned about (default: 1)",
     )
     p.add_argument(
         "--method",
         choices=[m for m in sorted(METHODS) if m in ("dec", "rnd")],
         default="dec",
-        help="dec: Dec-MRTA; rnd: random feasible task (dec)",
+        help="dec: Dec-MRTA; rnd: random feasible task (default: dec)",
     )
-    p.add_argument("--seed", type=seed, default=0, help="seed of random choices (0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of random choices (default: 0)")
     _add_lead(p, 0.0)
     _add_confirm(p)
     _add_fleet(p)
@@ -416,24 +421,30 @@ def _add_demo(sub) -> None:
         epilog="example: mrta demo --vehicles 10 --tasks 100 --speedup 200",
     )
     p.add_argument(
-        "--vehicles", type=positive_int, default=10, metavar="N", help="stub vehicles (10)"
+        "--vehicles", type=positive_int, default=10, metavar="N", help="stub vehicles (default: 10)"
     )
     p.add_argument(
-        "--tasks", type=positive_int, default=100, metavar="N", help="generated tasks (100)"
+        "--tasks",
+        type=positive_int,
+        default=100,
+        metavar="N",
+        help="generated tasks (default: 100)",
     )
     p.add_argument(
         "--speedup",
         type=_speedup,
         default=200.0,
         metavar="K",
-        help="simulated time runs K times real time, 1..1000 (200)",
+        help="simulated time runs K times real time, 1..1000 (default: 200)",
     )
-    p.add_argument("--seed", type=seed, default=0, help="seed of the scenario generator (0)")
+    p.add_argument(
+        "--seed", type=seed, default=0, help="seed of the scenario generator (default: 0)"
+    )
     p.add_argument(
         "--autopilot",
         choices=("px4", "ardupilot"),
         default="px4",
-        help="wire flavour of the stub vehicles (px4)",
+        help="wire flavour of the stub vehicles (default: px4)",
     )
     _add_lead(p, DEMO_LEAD_MIN)
     _add_confirm(p)
@@ -443,7 +454,7 @@ def _add_demo(sub) -> None:
         type=_probability,
         default=0.0,
         metavar="P",
-        help="packet loss on every link, each way (0)",
+        help="packet loss on every link, each way (default: 0)",
     )
     f.add_argument(
         "--drop",
