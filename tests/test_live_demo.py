@@ -57,6 +57,11 @@ def test_demo_matches_simulate_on_the_same_scenario(capsys, tmp_path):
     delivered = [s["task"] for route in demo["routes"] for s in route if s["delivered"]]
     assert len(delivered) == len(set(delivered)) == demo["tasks_done"]
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # The lead time flown (the demo's 1 minute) is the one in the JSON and the table.
+    assert demo["lead_time_min"] == demo["live"]["lead_min"] == 1.0 and sim["lead_time_min"] == 0
+    # Robots numbered as the vehicles are, from 1, in both.
+    assert demo["robot_ids"] == sim["robot_ids"] == [1, 2, 3]
+    assert demo["stopped_min"] is None
 
 
 def test_dropped_vehicle_hands_its_task_to_another():

@@ -84,6 +84,11 @@ def test_stop_sends_airborne_vehicles_home(tmp_path):
             states = swarm.states()
     assert all(abs(st.lat - DEPOT[0]) < 1e-3 and abs(st.lon - DEPOT[1]) < 1e-3 for st in states)
     assert r.result.tasks_done == 0 and r.result.tasks_open == 2  # cut short: still open
+    # ... when stopped, not "at the horizon" (which is 300 minutes away)
+    stopped = r.result.stopped_min
+    assert stopped == r.live["mission_min"] and r.to_dict()["stopped_min"] == stopped
+    line = next(x for x in r.summary().splitlines() if "tasks open" in x)
+    assert f"(open when stopped at {stopped:.1f} min)" in line and "horizon" not in line
 
 
 def test_run_refuses_a_bad_task_file_before_touching_vehicles(tmp_path, capsys):

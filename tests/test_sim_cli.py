@@ -153,6 +153,16 @@ def test_bad_input_is_one_line_and_exit_2(tmp_path, capsys, argv, message):
 def test_allocate_still_works(capsys):
     out = _json(capsys, ["allocate", "--robots", "3", "--tasks", "10", "--json"])
     assert out["robots"] == 3 and len(out["assignments"]) == 3
+    assert [a["robot"] for a in out["assignments"]] == [1, 2, 3]  # as vehicles: from 1
+
+
+def test_robots_are_numbered_from_1_as_vehicles_are(capsys):
+    argv = ["simulate", "--generate", "30", "--robots", "3", "--seed", "2"]
+    out = _json(capsys, [*argv, "--json", "--no-routes"])
+    assert out["robot_ids"] == [1, 2, 3]
+    assert main(argv) == 0
+    rows = [x.split() for x in capsys.readouterr().out.splitlines() if x.startswith("    robot")]
+    assert [r[1] for r in rows] == ["1", "2", "3"]
 
 
 def test_method_options_reach_the_constructor(capsys):

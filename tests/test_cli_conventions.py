@@ -1,7 +1,9 @@
-"""Every ``mrta`` subcommand's --help writes its defaults one way, "(default: X)".
+"""What every ``mrta`` subcommand does the same way: help defaults and seeds.
 
-The walk covers every option of every subcommand (and sub-subcommand), so a new
-option written another way ("(5)", "(default 5)", "; default 5") fails here.
+Every --help writes its defaults one way, "(default: X)": the walk covers every
+option of every subcommand (and sub-subcommand), so a new option written
+another way ("(5)", "(default 5)", "; default 5") fails here. Every --seed
+refuses what numpy cannot take with a usage error naming the option.
 """
 
 from __future__ import annotations
@@ -63,3 +65,31 @@ def test_every_default_reads_default_colon_value_at_the_end(name, action):
         assert not text[: text.rindex("(default: ")].rstrip().endswith(f"({shown})"), text
     else:
         assert text.count("(default: ") <= 1 and not re.search(r"\((\d+(\.\d+)?)\)$", text), text
+
+
+# What else each subcommand with a --seed needs to parse.
+_REQUIRED = {
+    "simulate": ["--generate", "3", "--robots", "1"],
+    "allocate": [],
+    "run": ["--connect", "udpin:127.0.0.1:14550", "--tasks", "t.csv"],
+    "demo": [],
+    "stub": ["--duration", "0"],
+}
+
+
+def test_every_seed_option_is_walked():
+    with_seed = {name.split()[1] for name, a in OPTIONS if "--seed" in a.option_strings}
+    assert with_seed == set(_REQUIRED)
+
+
+@pytest.mark.parametrize("command", sorted(_REQUIRED))
+@pytest.mark.parametrize("value", ["-1", "4294967296", "x"])
+def test_a_bad_seed_is_a_usage_error_naming_the_option(command, value, capsys):
+    from uav_bridge.cli import main
+
+    with pytest.raises(SystemExit) as exc:
+        main([command, *_REQUIRED[command], "--seed", value])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"mrta {command}: error: argument --seed: {value!r} is not a seed")
+    assert not any("Traceback" in x for x in err)
