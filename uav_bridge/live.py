@@ -23,7 +23,7 @@ import os
 import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +33,7 @@ from mission.domain import Scenario
 from mission.metrics import Result, Stop
 from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
+from uav_bridge.duplicates import duplicate_kits
 from uav_bridge.naming import error_text
 from uav_bridge.peers import InProcessBus, PeerBus, PeerView, TaskNotice
 from uav_bridge.preflight import ClockWatch, depot_warnings
@@ -426,38 +427,6 @@ def _progress(agents, status: dict[int, str], now: float, scanned: dict | None =
     return {"mission_min": now, "tasks": counts, "vehicles": rows, "news": news}
 
 
-def _duplicates(agents, delivered: dict, frame) -> tuple[list[dict], dict[int, list[Stop]]]:
-    """Kits booked as delivered by two vehicles (a silent one's, reconciled when it
-    came back, and the one re-serving its task): the ground's earliest delivery
-    counts; every other is listed with the vehicle and where its kit went, and its
-    stop becomes a conflict. Returns (duplicates, every agent's stops)."""
-    out: list[dict] = []
-    stops = {}
-    for a in agents:
-        route = []
-        for s in a.stops:
-            first = delivered.get(s.task)
-            if s.delivered and first is not None and (first[0], first[1]) != (a.id, s.arrive_min):
-                lat, lon = frame.to_wgs84(s.x_km, s.y_km)
-                out.append(
-                    {
-                        "task": int(s.task),
-                        "vehicle": a.id,
-                        "min": float(s.arrive_min),
-                        "x_km": float(s.x_km),
-                        "y_km": float(s.y_km),
-                        "lat": float(lat),
-                        "lon": float(lon),
-                        "first_vehicle": int(first[0]),
-                        "first_min": float(first[1]),
-                    }
-                )
-                s = replace(s, delivered=False, conflict=True)
-            route.append(s)
-        stops[a.id] = route
-    return sorted(out, key=lambda d: (d["min"], d["vehicle"])), stops
-
-
 def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, wall, ended):
     delivered = ground.delivered()
     for a in agents:  # the agents' own books too, in case the last beat was missed
@@ -477,7 +446,7 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
     ack = [ms for a in agents for ms in a.point_to_ack_ms]
     gaps = [g for a in agents for g in a.release_gaps_s]
     index = {a.id: k for k, a in enumerate(agents)}
-    duplicates, stops = _duplicates(agents, delivered, feed.frame)
+    duplicates, stops = duplicate_kits(agents, delivered, feed.frame)
     routes: list[list[Stop]] = []
     for a in agents:
         route = stops[a.id]
