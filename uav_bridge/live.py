@@ -18,6 +18,7 @@ mission to the next task started).
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 import threading
@@ -369,6 +370,11 @@ def run_live(
                 break
     except KeyboardInterrupt:
         ended = "interrupted"
+    if opts.progress is not None:  # the last news (a vehicle back just before the end)
+        with contextlib.suppress(Exception):
+            last = clock.now_min()
+            status = _task_status(feed.notices, ground, last, scenario.horizon)
+            opts.progress(_progress(agents, status, last, scanned))
     send_home = ended in ("interrupted", "stopped", "timeout")
     for a in agents:
         a.stop(send_home=send_home)
