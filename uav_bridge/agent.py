@@ -98,6 +98,11 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         Releases reached while the mission with the next task was uploaded.
     double_releases : int
         Release items reported over a task already delivered by this vehicle.
+    holds : dict
+        While its vehicle is silent: task -> :class:`~uav_bridge.silent.Hold`
+        (the claims it keeps until its expected arrival plus the margin).
+    silences : list of [lost_min, back_min or None]
+        Every time its vehicle went silent, and came back.
     """
 
     def __init__(self, vehicle, bus: PeerBus, frame, clock: MissionClock, config: AgentConfig):
