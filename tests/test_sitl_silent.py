@@ -70,6 +70,50 @@ class MutableRelay:
         self._server.close()
 
 
+class MutableUdpRelay:
+    """UDP relay for PX4's GCS link: the bridge talks to 127.0.0.1:port; the relay
+    talks to `target` from `local_port` (the fixed port PX4 locks to); while
+    :attr:`muted`, datagrams are dropped both ways."""
+
+    def __init__(self, target: tuple[str, int], local_port: int) -> None:
+        self.target, self.muted = target, False
+        self._front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._front.bind(("127.0.0.1", 0))
+        self.port = self._front.getsockname()[1]
+        self._back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._back.bind(("127.0.0.1", local_port))
+        self._client = None
+        self._stop = threading.Event()
+        threading.Thread(target=self._pipe, args=(self._front, True), daemon=True).start()
+        threading.Thread(target=self._pipe, args=(self._back, False), daemon=True).start()
+
+    def _pipe(self, sock: socket.socket, from_client: bool) -> None:
+        sock.settimeout(0.2)
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            if from_client:
+                self._client = addr
+            if self.muted:
+                continue
+            try:
+                if from_client:
+                    self._back.sendto(data, self.target)
+                elif self._client is not None:
+                    self._front.sendto(data, self._client)
+            except OSError:
+                pass
+
+    def close(self) -> None:
+        self._stop.set()
+        self._front.close()
+        self._back.close()
+
+
 def test_arducopter_silent_on_its_way_delivers_and_the_kit_is_booked_once_when_back(tmp_path):
     lat = HOME[0] + NORTH_M / 111_320.0
     tasks = tmp_path / "victim.csv"
@@ -129,3 +173,55 @@ def test_arducopter_silent_on_its_way_delivers_and_the_kit_is_booked_once_when_b
     sil = lv["silences"][0]
     assert sil["lost_min"] <= r.result.done_time[0] <= sil["back_min"]
     assert lv["ended"] == "complete" and not math.isnan(r.result.done_time[0])
+
+
+def test_px4_silent_on_its_way_flies_on_and_the_victim_is_booked_once_when_back(tmp_path):
+    # PX4 SIH at PX4_SIM_SPEED_FACTOR 5 (4.7x): it keeps flying its mission without
+    # the GCS link (no data-link-loss action by default), as ArduCopter does.
+    speedup, north_m = 5.0, 300.0
+    lat = HOME[0] + north_m / 111_320.0
+    tasks = tmp_path / "victim.csv"
+    tasks.write_text(f"id,lat,lon,deadline_min\n1,{lat:.7f},{HOME[1]:.7f},90\n")
+    fleet = Fleet(size=1, speed=0.6, full_range=3.0, capacity=2)
+    sc = load_scenario(tasks_file=tasks, depot_latlon=HOME[:2], fleet=fleet)
+    with sitl("px4", 1, speedup=speedup) as [v]:
+        host, port = v.url.removeprefix("udpout:").rsplit(":", 1)
+        relay = MutableUdpRelay((host, int(port)), int(port) + 6000)
+        observer = Observer(v.observer_url, v.sysid)
+        spans: dict[str, float] = {}
+
+        def script():
+            def away():
+                p = observer.position
+                return p is not None and metres(HOME[0], HOME[1], p[0], p[1]) > 60.0
+
+            def past_the_victim_and_heading_home():
+                return observer.closest(lat, HOME[1], below_m=15.0) <= 25.0 and (
+                    observer.position[0] < lat - 60 / 111_320
+                )
+
+            for cond, key in ((away, "muted"), (past_the_victim_and_heading_home, "unmuted")):
+                end = time.monotonic() + 120
+                while not cond() and time.monotonic() < end:
+                    time.sleep(0.05)
+                relay.muted = key == "muted"
+                spans[key] = time.monotonic()
+
+        try:
+            with Connection([f"udpout:127.0.0.1:{relay.port}?bind=0"], lost_timeout=2.0) as conn:
+                vehicles = conn.wait_vehicles(1, timeout=60)
+                wait_position_ready(vehicles, 90)
+                th = threading.Thread(target=script, daemon=True)
+                th.start()
+                r = run_live(vehicles, sc, LiveOptions(speedup=4.7, reserve_km=0.5, timeout_s=180))
+                th.join(timeout=1)
+        finally:
+            observer.close()
+            relay.close()
+    lv = r.live
+    events = " | ".join(lv["vehicles"][0]["events"])
+    assert "muted" in spans and "unmuted" in spans, (spans, events)
+    assert lv["lost"] == [v.sysid] and lv["returned"] == [v.sysid], events
+    assert "holds task 1 until" in events and "task 1 released while silent" in events
+    assert r.result.tasks_done == 1 and lv["confirmed"]["after_silence"] == 1, events
+    assert lv["duplicates"] == [] and lv["ended"] == "complete"
