@@ -53,8 +53,23 @@ def _vehicle_time(unit: str):
     return parse
 
 
-# The one spelling, as `mrta demo --drop`: simulated (mission) minutes.
-_drop = _vehicle_time("MINUTES")
+def _drop(text: str) -> tuple[int, float, float | None]:
+    """VEHICLE:MIN[:BACK]: silent from simulated minute MIN, back at minute BACK."""
+    parts = text.split(":")
+    try:
+        if len(parts) not in (2, 3):
+            raise ValueError
+        sysid, start = int(parts[0]), float(parts[1])
+        back = float(parts[2]) if len(parts) == 3 else None
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:MINUTES[:BACK]") from None
+    if sysid < 1 or not start >= 0 or (back is not None and not back > start):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: vehicle must be >= 1, minutes >= 0 and BACK after them"
+        )
+    return sysid, start, back
+
+
 # The old spelling, kept hidden with its old meaning: simulated seconds.
 _dropout = _vehicle_time("SECONDS")
 
@@ -167,9 +182,9 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=_drop,
         action="append",
         default=[],
-        metavar="VEHICLE:MIN",
-        help="vehicle VEHICLE goes silent (lost link) after MIN minutes of simulated time, as "
-        "in 'mrta demo --drop'; repeatable",
+        metavar="VEHICLE:MIN[:BACK]",
+        help="vehicle VEHICLE goes silent (lost link) after MIN minutes of simulated time, "
+        "and talks again at minute BACK if given, as in 'mrta demo --drop'; repeatable",
     )
     p.add_argument(
         "--dropout", type=_dropout, action="append", default=[], help=argparse.SUPPRESS
@@ -237,7 +252,8 @@ def run(args: argparse.Namespace) -> int:
         loss_out=args.loss_out,
         latency_ms=args.latency,
         garbage=args.garbage,
-        dropouts={**dict(args.dropout), **{v: m * 60.0 for v, m in args.drop}},
+        dropouts={**dict(args.dropout), **{v: m * 60.0 for v, m, _ in args.drop}},
+        returns={v: b * 60.0 for v, _, b in args.drop if b is not None},
         seed=args.seed,
     )
     stop = threading.Event()

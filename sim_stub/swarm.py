@@ -222,6 +222,9 @@ class Swarm:
         Probability that an outgoing datagram is corrupted.
     dropouts : mapping sysid -> seconds
         Vehicles that go silent after that many simulated seconds.
+    returns : mapping sysid -> seconds
+        Dropped vehicles whose link comes back at that simulated second (after
+        their dropout); the others stay silent.
     config : VehicleConfig or sequence of them
         Airframe settings for all vehicles, or one per vehicle.
     seed : int
@@ -246,6 +249,7 @@ class Swarm:
         latency_ms: float = 0.0,
         garbage: float = 0.0,
         dropouts: Mapping[int, float] | None = None,
+        returns: Mapping[int, float] | None = None,
         config: VehicleConfig | Sequence[VehicleConfig] | None = None,
         seed: int = 0,
         tick_hz: float = 20.0,
@@ -282,6 +286,15 @@ class Swarm:
                 raise ValueError(f"dropout: vehicle {sysid} is not in 1..{n}")
             if not (math.isfinite(after) and after >= 0):
                 raise ValueError(f"dropout: seconds for vehicle {sysid} must be >= 0")
+        returns = dict(returns or {})
+        for sysid, back in returns.items():
+            if sysid not in dropouts:
+                raise ValueError(f"return: vehicle {sysid} has no dropout to come back from")
+            if not (math.isfinite(back) and back > dropouts[sysid]):
+                raise ValueError(
+                    f"return: vehicle {sysid} must come back after its dropout "
+                    f"({dropouts[sysid]:g} s), got {back:g} s"
+                )
 
         self.n = n
         self.autopilot = flavour.name
@@ -325,6 +338,8 @@ class Swarm:
                 )
                 if sysid in dropouts:
                     v.dropout_at_sim = float(dropouts[sysid])
+                if sysid in returns:
+                    v.resume_at_sim = float(returns[sysid])
                 self._sel.register(sock, selectors.EVENT_READ, v)
                 self._vehicles.append(v)
         except BaseException:

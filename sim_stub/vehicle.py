@@ -154,6 +154,7 @@ class Vehicle:
             max_items=config.max_items,
         )
         self.dropout_at_sim: float | None = None
+        self.resume_at_sim: float | None = None
         self.bad_frames = 0
         self.texts: list[tuple[float, int, str]] = []  # (sim time, severity, text) sent
         self._armed_on_ground_since: float | None = None
@@ -268,6 +269,14 @@ class Vehicle:
             self.dropout_at_sim = None
             if self.link is not None:
                 self.link.faults.silent = True
+        elif (
+            self.resume_at_sim is not None
+            and self.dropout_at_sim is None
+            and f.sim_time >= self.resume_at_sim
+        ):
+            self.resume_at_sim = None
+            if self.link is not None:
+                self.link.faults.silent = False
         if self.flavour.needs_position_to_arm:
             # ArduCopter's own words at each step of its start (SITL).
             for k, (share, text) in enumerate(_POSITION_STEPS):

@@ -157,3 +157,31 @@ def test_holds_follow_the_route_and_lost_peers_hold_only_until_then():
     p = PeerState(3, 1, LOST, 0, 0, 0, 10, 1, claim=1, next_claim=2, hold_until_min=31.0)
     assert p.holds_at(30.0) and not p.holds_at(31.5)
     assert not PeerState(3, 1, LOST, 0, 0, 0, 10, 1, claim=1).holds_at(0.0)
+
+
+def test_demo_drop_and_return_every_second_kit_is_reported(monkeypatch):
+    # `mrta demo --drop 1:5:80`: vehicle 1 silent from minute 5, back at 80, long
+    # after its hold ran out and its task was re-served. By the stubs' own
+    # records, every task that got two kits is in the duplicates, with the right
+    # vehicle; and every kit is booked exactly once, as a delivery or a duplicate.
+    import collections
+
+    import sim_stub
+    from mission.generator import generate
+    from tests.test_live_lead import _RecordingSwarm, _released_tasks
+    from uav_bridge.demo import DemoOptions, run_demo
+
+    monkeypatch.setattr(sim_stub, "Swarm", _RecordingSwarm)
+    options = dict(vehicles=3, tasks=20, seed=0, speedup=500, timeout_s=120, lost_timeout_s=2.0)
+    r = run_demo(DemoOptions(**options, drop={1: 5.0}, returns={1: 80.0}))
+    lv, res = r.live, r.result
+    assert lv["lost"] == [1] and lv["returned"] == [1] and lv["errors"] == []
+    states = _RecordingSwarm.last.states()
+    kits = collections.Counter(_released_tasks(states, generate(20, 0).frame, r.task_xy))
+    ids = [int(i) for i in generate(20, 0).tasks.ids]
+    twice = sorted(ids[k] for k, n in kits.items() if n > 1)
+    assert sorted(d["task"] for d in lv["duplicates"]) == twice and twice
+    assert all(d["first_vehicle"] == 1 and d["vehicle"] != 1 for d in lv["duplicates"])
+    booked = sum(s.delivered for route in res.routes for s in route)
+    assert booked == res.tasks_done == len(kits)  # every task with a kit counted once
+    assert sum(kits.values()) == booked + len(lv["duplicates"]) + lv["double_releases"]

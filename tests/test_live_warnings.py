@@ -8,6 +8,7 @@ same check against ArduCopter SITL is in tests/test_sitl_clock.py.
 from __future__ import annotations
 
 import json
+import time
 
 import pytest
 
@@ -32,8 +33,9 @@ def _run(swarm, tmp_path, *extra):
     return main(argv)
 
 
-@pytest.mark.parametrize("told, warned", [(1, True), (20, False)])
-def test_run_warns_when_speedup_does_not_match_the_vehicles_clock(tmp_path, capsys, told, warned):
+def test_run_warns_when_speedup_does_not_match_the_vehicles_clock(tmp_path, capsys):
+    # End to end at 1 (warned); told right, nothing: ClockWatch below, same stub clock.
+    told, warned = 1, True
     with Swarm(1, speedup=20, home=DEPOT, config=FAST) as swarm:
         _run(
             swarm,
@@ -83,9 +85,15 @@ def test_clock_watch_reports_each_vehicle_once_and_checks_its_input():
         with Connection([u for _, u in swarm.endpoints], lost_timeout=5) as conn:
             vehicles = conn.wait_vehicles(2, timeout=10)
             watch = ClockWatch(vehicles, speedup=1.0, window_s=1.0)
-            lines = watch.wait()
-            assert watch.done and watch.poll() == []
+            right = ClockWatch(vehicles, speedup=10.0, window_s=1.0)
+            lines, none = [], []
+            while not (watch.done and right.done):
+                lines += watch.poll()
+                none += right.poll()
+                time.sleep(0.02)
+            assert watch.poll() == [] and none == []
     assert sorted(watch.rates) == [1, 2] and len(lines) == 2
+    assert right.rates == pytest.approx(watch.rates, rel=0.05)
     assert all(r == pytest.approx(10, rel=0.15) for r in watch.rates.values())
     assert clock_warning(1, 4.7, 5.0) is None  # PX4 SIH at PX4_SIM_SPEED_FACTOR=5
     with pytest.raises(ValueError, match="speedup"):

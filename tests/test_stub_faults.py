@@ -52,6 +52,21 @@ def test_dropout_after_simulated_seconds():
         c.close()
 
 
+def test_a_dropped_vehicle_comes_back_at_its_return_second():
+    with Swarm(1, home=HOME, speedup=100, dropouts={1: 100.0}, returns={1: 400.0}) as swarm:
+        c = Client(swarm.endpoints[0][1], target=1)
+        c.wait_heartbeat()
+        assert swarm.wait_until(lambda s: s.state(1).silent, 5)
+        assert swarm.wait_until(lambda s: not s.state(1).silent, 10)
+        assert swarm.state(1).sim_time_s >= 400.0
+        c.wait_heartbeat()  # talking again
+        c.close()
+    with pytest.raises(ValueError, match="return: vehicle 1 must come back after its dropout"):
+        Swarm(1, home=HOME, dropouts={1: 100.0}, returns={1: 50.0})
+    with pytest.raises(ValueError, match="return: vehicle 2 has no dropout"):
+        Swarm(2, home=HOME, returns={2: 50.0})
+
+
 def test_loss_per_direction(vehicle):
     swarm, c = vehicle
     swarm.vehicle(1).set_link(loss_out=1.0)

@@ -41,6 +41,8 @@ class DemoOptions:
         Packet loss on every vehicle link, each way.
     drop : dict sysid -> mission minutes
         Vehicles that go silent (lost link) after that many mission minutes.
+    returns : dict sysid -> mission minute
+        Dropped vehicles whose link comes back then.
     refuse : tuple of sysid
         Vehicles that refuse every mission upload.
     reserve_km : float
@@ -67,6 +69,7 @@ class DemoOptions:
     autopilot: str = "px4"
     loss: float = 0.0
     drop: dict | None = None
+    returns: dict | None = None
     refuse: tuple[int, ...] = ()
     reserve_km: float = 14.0
     lost_timeout_s: float = 5.0
@@ -122,6 +125,7 @@ def run_demo(
         home=(frame.lat, frame.lon),
         loss=o.loss,
         dropouts=dropouts,
+        returns={int(k): float(m) * 60.0 for k, m in (o.returns or {}).items()},
         config=config,
         seed=o.seed,
     )

@@ -18,14 +18,20 @@ __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 DEMO_LEAD_MIN = 1.0
 
 
-def _vehicle_minutes(text: str) -> tuple[int, float]:
-    sysid, sep, minutes = text.partition(":")
+def _vehicle_minutes(text: str) -> tuple[int, float, float | None]:
+    parts = text.split(":")
     try:
-        if not sep:
+        if len(parts) not in (2, 3):
             raise ValueError
-        return int(sysid), float(minutes)
+        back = float(parts[2]) if len(parts) == 3 else None
+        sysid, start = int(parts[0]), float(parts[1])
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:MINUTES (e.g. 2:30)") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not VEHICLE:MINUTES[:BACK] (e.g. 2:30 or 2:30:45)"
+        ) from None
+    if back is not None and not back > start:
+        raise argparse.ArgumentTypeError(f"{text!r}: BACK must come after MINUTES")
+    return sysid, start, back
 
 
 def _probability(text: str) -> float:
@@ -381,7 +387,8 @@ def _cmd_demo(args: argparse.Namespace) -> int:
             speedup=args.speedup,
             autopilot=args.autopilot,
             loss=args.loss,
-            drop=dict(args.drop),
+            drop={v: m for v, m, _ in args.drop},
+            returns={v: b for v, _, b in args.drop if b is not None},
             refuse=tuple(args.refuse),
             reserve_km=args.reserve,
             lost_timeout_s=args.lost_timeout,
@@ -461,8 +468,9 @@ def _add_demo(sub) -> None:
         type=_vehicle_minutes,
         action="append",
         default=[],
-        metavar="VEHICLE:MIN",
-        help="vehicle VEHICLE goes silent (lost link) after MIN mission minutes; repeatable",
+        metavar="VEHICLE:MIN[:BACK]",
+        help="vehicle VEHICLE goes silent (lost link) after MIN mission minutes, and talks "
+        "again at minute BACK if given; repeatable",
     )
     f.add_argument(
         "--refuse",
