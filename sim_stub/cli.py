@@ -36,17 +36,56 @@ def _lat_lon(text: str) -> tuple[float, float]:
     return lat, lon
 
 
-def _dropout(text: str) -> tuple[int, float]:
+def _vehicle_time(unit: str):
+    def parse(text: str) -> tuple[int, float]:
+        parts = text.split(":")
+        try:
+            if len(parts) != 2:
+                raise ValueError
+            sysid, value = int(parts[0]), float(parts[1])
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:{unit}") from None
+        if sysid < 1 or not value >= 0:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: vehicle must be >= 1 and {unit.lower()} >= 0"
+            )
+        return sysid, value
+
+    return parse
+
+
+def _drop(text: str) -> tuple[int, float, float | None]:
+    """VEHICLE:MIN[:BACK]: silent from simulated minute MIN, back at minute BACK."""
     parts = text.split(":")
     try:
-        if len(parts) != 2:
+        if len(parts) not in (2, 3):
             raise ValueError
-        sysid, seconds = int(parts[0]), float(parts[1])
+        sysid, start = int(parts[0]), float(parts[1])
+        back = float(parts[2]) if len(parts) == 3 else None
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:SECONDS") from None
-    if sysid < 1 or not seconds >= 0:
-        raise argparse.ArgumentTypeError(f"{text!r}: vehicle must be >= 1 and seconds >= 0")
-    return sysid, seconds
+        raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:MINUTES[:BACK]") from None
+    if sysid < 1 or not start >= 0 or (back is not None and not back > start):
+        raise argparse.ArgumentTypeError(
+            f"{text!r}: vehicle must be >= 1, minutes >= 0 and BACK after them"
+        )
+    return sysid, start, back
+
+
+# The old spelling, kept hidden with its old meaning: simulated seconds.
+_dropout = _vehicle_time("SECONDS")
+
+
+def _seed(text: str) -> int:
+    # As mission.argtypes.seed (the stub imports nothing of the bridge).
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 0 <= value <= 2**32 - 1:
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not a seed: a whole number from 0 to {2**32 - 1}"
+        )
+    return value
 
 
 def _probability(text: str) -> float:
@@ -65,7 +104,7 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=int,
         default=1,
         metavar="N",
-        help="number of vehicles, system ids 1..N (default 1)",
+        help="number of vehicles, system ids 1..N (default: 1)",
     )
     p.add_argument(
         "--base-port",
@@ -73,28 +112,28 @@ def _configure(p: argparse.ArgumentParser) -> None:
         default=14540,
         metavar="PORT",
         help="vehicle k sends to 127.0.0.1:PORT+k-1, where a client listens with "
-        "udpin (PX4 SITL convention; default 14540; 0 picks free ports)",
+        "udpin (PX4 SITL convention; 0 picks free ports) (default: 14540)",
     )
     p.add_argument(
         "--autopilot",
         choices=("px4", "ardupilot"),
         default="px4",
         help="wire flavour: PX4 (streams at once, PX4 modes) or ArduPilot "
-        "(home at mission seq 0, streams on request; default px4)",
+        "(home at mission seq 0, streams on request) (default: px4)",
     )
     p.add_argument(
         "--speedup",
         type=float,
         default=1.0,
         metavar="K",
-        help="simulated seconds per wall second, 1 to 1000 (default 1)",
+        help="simulated seconds per wall second, 1 to 1000 (default: 1)",
     )
     p.add_argument(
         "--home",
         type=_lat_lon,
         default=DEFAULT_HOME,
         metavar="LAT,LON",
-        help=f"home (depot) of every vehicle in degrees (default "
+        help=f"home (depot) of every vehicle in degrees (default: "
         f"{DEFAULT_HOME[0]},{DEFAULT_HOME[1]})",
     )
     p.add_argument(
@@ -102,14 +141,14 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar="M",
-        help="place vehicles M metres apart east-west around home (default 0)",
+        help="place vehicles M metres apart east-west around home (default: 0)",
     )
     p.add_argument(
         "--loss",
         type=_probability,
         default=0.0,
         metavar="P",
-        help="packet loss probability in each direction (default 0)",
+        help="packet loss probability in each direction (default: 0)",
     )
     p.add_argument(
         "--loss-in",
@@ -130,24 +169,28 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=float,
         default=0.0,
         metavar="MS",
-        help="added one-way latency in milliseconds (default 0)",
+        help="added one-way latency in milliseconds (default: 0)",
     )
     p.add_argument(
         "--garbage",
         type=_probability,
         default=0.0,
         metavar="P",
-        help="probability that a datagram sent by a vehicle is corrupted (default 0)",
+        help="probability that a datagram sent by a vehicle is corrupted (default: 0)",
     )
     p.add_argument(
-        "--dropout",
-        type=_dropout,
+        "--drop",
+        type=_drop,
         action="append",
         default=[],
-        metavar="VEHICLE:SECONDS",
-        help="vehicle VEHICLE goes silent (lost link) after SECONDS of simulated time; repeatable",
+        metavar="VEHICLE:MIN[:BACK]",
+        help="vehicle VEHICLE goes silent (lost link) after MIN minutes of simulated time, "
+        "and talks again at minute BACK if given, as in 'mrta demo --drop'; repeatable",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of loss and corruption (default 0)")
+    p.add_argument(
+        "--dropout", type=_dropout, action="append", default=[], help=argparse.SUPPRESS
+    )  # the old spelling: VEHICLE:SECONDS of simulated time
+    p.add_argument("--seed", type=_seed, default=0, help="seed of loss and corruption (default: 0)")
     p.add_argument(
         "--duration",
         type=float,
@@ -160,7 +203,7 @@ def _configure(p: argparse.ArgumentParser) -> None:
         type=float,
         default=10.0,
         metavar="S",
-        help="print a status line on stderr every S seconds (0: never; default 10)",
+        help="print a status line on stderr every S seconds, 0: never (default: 10)",
     )
     p.add_argument(
         "--signing-key",
@@ -217,7 +260,8 @@ def run(args: argparse.Namespace) -> int:
         loss_out=args.loss_out,
         latency_ms=args.latency,
         garbage=args.garbage,
-        dropouts=dict(args.dropout),
+        dropouts={**dict(args.dropout), **{v: m * 60.0 for v, m, _ in args.drop}},
+        returns={v: b * 60.0 for v, _, b in args.drop if b is not None},
         seed=args.seed,
         signing_key=key,
     )

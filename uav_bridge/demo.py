@@ -22,6 +22,7 @@ from mission.domain import Fleet
 from mission.generator import generate
 from uav_bridge.live import LiveOptions, LiveResult, run_live
 from uav_bridge.signing import start_signing
+from uav_bridge.silent import SILENT_MARGIN_MIN
 
 __all__ = ["DemoOptions", "run_demo"]
 
@@ -41,6 +42,8 @@ class DemoOptions:
         Packet loss on every vehicle link, each way.
     drop : dict sysid -> mission minutes
         Vehicles that go silent (lost link) after that many mission minutes.
+    returns : dict sysid -> mission minute
+        Dropped vehicles whose link comes back then.
     refuse : tuple of sysid
         Vehicles that refuse every mission upload.
     reserve_km : float
@@ -58,6 +61,9 @@ class DemoOptions:
     signing_key : bytes or None
         MAVLink 2 signing (:mod:`uav_bridge.signing`): the stubs boot unsigned and
         are keyed with SETUP_SIGNING (ArduPilot flavour only).
+    silent_margin_min : float
+        Mission minutes a silent vehicle keeps its task after its expected
+        arrival there (:mod:`uav_bridge.silent`).
     """
 
     vehicles: int = 10
@@ -67,6 +73,7 @@ class DemoOptions:
     autopilot: str = "px4"
     loss: float = 0.0
     drop: dict | None = None
+    returns: dict | None = None
     refuse: tuple[int, ...] = ()
     reserve_km: float = 14.0
     lost_timeout_s: float = 5.0
@@ -79,6 +86,8 @@ class DemoOptions:
     swap_confirmed: object = None  # callable(vehicle_id) -> bool, for "confirm"
     journal: object = None  # an open uav_bridge.journal.Journal, or None
     signing_key: bytes | None = None
+    silent_margin_min: float = SILENT_MARGIN_MIN
+    warn: object = None  # callable(line), as LiveOptions.warn
 
 
 def run_demo(
@@ -126,6 +135,7 @@ def run_demo(
         home=(frame.lat, frame.lon),
         loss=o.loss,
         dropouts=dropouts,
+        returns={int(k): float(m) * 60.0 for k, m in (o.returns or {}).items()},
         config=config,
         seed=o.seed,
     )
@@ -161,6 +171,8 @@ def run_demo(
                     battery_swap=o.battery_swap,
                     swap_confirmed=o.swap_confirmed,
                     journal=o.journal,
+                    silent_margin_min=o.silent_margin_min,
+                    warn=o.warn,
                 ),
                 stop_event=stop_event,
             )

@@ -18,6 +18,7 @@ mission to the next task started).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
@@ -34,12 +35,15 @@ from mission.domain import Scenario
 from mission.metrics import Result, Stop
 from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
+from uav_bridge.duplicates import duplicate_kits
 from uav_bridge.journal import Journal
 from uav_bridge.journal_bus import BusRecorder
 from uav_bridge.naming import error_text
 from uav_bridge.peers import RETIRED, InProcessBus, PeerBus, PeerState, PeerView, TaskNotice
+from uav_bridge.preflight import ClockWatch, depot_warnings
 from uav_bridge.report_filter import DropCounts
 from uav_bridge.resume import ResumePlan
+from uav_bridge.silent import SILENT_MARGIN_MIN
 
 __all__ = ["LiveOptions", "LiveResult", "TaskFeed", "run_live"]
 
@@ -80,6 +84,13 @@ class LiveOptions:
     resume : ResumePlan, optional
         Go on from a journal (:mod:`uav_bridge.resume`): its clock, books and
         flights; `scenario` is then the plan's.
+    silent_margin_min : float
+        Mission minutes a silent vehicle keeps its task after its expected
+        arrival there (:mod:`uav_bridge.silent`).
+    warn : callable, optional
+        ``warn(line)`` at once for each warning (:mod:`uav_bridge.preflight`: a
+        far depot, a vehicle clock that does not match `speedup`); they are in
+        the result's ``live["warnings"]`` too.
     """
 
     speedup: float = 1.0
@@ -99,6 +110,8 @@ class LiveOptions:
     journal: Journal | None = None
     task_source: str | None = None
     resume: ResumePlan | None = None
+    silent_margin_min: float = SILENT_MARGIN_MIN
+    warn: Callable[[str], None] | None = None
 
 
 @dataclass
@@ -126,6 +139,11 @@ class LiveResult:
             f"{lv['confirmed']['item_reached']}, by the vehicle's gripper report "
             f"{lv['confirmed']['gripper']}, by MISSION_ITEM_REACHED of a later item "
             f"{lv['confirmed']['later_item']}, by MISSION_CURRENT {lv['confirmed']['progress']}"
+            + (
+                f", by MISSION_CURRENT once back from silence {lv['confirmed']['after_silence']}"
+                if lv["confirmed"]["after_silence"]
+                else ""
+            )
         )
         ack = lv["point_to_ack_ms"]
         lines.append(
@@ -149,7 +167,21 @@ class LiveResult:
             reasons = ", ".join(f"{k} {v}" for k, v in dropped.items() if v)
             lines.append(f"    messages not believed (uav_bridge.report_filter): {reasons}")
         if lv["lost"]:
-            lines.append(f"    vehicles lost: {', '.join(map(str, lv['lost']))}")
+            spans = "; ".join(
+                f"{s['vehicle']} at {s['lost_min']:.1f} min, "
+                + ("not back" if s["back_min"] is None else f"back at {s['back_min']:.1f} min")
+                for s in lv["silences"]
+            )
+            lines.append(f"    vehicles lost: {', '.join(map(str, lv['lost']))} ({spans})")
+            returned = ", ".join(map(str, lv["returned"])) or "none"
+            lines.append(f"    vehicles returned: {returned}")
+        for d in lv["duplicates"]:
+            lines.append(
+                f"    duplicate kit: task {d['task']} by vehicle {d['vehicle']} at "
+                f"{d['lat']:.6f},{d['lon']:.6f} ({d['min']:.1f} min); first delivered by "
+                f"vehicle {d['first_vehicle']} at {d['first_min']:.1f} min"
+            )
+        lines += [f"    {w}" for w in lv.get("warnings", [])]
         for text in lv["rejected"]:
             lines.append(f"    upload refused: {text}")
         if lv["notes"]:
@@ -365,6 +397,7 @@ def run_live(
         battery_swap=opts.battery_swap,
         swap_confirmed=opts.swap_confirmed,
         journal=opts.journal,
+        silent_margin_min=opts.silent_margin_min,
     )
     model = RangeModel(full_range_km=fleet.full_range, reserve_km=opts.reserve_km)
     agents = []
@@ -385,21 +418,33 @@ def run_live(
             announced.update(n.id for n in due)
             bus.publish(due)
 
+    warnings: list[str] = []
+
+    def warn(lines: list[str]) -> None:
+        warnings.extend(lines)
+        for line in lines if opts.warn is not None else ():
+            opts.warn(line)
+
+    warn(depot_warnings(vehicles, scenario.frame, fleet.full_range))
+    clocks = ClockWatch(vehicles, opts.speedup)
     announce(clock.now_min())
     for a in agents:
         a.start()
     next_progress = 0.0
+    scanned = {a.id: 0 for a in agents}
     try:
         while True:
             if stop_event.wait(0.05):
                 ended = "stopped"
                 break
             now = clock.now_min()
+            if not clocks.done:
+                warn(clocks.poll())
             feed.poll(now)
             announce(now)
             status = _task_status(feed.notices, ground, now, scenario.horizon)
             if opts.progress is not None and time.perf_counter() >= next_progress:
-                opts.progress(_progress(agents, status, now))
+                opts.progress(_progress(agents, status, now, scanned))
                 next_progress = time.perf_counter() + opts.progress_s
             unresolved = sum(1 for s in status.values() if s == "open")
             in_mission = [a for a in agents if a.state not in ("lost",)]
@@ -423,11 +468,18 @@ def run_live(
                 break
     except KeyboardInterrupt:
         ended = "interrupted"
+    if opts.progress is not None:  # the last news (a vehicle back just before the end)
+        with contextlib.suppress(Exception):
+            last = clock.now_min()
+            status = _task_status(feed.notices, ground, last, scenario.horizon)
+            opts.progress(_progress(agents, status, last, scanned))
     send_home = ended in ("interrupted", "stopped", "timeout")
     for a in agents:
         a.stop(send_home=send_home)
     now = clock.now_min()
     result = _result(agents, feed, ground, scenario, opts, now, time.perf_counter() - t0, ended)
+    result.live["warnings"] = warnings
+    result.live["clock_rates"] = {str(k): v for k, v in clocks.rates.items()}
     if journal is not None:
         journal.record(
             "run_ended",
@@ -483,7 +535,17 @@ def _task_status(notices, ground: PeerView, now: float, horizon: float) -> dict[
     return out
 
 
-def _progress(agents, status: dict[int, str], now: float) -> dict:
+#: Agent events shown as they happen in the live table (a vehicle lost or back).
+_NEWS = ("lost (no heartbeat)", "link back", "handed back: no word", "released while silent")
+
+
+def _progress(agents, status: dict[int, str], now: float, scanned: dict | None = None) -> dict:
+    news = []
+    if scanned is not None:
+        for a in agents:
+            events = list(a.events)
+            news += [e.strip() for e in events[scanned[a.id] :] if any(k in e for k in _NEWS)]
+            scanned[a.id] = len(events)
     counts = {k: sum(1 for s in status.values() if s == k) for k in ("done", "open", "expired")}
     rows = []
     for a in agents:
@@ -500,7 +562,7 @@ def _progress(agents, status: dict[int, str], now: float) -> dict:
                 "delivered": len(a.delivered),
             }
         )
-    return {"mission_min": now, "tasks": counts, "vehicles": rows}
+    return {"mission_min": now, "tasks": counts, "vehicles": rows, "news": news}
 
 
 def _drops(agent: Agent) -> DropCounts:
@@ -533,9 +595,10 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
     ack = [ms for a in agents for ms in a.point_to_ack_ms]
     gaps = [g for a in agents for g in a.release_gaps_s]
     index = {a.id: k for k, a in enumerate(agents)}
+    duplicates, stops = duplicate_kits(agents, delivered, feed.frame)
     routes: list[list[Stop]] = []
     for a in agents:
-        route = list(a.stops)
+        route = stops[a.id]
         if a.state != "lost" and a.telemetry is not None:
             pos = a.telemetry.position_km(a.frame)
             if pos is not None and (
@@ -570,11 +633,14 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
         decision_time_ms_median=float(np.median(decision_ms)) if decision_ms else 0.0,
         compute_time_s_per_robot=float(np.mean([sum(a.decision_ms) / 1e3 for a in agents])),
         compute_time_s_total=float(sum(decision_ms) / 1e3),
-        conflicts=int(sum(a.conflicts for a in agents)),
+        conflicts=int(sum(a.conflicts for a in agents)) + len(duplicates),
         wall_time_s=wall,
         latency_min=opts.peer_latency_s * opts.speedup / 60.0,
+        lead_time_min=opts.lead_min,  # what the agents flew (the live table's lead time)
         horizon_min=sc.horizon,
         routes=routes,
+        robot_ids=[a.id for a in agents],
+        stopped_min=None if ended in ("complete", "horizon") else now,
         done_by=np.array([index.get(delivered[i][0], -1) if i in delivered else -1 for i in ids]),
         done_time=np.array([delivered[i][1] if i in delivered else np.nan for i in ids]),
     )
@@ -603,11 +669,19 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
             }
             for a in agents
         ],
-        "lost": [a.id for a in agents if any("lost" in e for e in a.events)],
+        "lost": [a.id for a in agents if a.silences],
+        "returned": [a.id for a in agents if any(b is not None for _, b in a.silences)],
+        "silences": [
+            {"vehicle": a.id, "lost_min": lost, "back_min": back}
+            for a in agents
+            for lost, back in a.silences
+        ],
+        "silent_margin_min": opts.silent_margin_min,
+        "duplicates": duplicates,
         "rejected": [r for a in agents for r in a.rejections],
         "confirmed": {
             k: sum(a.confirmations[k] for a in agents)
-            for k in ("item_reached", "gripper", "later_item", "progress")
+            for k in ("item_reached", "gripper", "later_item", "progress", "after_silence")
         },
         "dropped": _dropped(agents),
         "yields": sum(a.yields for a in agents),

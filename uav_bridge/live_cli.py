@@ -7,12 +7,13 @@ import contextlib
 import json
 import sys
 
-from mission.argtypes import lat_lon, non_negative, positive, positive_int
+from mission.argtypes import lat_lon, non_negative, positive, positive_int, seed
 from mission.cli import add_fleet_options, fleet_from_args
 from mission.outputs import check_output_file, print_summary, write_or_report
 from mission.size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 from uav_bridge.journal_cli import add_journal_options, open_journal
 from uav_bridge.signing import add_key_option, key_from_args, start_signing
+from uav_bridge.silent import SILENT_MARGIN_MIN
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -22,14 +23,20 @@ __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 DEMO_LEAD_MIN = 1.0
 
 
-def _vehicle_minutes(text: str) -> tuple[int, float]:
-    sysid, sep, minutes = text.partition(":")
+def _vehicle_minutes(text: str) -> tuple[int, float, float | None]:
+    parts = text.split(":")
     try:
-        if not sep:
+        if len(parts) not in (2, 3):
             raise ValueError
-        return int(sysid), float(minutes)
+        back = float(parts[2]) if len(parts) == 3 else None
+        sysid, start = int(parts[0]), float(parts[1])
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not VEHICLE:MINUTES (e.g. 2:30)") from None
+        raise argparse.ArgumentTypeError(
+            f"{text!r} is not VEHICLE:MINUTES[:BACK] (e.g. 2:30 or 2:30:45)"
+        ) from None
+    if back is not None and not back > start:
+        raise argparse.ArgumentTypeError(f"{text!r}: BACK must come after MINUTES")
+    return sysid, start, back
 
 
 def _probability(text: str) -> float:
@@ -46,14 +53,26 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         "--reserve",
         type=non_negative,
         default=14.0,
-        help="range kept back, never planned with, km (14): l^r = battery x range - reserve",
+        help="range kept back, never planned with, km: l^r = battery x range - reserve "
+        "(default: 14)",
     )
     g.add_argument(
         "--lost-timeout",
         type=positive,
         default=5.0,
         metavar="S",
-        help="seconds without heartbeat after which a vehicle is lost and its task handed back (5)",
+        help="seconds without heartbeat after which a vehicle is lost (see --silent-margin "
+        "for its task) (default: 5)",
+    )
+    g.add_argument(
+        "--silent-margin",
+        type=non_negative,
+        default=SILENT_MARGIN_MIN,
+        metavar="MIN",
+        help="a vehicle that goes silent while flying to its task keeps it (peers do not "
+        "re-serve it) until its expected arrival there plus MIN mission minutes; then the "
+        "task is handed back. A vehicle that comes back is reconciled: a kit it released "
+        f"while silent counts once (default: {SILENT_MARGIN_MIN:g})",
     )
     add_key_option(g)
     g.add_argument(
@@ -66,7 +85,7 @@ def _add_fleet(p: argparse.ArgumentParser) -> None:
         "battery it reports (a pack swapped by hand); 'confirm', as 'wait' once the operator "
         "types the vehicle's id (or 'all') on standard input. In every case l^r comes from "
         "the battery reported, so a vehicle that is not full flies what its range allows "
-        "(command)",
+        "(default: command)",
     )
 
 
@@ -80,7 +99,7 @@ def _add_lead(p: argparse.ArgumentParser, default: float) -> None:
         "current one (remaining distance / planning speed; plus the time its slowest "
         "recent upload took), on the state it will have there, and upload both in one "
         "mission so it flies on over the victim without stopping; 0: decide when the "
-        f"release is reached ({default:g})",
+        f"release is reached (default: {default:g})",
     )
 
 
@@ -92,7 +111,7 @@ def _add_confirm(p: argparse.ArgumentParser) -> None:
         help="what counts as a vehicle's report that a kit was released: 'reached', "
         "MISSION_ITEM_REACHED of the release item or of a later item of the same mission "
         "(items run in order); 'progress', also MISSION_CURRENT moving past the release "
-        "item, so that one lost message on a lossy link loses no delivery (progress)",
+        "item, so that one lost message on a lossy link loses no delivery (default: progress)",
     )
 
 
@@ -106,7 +125,7 @@ def _add_output(p: argparse.ArgumentParser, map_default: str | None) -> None:
         metavar="FILE.png",
         default=map_default,
         help="write a PNG map of the routes flown"
-        + (f" (default {map_default})" if map_default else ""),
+        + (f" (default: {map_default})" if map_default else ""),
     )
     p.add_argument("--no-map", action="store_true", help="write no map")
     p.add_argument(
@@ -247,9 +266,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 swap_confirmed=_confirmations(args),
                 journal=journal,
                 task_source=str(tasks_path),
+                silent_margin_min=args.silent_margin,
+                warn=_warn,
             ),
         )
     return _finish(args, result)
+
+
+def _warn(line: str) -> None:
+    print(line, file=sys.stderr, flush=True)
 
 
 def _confirmations(args):
@@ -354,7 +379,7 @@ def _add_run(sub) -> None:
         type=positive,
         default=10.0,
         metavar="S",
-        help="seconds to wait for their heartbeats (10)",
+        help="seconds to wait for their heartbeats (default: 10)",
     )
     p.add_argument(
         "--fix-timeout",
@@ -362,23 +387,26 @@ def _add_run(sub) -> None:
         default=120.0,
         metavar="S",
         help="then seconds to wait for every vehicle's GPS fix and EKF origin, before which "
-        "no position (depot, start) is taken from it (120)",
+        "no position (depot, start) is taken from it (default: 120)",
     )
-    p.add_argument("--horizon", type=positive, metavar="MIN", help="mission length, minutes (300)")
+    p.add_argument(
+        "--horizon", type=positive, metavar="MIN", help="mission length, minutes (default: 300)"
+    )
     p.add_argument(
         "--speedup",
         type=positive,
         default=1.0,
         metavar="K",
-        help="the vehicles' clock runs K times real time (SITL or stub speedup; 1)",
+        help="the vehicles' clock runs K times real time: SITL's or the stub's speedup; a "
+        "vehicle clock that runs otherwise is warned about (default: 1)",
     )
     p.add_argument(
         "--method",
         choices=[m for m in sorted(METHODS) if m in ("dec", "rnd")],
         default="dec",
-        help="dec: Dec-MRTA; rnd: random feasible task (dec)",
+        help="dec: Dec-MRTA; rnd: random feasible task (default: dec)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of random choices (0)")
+    p.add_argument("--seed", type=seed, default=0, help="seed of random choices (default: 0)")
     _add_lead(p, 0.0)
     _add_confirm(p)
     _add_fleet(p)
@@ -424,7 +452,8 @@ def _demo(args, journal, table, every):
             speedup=args.speedup,
             autopilot=args.autopilot,
             loss=args.loss,
-            drop=dict(args.drop),
+            drop={v: m for v, m, _ in args.drop},
+            returns={v: b for v, _, b in args.drop if b is not None},
             refuse=tuple(args.refuse),
             reserve_km=args.reserve,
             lost_timeout_s=args.lost_timeout,
@@ -436,6 +465,8 @@ def _demo(args, journal, table, every):
             swap_confirmed=_confirmations(args),
             journal=journal,
             signing_key=key_from_args(args),
+            silent_margin_min=args.silent_margin,
+            warn=_warn,
         ),
         progress=table,
         progress_s=every,
@@ -463,10 +494,14 @@ def _add_demo(sub) -> None:
         epilog="example: mrta demo --vehicles 10 --tasks 100 --speedup 200",
     )
     p.add_argument(
-        "--vehicles", type=positive_int, default=10, metavar="N", help="stub vehicles (10)"
+        "--vehicles", type=positive_int, default=10, metavar="N", help="stub vehicles (default: 10)"
     )
     p.add_argument(
-        "--tasks", type=positive_int, default=100, metavar="N", help="generated tasks (100)"
+        "--tasks",
+        type=positive_int,
+        default=100,
+        metavar="N",
+        help="generated tasks (default: 100)",
     )
     p.add_argument(
         "--max-tasks",
@@ -481,14 +516,16 @@ def _add_demo(sub) -> None:
         type=_speedup,
         default=200.0,
         metavar="K",
-        help="simulated time runs K times real time, 1..1000 (200)",
+        help="simulated time runs K times real time, 1..1000 (default: 200)",
     )
-    p.add_argument("--seed", type=int, default=0, help="seed of the scenario generator (0)")
+    p.add_argument(
+        "--seed", type=seed, default=0, help="seed of the scenario generator (default: 0)"
+    )
     p.add_argument(
         "--autopilot",
         choices=("px4", "ardupilot"),
         default="px4",
-        help="wire flavour of the stub vehicles (px4)",
+        help="wire flavour of the stub vehicles (default: px4)",
     )
     _add_lead(p, DEMO_LEAD_MIN)
     _add_confirm(p)
@@ -498,15 +535,16 @@ def _add_demo(sub) -> None:
         type=_probability,
         default=0.0,
         metavar="P",
-        help="packet loss on every link, each way (0)",
+        help="packet loss on every link, each way (default: 0)",
     )
     f.add_argument(
         "--drop",
         type=_vehicle_minutes,
         action="append",
         default=[],
-        metavar="VEHICLE:MIN",
-        help="vehicle goes silent after MIN mission minutes",
+        metavar="VEHICLE:MIN[:BACK]",
+        help="vehicle VEHICLE goes silent (lost link) after MIN mission minutes, and talks "
+        "again at minute BACK if given; repeatable",
     )
     f.add_argument(
         "--refuse",

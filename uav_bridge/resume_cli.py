@@ -21,7 +21,7 @@ def run_resumed(args: argparse.Namespace) -> int:
     from uav_bridge.connection import Connection
     from uav_bridge.journal import Journal, JournalError, read_journal
     from uav_bridge.live import LiveOptions, run_live
-    from uav_bridge.live_cli import _confirmations, _finish, _progress, _wait_for_fix
+    from uav_bridge.live_cli import _confirmations, _finish, _progress, _wait_for_fix, _warn
     from uav_bridge.resume import plan_resume, reconcile
     from uav_bridge.signing import key_from_args, start_signing
 
@@ -79,6 +79,8 @@ def run_resumed(args: argparse.Namespace) -> int:
                 swap_confirmed=_confirmations(args),
                 journal=journal,
                 resume=plan,
+                silent_margin_min=args.silent_margin,
+                warn=_warn,
             ),
         )
     result.live["notes"] = plan.notes + result.live.get("notes", [])
