@@ -199,8 +199,8 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
         type=positive_int,
         default=DEFAULT_MAX_TASKS,
         metavar="N",
-        help="refuse to generate more than N tasks, before any memory is taken "
-        f"(default {DEFAULT_MAX_TASKS}; about 0.5 kB per task and 48 B per task and robot)",
+        help="refuse to generate more than N tasks, before any memory is taken (about "
+        f"0.5 kB per task and 48 B per task and robot) (default: {DEFAULT_MAX_TASKS})",
     )
     dyn = p.add_argument_group("dynamic case")
     dyn.add_argument(

@@ -295,15 +295,15 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         default=DEFAULT_LIMITS.max_distance_km,
         metavar="KM",
         help="refuse a mission with an item farther than KM from the vehicle's home (or the "
-        f"first item) (default {DEFAULT_LIMITS.max_distance_km:g})",
+        f"first item) (default: {DEFAULT_LIMITS.max_distance_km:g})",
     )
     up.add_argument(
         "--max-items",
         type=positive_int,
         default=DEFAULT_LIMITS.max_items,
         metavar="N",
-        help="refuse a mission of more than N items, the vehicle's capacity where known "
-        f"(default {DEFAULT_LIMITS.max_items}, the most MAVLink carries)",
+        help="refuse a mission of more than N items, the vehicle's capacity where known; "
+        f"65535 is the most MAVLink carries (default: {DEFAULT_LIMITS.max_items})",
     )
     up.set_defaults(func=_cmd_upload)
 

@@ -508,8 +508,8 @@ def _add_demo(sub) -> None:
         type=positive_int,
         default=DEFAULT_MAX_TASKS,
         metavar="N",
-        help=f"refuse more than N generated tasks, before any memory is taken "
-        f"({DEFAULT_MAX_TASKS})",
+        help="refuse more than N generated tasks, before any memory is taken "
+        f"(default: {DEFAULT_MAX_TASKS})",
     )
     p.add_argument(
         "--speedup",
