@@ -74,6 +74,10 @@ def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_o
             near = [t for t, ll in where.items() if metres(*ll, r.lat, r.lon) <= 25.0]
             assert len(near) == 1, (o.sysid, r, o.texts[-20:])
             served[near[0]] = served.get(near[0], 0) + 1
-    assert served == {t: 1 for t in where}, served
+    assert served == {t: 1 for t in where}, (
+        served,
+        d["live"]["notes"],
+        [o.texts[-30:] for o in observers],
+    )
     booked = {e.task for e in read_journal(journal).of_kind("delivered")}
     assert booked == set(where)

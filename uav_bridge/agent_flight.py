@@ -35,6 +35,7 @@ never as a second delivery. A vehicle that refuses a mission is reported and
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -289,6 +290,9 @@ class FlightMixin:
             next_task=queued,
             items=len(mission.items),
             releases={str(seq): tid for seq, tid in mission.release_seq.items()},
+            # The items themselves (MissionItem fields in order): a resumed run then
+            # knows the mission on board for this one, not one with the same length.
+            mission=[list(dataclasses.astuple(it)) for it in mission.items],
         )
         try:
             report = take_over(

@@ -32,6 +32,10 @@ from allocator import IncentiveParams
 from mission.domain import Fleet, Scenario, TaskSet
 from mission.geodesy import LocalFrame
 from uav_bridge.journal import JournalContents, JournalError
+from uav_bridge.mission_items import MissionItem, same_mission
+
+#: Flight modes (pymavlink's names) in which a vehicle flies its mission on board.
+FLYING_A_MISSION = ("AUTO", "MISSION")
 
 __all__ = ["Adoption", "ResumePlan", "VehicleBooks", "plan_resume", "reconcile"]
 
@@ -141,6 +145,7 @@ def plan_resume(
                 "next_task": e.data.get("next_task"),
                 "items": e.data.get("items"),
                 "releases": {int(s): int(t) for s, t in e.data.get("releases", {}).items()},
+                "mission": e.data.get("mission"),
             }
             b.missions = [*b.missions[-1:], m]
         elif e.kind == "mission_uploaded" and not e.data.get("ok") and b.missions:
@@ -172,6 +177,13 @@ def reconcile(plan: ResumePlan, vehicles: Sequence, *, download_timeout: float =
         b = plan.books.get(int(v.sysid))
         if b is None or not b.missions:
             continue
+        mode = v.telemetry.mode
+        if mode not in FLYING_A_MISSION:
+            # Diverted (GUIDED), landed, or in a failsafe: its mission position says
+            # nothing about releases, and no flight is under way to adopt.
+            plan.notes.append(f"vehicle {v.sysid}: in {mode}, not flying a mission; "
+                              "its tasks not delivered are open again")  # fmt: skip
+            continue
         cur = _mission_current(v, download_timeout)
         if cur is None:
             why = "no mission on board" if v.telemetry.mission_total == 0 else "no MISSION_CURRENT"
@@ -182,7 +194,8 @@ def reconcile(plan: ResumePlan, vehicles: Sequence, *, download_timeout: float =
         except Exception as exc:  # any failure to read it: the vehicle is not adopted
             plan.notes.append(f"vehicle {v.sysid}: mission not read ({exc}); not adopted")
             continue
-        m = next((m for m in reversed(b.missions) if _matches(m, items, plan.task_ll)), None)
+        ap = getattr(v, "autopilot", "px4")
+        m = next((m for m in reversed(b.missions) if _matches(m, items, plan.task_ll, ap)), None)
         if m is None:
             plan.notes.append(
                 f"vehicle {v.sysid}: its mission ({len(items)} items) is none the journal saw "
@@ -213,9 +226,19 @@ def reconcile(plan: ResumePlan, vehicles: Sequence, *, download_timeout: float =
             plan.notes.append(f"vehicle {v.sysid}: flies on to task {task} (flight adopted)")
 
 
-def _matches(m: dict, items, task_ll: dict[int, tuple[float, float]], tol_m: float = 30.0) -> bool:
-    """Is `items` (downloaded) the mission `m` of the journal: same length, and the
-    waypoint before each release item at that release's task?"""
+def _matches(
+    m: dict, items, task_ll: dict[int, tuple[float, float]], autopilot: str, tol_m: float = 30.0
+) -> bool:
+    """Is `items` (downloaded) the mission `m` of the journal? Item by item, as the
+    autopilot keeps them, when the journal holds the items; else (an older journal)
+    the same length and the waypoint before each release at that release's task."""
+    if m.get("mission") is not None:
+        try:
+            # JSON keeps NaN (PX4's "unchanged" yaw, for one) as null.
+            sent = [MissionItem(*(math.nan if v is None else v for v in f)) for f in m["mission"]]
+            return same_mission(sent, items, autopilot=autopilot) is None
+        except (TypeError, ValueError):
+            return False  # a journal entry that does not make a mission: matches nothing
     if len(items) != m["items"]:
         return False
     for seq, tid in m["releases"].items():
