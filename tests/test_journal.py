@@ -190,8 +190,11 @@ def test_a_killed_run_leaves_a_journal_that_reports_what_was_done(tmp_path):
         deadline = time.monotonic() + 60
         while time.monotonic() < deadline:  # kill it once something was delivered
             time.sleep(0.5)
-            if path.exists() and any(read_journal(path).of_kind("delivered")):
-                break
+            try:
+                if path.exists() and any(read_journal(path).of_kind("delivered")):
+                    break
+            except JournalError:
+                pass  # the run is creating it this instant
         os.kill(proc.pid, signal.SIGKILL)
     finally:
         proc.wait(10)

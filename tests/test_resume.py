@@ -19,7 +19,7 @@ import pytest
 
 from mission.geodesy import LocalFrame
 from sim_stub import Swarm, VehicleConfig
-from uav_bridge.journal import Journal, read_journal
+from uav_bridge.journal import Journal, JournalError, read_journal
 
 DEPOT = (47.3977, 8.5456)
 FAST = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
@@ -61,18 +61,23 @@ def _kill_when(proc, path, ready, timeout=60.0) -> None:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline and proc.poll() is None:
         time.sleep(0.2)
-        if path.exists() and ready(read_journal(path)):
-            break
+        try:
+            if path.exists() and ready(read_journal(path)):
+                break
+        except JournalError:
+            pass  # the run is creating it this instant
     assert proc.poll() is None, proc.communicate()[1][-2000:]
     os.kill(proc.pid, signal.SIGKILL)
     proc.wait(10)
 
 
-def _fly_killed_and_resumed(tmp_path, ready, latency_ms=0.0, scale=1.0, damage=None):
+def _fly_killed_and_resumed(tmp_path, ready, latency_ms=0.0, scale=1.0, damage=None, **faults):
     tasks = tmp_path / "victims.csv"
     where = _victims_csv(tasks, scale)
     journal = tmp_path / "run.journal"
-    with Swarm(3, speedup=SPEEDUP, home=DEPOT, config=FAST, latency_ms=latency_ms) as swarm:
+    with Swarm(
+        3, speedup=SPEEDUP, home=DEPOT, config=FAST, latency_ms=latency_ms, **faults
+    ) as swarm:
         links = [a for _, url in swarm.endpoints for a in ("--connect", url)]
         common = [*links, "--quiet", "--timeout", "90", "--payload", "2"]
         first = _mrta("run", *common, "--tasks", str(tasks), "--speedup", str(SPEEDUP),
@@ -235,3 +240,19 @@ def test_a_damaged_journal_is_resumed_from_its_last_good_event_and_serves_no_vic
     for task, vehicle in kept["delivered"].items():  # a delivery the journal kept: one kit
         assert served[task] == [vehicle], (task, served)
     assert set(served) == set(where)  # and every victim got one
+
+
+@pytest.mark.slow
+def test_killed_while_a_vehicle_is_lost_then_resumed_when_it_is_back(tmp_path):
+    # Vehicle 2 goes silent 400 simulated s after the stubs start and is heard again
+    # at 1500 s; the run dies while it is lost, the resumed one waits for it.
+    out, _, before, after, releases, where = _fly_killed_and_resumed(
+        tmp_path,
+        lambda c: any(c.of_kind("vehicle_lost")),
+        dropouts={2: 400.0},
+        returns={2: 1500.0},
+    )
+    assert [e.vehicle for e in before.of_kind("vehicle_lost")] == [2]
+    by = _served_once(releases, where)
+    assert out["live"]["ended"] == "complete" and out["tasks_done"] == len(where)
+    assert {e.task: e.vehicle for e in after.of_kind("delivered")} == by

@@ -20,7 +20,7 @@ import pytest
 from tests.sitl import sitl
 from tests.sitl_observer import Observer, metres
 from tests.test_sitl_run import SPEEDUP, _victims
-from uav_bridge.journal import read_journal
+from uav_bridge.journal import JournalError, read_journal
 
 pytestmark = pytest.mark.slow
 
@@ -54,8 +54,11 @@ def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_o
             deadline = time.monotonic() + 240
             while time.monotonic() < deadline and first.poll() is None:
                 time.sleep(0.3)
-                if journal.exists() and any(read_journal(journal).of_kind("delivered")):
-                    break
+                try:
+                    if journal.exists() and any(read_journal(journal).of_kind("delivered")):
+                        break
+                except JournalError:
+                    pass  # the run is creating it this instant
             assert first.poll() is None, first.communicate()[1][-3000:]
             os.kill(first.pid, signal.SIGKILL)
             first.wait(10)

@@ -184,18 +184,39 @@ class Journal:
             raise JournalError(f"{self.path}: folder {self.path.parent} does not exist")
         if exists:
             _check_schema(self.path)
+        else:
+            self._create(meta or {})
         self._lock = threading.Lock()
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
-        if not exists:
-            with self._db:
-                self._db.executescript(_SCHEMA)
-                rows = {"schema_version": str(SCHEMA_VERSION), "created": str(time.time())}
-                rows.update({k: json.dumps(_finite(v)) for k, v in (meta or {}).items()})
-                self._db.executemany("INSERT INTO meta VALUES (?, ?)", rows.items())
         self._closed = False
         self.count = 0
+
+    def _create(self, meta: dict[str, Any]) -> None:
+        # Made whole beside it, then linked into place: a reader (``mrta report``
+        # while the run starts) never sees a journal without its schema, and a
+        # journal that appeared meanwhile is never overwritten.
+        tmp = self.path.with_name(f".{self.path.name}.{os.getpid()}.creating")
+        db = sqlite3.connect(tmp)
+        try:
+            with db:
+                db.executescript(_SCHEMA)
+                rows = {"schema_version": str(SCHEMA_VERSION), "created": str(time.time())}
+                rows.update({k: json.dumps(_finite(v)) for k, v in meta.items()})
+                db.executemany("INSERT INTO meta VALUES (?, ?)", rows.items())
+        finally:
+            db.close()
+        try:
+            os.link(tmp, self.path)
+        except FileExistsError:
+            raise JournalError(f"{self.path}: journal already exists") from None
+        except OSError:  # no hard links here (FAT, some network shares): a plain rename
+            if self.path.exists():
+                raise JournalError(f"{self.path}: journal already exists") from None
+            os.replace(tmp, self.path)
+        finally:
+            tmp.unlink(missing_ok=True)
 
     def record(
         self,
