@@ -7,8 +7,8 @@ Three figures, each against a baseline measured in the same run:
   in-memory SQLite database (``ratio_to_memory``: what durability costs).
 * ``decision``: one Dec-MRTA decision at 100 robots x 1000 tasks on the paper's
   n1000 set mid-mission (as ``benchmarks/allocator.py``), alone and followed by the
-  two journal records a decision makes (its claim, its mission); ``overhead``
-  is the ratio.
+  three journal records a decision makes (the decision, its claim, its mission);
+  ``overhead`` is the ratio.
 * ``bytes_per_1000_tasks``: the journal of ``mrta demo`` (stub vehicles) for
   ``--tasks`` tasks, scaled to 1000; the events are per task, so it scales linearly.
 
@@ -79,6 +79,7 @@ def decision_cost(folder: Path, repeat: int) -> dict | None:
         def journalled() -> None:
             d = decide(decider, robots, tasks)
             task = getattr(d, "task", None)
+            j.record("decision", vehicle=decider, task=task, open_tasks=1000, peers=99, ms=1.0)
             j.record("claim", vehicle=decider, task=task, **CLAIM)
             j.record("mission_uploading", vehicle=decider, task=task, **MISSION)
 

@@ -173,6 +173,23 @@ def test_demo_journal_gives_back_the_run_summary_and_a_timeline(tmp_path, capsys
         if e.task is not None:
             first.setdefault(e.task, e.kind)
     assert set(first.values()) == {"task_accepted"}
+    # Each delivery: its mission was journalled before it went up, and its release confirmed.
+    uploading = list(c.of_kind("mission_uploading"))
+    uploaded = {(e.vehicle, e.task) for e in c.of_kind("mission_uploaded") if e.data["ok"]}
+    confirmed = {e.task: e for e in c.of_kind("release_confirmed")}
+    for e in c.of_kind("delivered"):
+        assert e.task in confirmed and confirmed[e.task].vehicle == e.vehicle
+        assert confirmed[e.task].data["duplicate_of"] is None
+        up = [
+            u for u in uploading if u.vehicle == e.vehicle and e.task in u.data["releases"].values()
+        ]
+        assert up and up[0].seq < confirmed[e.task].seq
+    assert {(e.vehicle, e.task) for e in uploading} >= uploaded
+    assert any(c.of_kind("item_reached")) and any(c.of_kind("battery_swap"))
+    # Every claim of a vehicle follows a decision of that vehicle for that task.
+    decided = [(e.vehicle, e.task, e.seq) for e in c.of_kind("decision") if e.task is not None]
+    for e in c.of_kind("claim"):
+        assert any(v == e.vehicle and t == e.task and s < e.seq for v, t, s in decided), e
     done = [t for t in timeline_rows if t["status"] == "done"]
     assert len(done) == run["tasks_done"]
     assert all(t["delivered_by"] in {r["vehicle"] for r in run["live"]["vehicles"]} for t in done)

@@ -113,6 +113,13 @@ class ClaimsMixin:
             choice = self.method.decide(self.id, robots, tasks, self.cfg.params)
         self.decision_ms.append((time.perf_counter() - c0) * 1e3)
         notice = next((n for n in open_ if n.id == choice), None)
+        self._record(
+            "decision",
+            task=None if choice is None else int(choice),
+            open_tasks=len(tasks),
+            peers=len(robots) - 1,
+            ms=self.decision_ms[-1],
+        )
         return choice, notice
 
     def _claim(self, t, now: float, own: tuple, *, after: int | None = None):

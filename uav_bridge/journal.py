@@ -54,6 +54,7 @@ EVENT_KINDS: dict[str, str] = {
     "run_started": "command line, speedup, depot lat/lon, horizon, fleet, method, vehicles",
     "run_resumed": "journal event resumed from, start minute, notes (what was reconciled)",
     "task_accepted": "lat, lon, deadline_min, release_min, source (file), index (order in it)",
+    "decision": "a vehicle's Dec-MRTA decision: task chosen or null, open_tasks, peers, ms",
     "claim": "a vehicle took a task: stamp, slot ('claim' or 'next')",
     "claim_dropped": "a vehicle gave a task up (yielded to an earlier claim, or stopped)",
     "mission_uploading": "task, next_task, items, releases {seq: task} (before the upload)",
