@@ -14,6 +14,7 @@ from __future__ import annotations
 import argparse
 import csv
 import os
+import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -26,7 +27,7 @@ from .domain import Scenario
 from .generator import generate
 from .progress import ProgressBar
 from .scenario import dynamic_release
-from .simulator import simulate
+from .sweep import Case, CasesFailed, Outcome, default_workers, run_cases, scheduler_address
 
 __all__ = ["compare", "dynamic", "latency", "scalability"]
 
@@ -50,15 +51,36 @@ COLUMNS = (
     "compute_time_s_total",
     "conflicts",
     "wall_time_s",
+    "error",
 )
+# The columns a failed case still has: what it was asked to run.
+CASE_COLUMNS = ("experiment", "scenario", "tasks", "method", "robots", "seed", "latency_min")
 
 Progress = Callable[[float, str], None]
 
 
-def _row(experiment: str, res, n: int) -> dict[str, Any]:
-    d = res.to_dict(routes=False)
-    d.update(experiment=experiment, tasks=n)
-    return {k: d[k] for k in COLUMNS}
+def _row(experiment: str, out: Outcome, sc: Scenario, n: int) -> dict[str, Any]:
+    if out.metrics is not None:
+        d = dict(out.metrics, experiment=experiment, tasks=n, error="")
+        return {k: d[k] for k in COLUMNS}
+    # a failed case keeps its row, with what it was asked to run and why it failed
+    c = out.case
+    row = dict.fromkeys(COLUMNS, "")
+    asked = (experiment, sc.name, n, c.method, c.robots, c.seed, c.latency)
+    row.update(zip(CASE_COLUMNS, asked, strict=True), error=out.error)
+    return row
+
+
+def _ok(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in rows if not r["error"]]
+
+
+def _finish(outcomes: Sequence[Outcome], files: list[Path]) -> list[Path]:
+    """The files written, or :class:`CasesFailed` naming the failed cases once they are."""
+    failed = [o for o in outcomes if not o.ok]
+    if failed:
+        raise CasesFailed(failed, files, len(outcomes))
+    return files
 
 
 def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
@@ -103,22 +125,16 @@ def _sweep(
     seeds: int,
     progress: Progress | None,
     time_step: float | None,
-) -> list[dict[str, Any]]:
-    jobs = [
-        (method, m, lat, seed)
+    parallel: dict[str, Any],
+) -> tuple[list[Outcome], list[dict[str, Any]]]:
+    cases = [
+        Case(sc.name, method, m, seed, lat, time_step)
         for m in robots
         for method, base_seed, lat in runs
         for seed in (range(base_seed, base_seed + seeds) if method == "rnd" else [base_seed])
     ]
-    rows = []
-    for k, (method, m, lat, seed) in enumerate(jobs):
-        if progress:
-            progress(k / len(jobs), f"{method} m={m} L={lat:g}")
-        res = simulate(sc, method, robots=m, seed=seed, latency=lat, time_step=time_step)
-        rows.append(_row(experiment, res, len(sc.tasks)))
-    if progress:
-        progress(1.0, "done")
-    return rows
+    outcomes = run_cases({sc.name: sc}, cases, progress=progress, **parallel)
+    return outcomes, [_row(experiment, out, sc, len(sc.tasks)) for out in outcomes]
 
 
 def _plot_sweep(
@@ -171,6 +187,8 @@ def scalability(
     release: bool = False,
     time_step: float | None = None,
     progress: Progress | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> list[Path]:
     """Completion and compute time on the 1000-task set as robots are added.
 
@@ -204,11 +222,13 @@ def scalability(
     name = "dynamic" if release else "scalability"
     if release:
         sc = dynamic_release(sc)
-    rows = _sweep(name, sc, [(m, 0, 0.0) for m in methods], robots, seeds, progress, time_step)
+    parallel = dict(workers=workers, scheduler=scheduler)
+    runs = [(m, 0, 0.0) for m in methods]
+    outcomes, rows = _sweep(name, sc, runs, robots, seeds, progress, time_step, parallel)
     csv_path = out / f"{name}.csv"
     _write_csv(rows, csv_path)
     title = f"{len(sc.tasks)} tasks" + (", dynamic release" if release else ", static")
-    return [csv_path, *_plot_sweep(rows, out, name, title, "method")]
+    return _finish(outcomes, [csv_path, *_plot_sweep(_ok(rows), out, name, title, "method")])
 
 
 def dynamic(out: str | os.PathLike, **kwargs: Any) -> list[Path]:
@@ -226,6 +246,8 @@ def latency(
     method: str = "dec",
     time_step: float | None = None,
     progress: Progress | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> list[Path]:
     """Dec-MRTA on the 1000-task set with and without communication latency.
 
@@ -235,17 +257,14 @@ def latency(
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sc = _big_scenario(dataset, generated)
-    rows = _sweep(
-        "latency", sc, [(method, 0, float(v)) for v in latencies], robots, 1, progress, time_step
-    )
+    runs = [(method, 0, float(v)) for v in latencies]
+    parallel = dict(workers=workers, scheduler=scheduler)
+    outcomes, rows = _sweep("latency", sc, runs, robots, 1, progress, time_step, parallel)
     csv_path = out / "latency.csv"
     _write_csv(rows, csv_path)
-    return [
-        csv_path,
-        *_plot_sweep(
-            rows, out, "latency", f"{method}, communication latency", "latency_min", conflicts=True
-        ),
-    ]
+    title = f"{method}, communication latency"
+    plots = _plot_sweep(_ok(rows), out, "latency", title, "latency_min", conflicts=True)
+    return _finish(outcomes, [csv_path, *plots])
 
 
 def compare(
@@ -259,6 +278,8 @@ def compare(
     seeds: int = 5,
     time_step: float | None = None,
     progress: Progress | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
     centralized_max_tasks: int = 10,
 ) -> list[Path]:
     """The methods side by side on the small flood sets.
@@ -287,7 +308,7 @@ def compare(
     out.mkdir(parents=True, exist_ok=True)
     sizes = dict(COMPARE_ROBOTS if sizes is None else sizes)
     base = Path(folder) if folder is not None else dataset_dir()
-    scenarios = []
+    scenarios: list[tuple[int, int, str, Scenario]] = []
     for n, m in sizes.items():
         for k in range(1, runs + 1):
             if generated:
@@ -299,28 +320,27 @@ def compare(
                         f"{path}: data set missing; give --dataset DIR or --generate"
                     )
                 sc = load_mat(path)
-            scenarios.append((n, m, sc))
+            # the key a case names its scenario by (and a failed case is reported with)
+            key = sc.name if all(sc.name != s[2] for s in scenarios) else f"{sc.name} #{k}"
+            scenarios.append((n, m, key, sc))
     from .methods import make_method
 
     central = {meth for meth in methods if make_method(meth).centralized}
     jobs = [
-        (n, m, sc, method, seed)
-        for n, m, sc in scenarios
+        (n, sc, Case(key, method, m, seed, 0.0, time_step))
+        for n, m, key, sc in scenarios
         for method in methods
         for seed in (range(seeds) if method == "rnd" else [0])
         if method not in central or n <= centralized_max_tasks
     ]
-    rows = []
-    for k, (n, m, sc, method, seed) in enumerate(jobs):
-        if progress:
-            progress(k / len(jobs), f"{method} {sc.name}")
-        rows.append(
-            _row("compare", simulate(sc, method, robots=m, seed=seed, time_step=time_step), n)
-        )
-    if progress:
-        progress(1.0, "done")
+    by_key = {key: sc for _, _, key, sc in scenarios}
+    outcomes = run_cases(
+        by_key, [c for _, _, c in jobs], workers=workers, scheduler=scheduler, progress=progress
+    )
+    rows = [_row("compare", o, sc, n) for (n, sc, _), o in zip(jobs, outcomes, strict=True)]
     csv_path = out / "compare.csv"
     _write_csv(rows, csv_path)
+    rows = _ok(rows)  # the plots show what ran
     plt = _plt()
     rate = _mean_by(rows, ("method", "tasks"), "completion_rate")
     low = {}
@@ -362,7 +382,7 @@ def compare(
     png = out / "compare.png"
     fig.savefig(png, dpi=120)
     plt.close(fig)
-    return [csv_path, png]
+    return _finish(outcomes, [csv_path, png])
 
 
 # ---------------------------------------------------------------- command line
@@ -384,7 +404,36 @@ def _cmd(args: argparse.Namespace) -> int:
 
     check_output_dir(args.out, "--out")  # before hours of simulation, not after
     bar = ProgressBar(f"experiment {args.experiment}")
-    common = dict(generated=args.generate, time_step=args.time_step, progress=bar.update)
+    common = dict(
+        generated=args.generate,
+        time_step=args.time_step,
+        progress=bar.update,
+        workers=args.workers,
+        scheduler=args.scheduler,
+    )
+    try:
+        files = _run_experiment(args, common)
+    except CasesFailed as exc:
+        # the rest of the sweep is written: list it, then one line per failed case
+        for f in exc.files:
+            print(f)
+        for o in exc.failures:
+            print(
+                f"mrta experiment: error: case {o.case.describe()} failed: {o.error}",
+                file=sys.stderr,
+            )
+        print(
+            f"mrta experiment: {len(exc.failures)} of {exc.total} cases failed "
+            f"(rows with an error in {exc.files[0]})",
+            file=sys.stderr,
+        )
+        return 1
+    for f in files:
+        print(f)
+    return 0
+
+
+def _run_experiment(args: argparse.Namespace, common: dict[str, Any]) -> list[Path]:
     if args.experiment == "compare":
         files = compare(
             args.out,
@@ -409,9 +458,7 @@ def _cmd(args: argparse.Namespace) -> int:
             release=args.experiment == "dynamic",
             **common,
         )
-    for f in files:
-        print(f)
-    return 0
+    return files
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
@@ -487,7 +534,31 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         metavar="MIN",
         help="decide only every MIN minutes like the reference code (default event-driven)",
     )
+    where = p.add_mutually_exclusive_group()
+    where.add_argument(
+        "--workers",
+        type=positive_int,
+        default=None,
+        metavar="N",
+        help=f"run the missions over N processes (default: every core, {default_workers()} "
+        "here; 1: in this process)",
+    )
+    where.add_argument(
+        "--scheduler",
+        type=_scheduler,
+        default=None,
+        metavar="tcp://HOST:PORT",
+        help="run the missions on the workers of a running Dask distributed scheduler "
+        "(they must be able to import mission); the same CSV and plots",
+    )
     p.set_defaults(func=_with_defaults)
+
+
+def _scheduler(text: str) -> str:
+    try:
+        return scheduler_address(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc).removeprefix("--scheduler ")) from None
 
 
 def _with_defaults(args: argparse.Namespace) -> int:
