@@ -1,0 +1,269 @@
+"""Experiments in parallel: a process pool, a Dask LocalCluster, and a Dask scheduler with
+two workers started as their own processes, all on 127.0.0.1.
+
+The same small sweep everywhere: the CSV must be the same byte for byte once the
+timing columns are blanked, a failed case must keep its row (with its parameters and
+the error) while the others complete, and the progress bar must be fed by finished
+cases.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from mission import sweep as sweep_mod
+from mission.experiments import COLUMNS, scalability
+from mission.generator import generate
+from mission.sweep import TIMING_COLUMNS, Case, CasesFailed, run_cases
+from uav_bridge.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+ROBOTS = [1, 2, 4]
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _untimed(path: Path) -> str:
+    """The CSV text with the clock-measured columns blanked (everything else compared)."""
+    rows = list(csv.DictReader(path.open(newline="")))
+    buf = io.StringIO()
+    w = csv.DictWriter(buf, fieldnames=COLUMNS)
+    w.writeheader()
+    for r in rows:
+        w.writerow({k: ("" if k in TIMING_COLUMNS else v) for k, v in r.items()})
+    return buf.getvalue()
+
+
+def _metrics(outcomes):
+    return [
+        {k: v for k, v in o.metrics.items() if k not in TIMING_COLUMNS} if o.ok else o.error
+        for o in outcomes
+    ]
+
+
+@pytest.fixture(scope="module")
+def sequential(tmp_path_factory) -> str:
+    out = tmp_path_factory.mktemp("seq")
+    scalability(out, generated=True, robots=ROBOTS, workers=1)
+    return _untimed(out / "scalability.csv")
+
+
+@pytest.fixture(scope="module")
+def small():
+    sc = generate(120, 5)
+    cases = [
+        Case(sc.name, m, r, seed) for r in (1, 3, 6) for m in ("dec", "rnd") for seed in (0, 1)
+    ]
+    return {sc.name: sc}, cases
+
+
+# ---------------------------------------------------------------- on this machine
+def test_a_process_pool_gives_the_sequential_csv(tmp_path, sequential):
+    scalability(tmp_path, generated=True, robots=ROBOTS, workers=2)
+    text = _untimed(tmp_path / "scalability.csv")
+    assert text == sequential
+    # the timing columns were really filled, by the workers
+    rows = list(csv.DictReader((tmp_path / "scalability.csv").open()))
+    assert all(float(r["wall_time_s"]) > 0 for r in rows)
+    assert (tmp_path / "scalability.png").read_bytes()[:8] == PNG
+
+
+def test_each_case_is_the_same_whatever_the_order_and_progress_counts_finished_cases(small):
+    scenarios, cases = small
+    seen = []
+    forward = run_cases(scenarios, cases, workers=2, progress=lambda f, note: seen.append(f))
+    backward = run_cases(scenarios, cases[::-1], workers=1)
+    assert [o.case for o in forward] == cases  # case order, whatever finished first
+    assert _metrics(forward) == _metrics(backward)[::-1]
+    # seeds of the random method matter: the cases are really different missions
+    rnd = [o.metrics["total_distance_km"] for o in forward if o.case.method == "rnd"]
+    assert len(set(rnd)) > 1
+    # 0 at the start, then one step per finished case, then "done"
+    assert seen[0] == 0.0 and seen[-1] == 1.0
+    steps = seen[1:-1]
+    assert steps == [k / len(cases) for k in range(1, len(cases) + 1)]
+
+
+def test_a_failed_case_keeps_its_row_and_the_sweep_completes(tmp_path):
+    with pytest.raises(CasesFailed) as info:
+        scalability(tmp_path, generated=True, robots=[1, 0, 2], methods=["dec"], workers=2)
+    rows = list(csv.DictReader((tmp_path / "scalability.csv").open()))
+    assert [r["robots"] for r in rows] == ["1", "0", "2"]
+    bad = rows[1]
+    assert (bad["method"], bad["seed"], bad["tasks"], bad["completion_rate"]) == (
+        "dec",
+        "0",
+        "1000",
+        "",
+    )
+    assert bad["error"] == "ValueError: robots is 0; it must be a whole number >= 1"
+    assert all(r["error"] == "" and float(r["completion_rate"]) > 0 for r in (rows[0], rows[2]))
+    exc = info.value
+    assert [o.case.robots for o in exc.failures] == [0] and exc.total == 3
+    assert [p.name for p in exc.files] == ["scalability.csv", "scalability.png"]
+    assert "case dec robots=0 seed=0" in str(exc)
+
+
+def test_a_worker_that_dies_fails_its_case_only(small, monkeypatch):
+    scenarios, cases = small
+    cases = cases[:3]
+    # os._exit in the worker: the pool breaks; the cases are reported, not lost or hung
+    monkeypatch.setattr(sweep_mod, "_run_case", _die_on_rnd)
+    outcomes = run_cases(scenarios, cases, workers=2)
+    assert len(outcomes) == 3 and any(not o.ok for o in outcomes)
+    assert all(o.error and "BrokenProcessPool" in o.error for o in outcomes if not o.ok)
+
+
+def _die_on_rnd(case, scenarios=None):
+    if case.method == "rnd":
+        os._exit(3)
+    return sweep_mod.Outcome(case, metrics={"robots": case.robots})
+
+
+def test_the_command_names_a_failed_case_and_exits_non_zero(tmp_path, capsys, monkeypatch):
+    real = sweep_mod.simulate
+
+    def simulate(sc, method, *, robots, **kw):
+        if robots == 2:
+            raise RuntimeError("injected failure\nover two lines")
+        return real(sc, method, robots=robots, **kw)
+
+    monkeypatch.setattr(sweep_mod, "simulate", simulate)  # in this process: --workers 1
+    argv = ["experiment", "scalability", "--generate", "--robots", "1,2", "--methods", "dec"]
+    assert main([*argv, "--workers", "1", "--out", str(tmp_path)]) == 1
+    out, err = capsys.readouterr()
+    assert out.split() == [str(tmp_path / "scalability.csv"), str(tmp_path / "scalability.png")]
+    lines = [ln for ln in err.splitlines() if ln.startswith("mrta experiment:")]
+    assert lines[0] == (
+        "mrta experiment: error: case dec robots=2 seed=0 latency=0 scenario="
+        f"{_scenario_name()!r} failed: RuntimeError: injected failure over two lines"
+    )
+    assert lines[1].startswith("mrta experiment: 1 of 2 cases failed")
+    assert "Traceback" not in err and "100%" in err
+
+
+def _scenario_name() -> str:
+    return generate(1000, 0).name
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        (["--workers", "0"], "--workers: 0 must be at least 1"),
+        (["--scheduler", "127.0.0.1:8786"], "is not a Dask scheduler address"),
+        (["--workers", "2", "--scheduler", "tcp://127.0.0.1:8786"], "not allowed with"),
+    ],
+)
+def test_bad_parallel_options(tmp_path, capsys, extra, message):
+    with pytest.raises(SystemExit) as info:
+        main(["experiment", "scalability", "--robots", "1", "--out", str(tmp_path), *extra])
+    assert info.value.code == 2
+    err = capsys.readouterr().err
+    assert message in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())  # refused before anything ran
+
+
+def test_no_scheduler_there_is_one_clear_error(small):
+    scenarios, cases = small
+    with pytest.raises(OSError, match=r"no Dask scheduler at tcp://127\.0\.0\.1:\d+"):
+        run_cases(scenarios, cases[:1], scheduler=f"tcp://127.0.0.1:{_free_port()}", timeout=1)
+    with pytest.raises(ValueError, match="workers is 0"):
+        run_cases(scenarios, cases, workers=0)
+    with pytest.raises(ValueError, match="unknown scenarios: 'elsewhere'"):
+        run_cases(scenarios, [Case("elsewhere", "dec", 1)], workers=1)
+
+
+# ---------------------------------------------------------------- on Dask
+distributed = pytest.importorskip("distributed")
+
+
+@pytest.fixture(scope="module")
+def local_cluster():
+    with distributed.LocalCluster(
+        n_workers=2,
+        threads_per_worker=1,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+    ) as cluster:
+        yield cluster.scheduler_address
+
+
+def test_a_local_cluster_gives_the_sequential_csv(tmp_path, sequential, local_cluster):
+    assert local_cluster.startswith("tcp://127.0.0.1:")
+    scalability(tmp_path, generated=True, robots=ROBOTS, scheduler=local_cluster)
+    assert _untimed(tmp_path / "scalability.csv") == sequential
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def separate_cluster(tmp_path_factory):
+    """``dask scheduler`` and two ``dask worker`` processes, on loopback only."""
+    port = _free_port()
+    address = f"tcp://127.0.0.1:{port}"
+    env = dict(
+        os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+    )
+    logs = tmp_path_factory.mktemp("dask")
+    dask = [sys.executable, "-m", "dask"]
+    commands = [
+        [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        *(
+            [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
+             "--no-nanny", "--no-dashboard", "--name", f"w{k}"]
+            for k in (1, 2)
+        ),
+    ]  # fmt: skip
+    procs = []
+    try:
+        for k, cmd in enumerate(commands):
+            log = (logs / f"{k}.log").open("w")
+            procs.append(subprocess.Popen(cmd, env=env, cwd=logs, stdout=log, stderr=log))
+        with distributed.Client(address, timeout=60) as client:
+            client.wait_for_workers(2, timeout=60)
+            workers = client.scheduler_info()["workers"]
+        yield address, workers
+    finally:
+        # workers first: a worker whose scheduler went first waits for it to come back
+        for group in (procs[1:], procs[:1]):
+            for p in group:
+                p.terminate()
+            for p in group:
+                try:
+                    p.wait(10)
+                except subprocess.TimeoutExpired:
+                    p.kill()
+                    p.wait()
+
+
+def test_a_scheduler_and_two_worker_processes_give_the_sequential_csv(
+    tmp_path, sequential, separate_cluster
+):
+    address, workers = separate_cluster
+    assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
+    argv = ["experiment", "scalability", "--generate", "--robots", ",".join(map(str, ROBOTS))]
+    assert main([*argv, "--scheduler", address, "--out", str(tmp_path)]) == 0
+    assert _untimed(tmp_path / "scalability.csv") == sequential
+
+
+def test_a_failed_case_on_the_cluster_is_reported_with_its_parameters(small, separate_cluster):
+    scenarios, cases = small
+    address, _ = separate_cluster
+    bad = Case(cases[0].scenario, "dec", 3, latency=-1.0)
+    outcomes = run_cases(scenarios, [*cases[:4], bad], scheduler=address)
+    assert [o.ok for o in outcomes] == [True] * 4 + [False]
+    assert outcomes[-1].case == bad
+    assert outcomes[-1].error == "ValueError: latency is -1.0; it must be >= 0 minutes"
+    assert _metrics(outcomes[:4]) == _metrics(run_cases(scenarios, cases[:4], workers=1))
