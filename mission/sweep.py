@@ -18,6 +18,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import re
+import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import dataclass
@@ -163,11 +164,18 @@ def _in_process(scenarios, cases) -> Iterator[tuple[int, Outcome]]:
         yield i, _run_case(case, scenarios)
 
 
+def _only_thread() -> bool:
+    return threading.active_count() == 1
+
+
 def _pool_context():
-    # forkserver: workers start from a clean server that has the simulator imported
-    # already (fast), and never fork a process whose threads hold locks (the bridge's
-    # or a test runner's); spawn where there is no forkserver.
     methods = multiprocessing.get_all_start_methods()
+    # fork starts a worker at once (0.6 s sooner than a forkserver here), but only a
+    # process with no other thread is safe to fork: a thread's lock (the bridge's, a
+    # test runner's, a Dask client's) would be copied held. Otherwise a forkserver
+    # that has the simulator imported already; spawn where neither exists.
+    if "fork" in methods and _only_thread():
+        return multiprocessing.get_context("fork")
     if "forkserver" in methods:
         ctx = multiprocessing.get_context("forkserver")
         ctx.set_forkserver_preload(["mission.sweep"])

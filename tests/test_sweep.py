@@ -65,7 +65,10 @@ def small():
 
 
 # ---------------------------------------------------------------- on this machine
-def test_a_process_pool_gives_the_sequential_csv(tmp_path, sequential):
+@pytest.mark.parametrize("threads", [1, 2], ids=["fork", "forkserver"])
+def test_a_process_pool_gives_the_sequential_csv(tmp_path, sequential, monkeypatch, threads):
+    # a process with other threads is not forked: its workers come from a forkserver
+    monkeypatch.setattr(sweep_mod, "_only_thread", lambda: threads == 1)
     scalability(tmp_path, generated=True, robots=ROBOTS, workers=2)
     text = _untimed(tmp_path / "scalability.csv")
     assert text == sequential
