@@ -71,6 +71,7 @@ def main() -> None:
             processes=True,
             host="127.0.0.1",
             dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},  # its HTTP routes
         ) as cluster:
             started = time.perf_counter() - t0
             on_dask = _best(

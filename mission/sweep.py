@@ -204,6 +204,28 @@ def _process_pool(scenarios, cases, workers: int) -> Iterator[tuple[int, Outcome
                 fut.cancel()
 
 
+def _ready() -> bool:
+    # run on each Dask worker: getting here means it could unpickle (import) this module
+    return True
+
+
+def _check_workers(client, address: str, timeout: float) -> None:
+    # a scheduler without workers would hold the cases for ever; a worker that cannot
+    # import mission would fail every case with the same error: say it once, up front
+    try:
+        client.wait_for_workers(1, timeout=timeout)
+    except TimeoutError:
+        raise TimeoutError(
+            f"the Dask scheduler at {address} has no workers (waited {timeout:g} s)"
+        ) from None
+    for worker, answer in sorted(client.run(_ready, on_error="return").items()):
+        if answer is not True:
+            raise ValueError(
+                f"Dask worker {worker} cannot run the missions ({_error_text(answer)}); "
+                "install dec-mrta (or put it on PYTHONPATH) where the workers run"
+            )
+
+
 def _largest_first(cases: Sequence[Case]) -> list[int]:
     # The largest swarms take longest: started first, they do not end the sweep on one
     # busy worker while the others idle. Only the order of starting changes, no result.
@@ -222,6 +244,7 @@ def _dask(scenarios, cases, address: str, timeout: float) -> Iterator[tuple[int,
     except (OSError, TimeoutError) as exc:
         raise OSError(f"no Dask scheduler at {address}: {_error_text(exc)}") from None
     with client:
+        _check_workers(client, address, timeout)
         # sent once to every worker, not once per case
         (shared,) = client.scatter([dict(scenarios)], broadcast=True, hash=False)
         order = _largest_first(cases)
@@ -245,7 +268,7 @@ def run_cases(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: Progress | None = None,
-    timeout: float = 30.0,
+    timeout: float = 10.0,
 ) -> list[Outcome]:
     """Run every case, in parallel, and give back their outcomes in case order.
 
@@ -263,7 +286,7 @@ def run_cases(
     progress : callable, optional
         ``progress(fraction, note)``, called as each case finishes.
     timeout : float
-        Seconds to wait for the scheduler to answer.
+        Seconds to wait for the scheduler to answer, and for it to have a worker.
 
     Returns
     -------
@@ -276,6 +299,8 @@ def run_cases(
         On a bad `workers` or `scheduler`, or a case naming an unknown scenario.
     OSError
         If the scheduler cannot be reached.
+    TimeoutError
+        If it has no worker.
     """
     cases = list(cases)
     if workers is not None and (

@@ -195,14 +195,47 @@ def local_cluster():
         processes=True,
         host="127.0.0.1",
         dashboard_address=None,
+        # without an address the scheduler's HTTP routes (served even with no dashboard)
+        # would take port 8787, shared with whoever else runs a scheduler here
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
     ) as cluster:
-        yield cluster.scheduler_address
+        yield cluster
+
+
+def _listening(pids) -> set[str]:
+    """The addresses the processes listen on (TCP)."""
+    import psutil
+
+    found = set()
+    for pid in pids:
+        for c in psutil.Process(pid).net_connections(kind="tcp"):
+            if c.status == psutil.CONN_LISTEN:
+                found.add(c.laddr.ip)
+    return found
 
 
 def test_a_local_cluster_gives_the_sequential_csv(tmp_path, sequential, local_cluster):
-    assert local_cluster.startswith("tcp://127.0.0.1:")
-    scalability(tmp_path, generated=True, robots=ROBOTS, scheduler=local_cluster)
+    import psutil
+
+    address = local_cluster.scheduler_address
+    assert address.startswith("tcp://127.0.0.1:")
+    assert local_cluster.scheduler.http_server.address == "127.0.0.1"
+    assert _listening(p.pid for p in psutil.Process().children(recursive=True)) == {"127.0.0.1"}
+    scalability(tmp_path, generated=True, robots=ROBOTS, scheduler=address)
     assert _untimed(tmp_path / "scalability.csv") == sequential
+
+
+def test_a_scheduler_without_workers_is_one_clear_error(small):
+    scenarios, cases = small
+    with distributed.LocalCluster(
+        n_workers=0,
+        processes=True,
+        host="127.0.0.1",
+        dashboard_address=None,
+        scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
+    ) as empty:
+        with pytest.raises(TimeoutError, match=r"has no workers \(waited 0\.5 s\)"):
+            run_cases(scenarios, cases[:1], scheduler=empty.scheduler_address, timeout=0.5)
 
 
 def _free_port() -> int:
@@ -213,7 +246,12 @@ def _free_port() -> int:
 
 @pytest.fixture(scope="module")
 def separate_cluster(tmp_path_factory):
-    """``dask scheduler`` and two ``dask worker`` processes, on loopback only."""
+    """``dask scheduler`` and two ``dask worker`` processes, on loopback only.
+
+    ``--no-dashboard`` alone still serves HTTP routes on 0.0.0.0 (scheduler: port
+    8787, workers: a free port): ``--dashboard-address 127.0.0.1:0`` keeps them on
+    loopback too.
+    """
     port = _free_port()
     address = f"tcp://127.0.0.1:{port}"
     env = dict(
@@ -221,11 +259,12 @@ def separate_cluster(tmp_path_factory):
     )
     logs = tmp_path_factory.mktemp("dask")
     dask = [sys.executable, "-m", "dask"]
+    http = ["--no-dashboard", "--dashboard-address", "127.0.0.1:0"]
     commands = [
-        [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), "--no-dashboard"],
+        [*dask, "scheduler", "--host", "127.0.0.1", "--port", str(port), *http],
         *(
             [*dask, "worker", address, "--host", "127.0.0.1", "--nthreads", "1",
-             "--no-nanny", "--no-dashboard", "--name", f"w{k}"]
+             "--no-nanny", *http, "--name", f"w{k}"]
             for k in (1, 2)
         ),
     ]  # fmt: skip
@@ -237,7 +276,7 @@ def separate_cluster(tmp_path_factory):
         with distributed.Client(address, timeout=60) as client:
             client.wait_for_workers(2, timeout=60)
             workers = client.scheduler_info()["workers"]
-        yield address, workers
+        yield address, workers, [p.pid for p in procs]
     finally:
         # workers first: a worker whose scheduler went first waits for it to come back
         for group in (procs[1:], procs[:1]):
@@ -254,8 +293,9 @@ def separate_cluster(tmp_path_factory):
 def test_a_scheduler_and_two_worker_processes_give_the_sequential_csv(
     tmp_path, sequential, separate_cluster
 ):
-    address, workers = separate_cluster
+    address, workers, pids = separate_cluster
     assert len(workers) == 2 and all(w.startswith("tcp://127.0.0.1:") for w in workers)
+    assert _listening(pids) == {"127.0.0.1"}
     argv = ["experiment", "scalability", "--generate", "--robots", ",".join(map(str, ROBOTS))]
     assert main([*argv, "--scheduler", address, "--out", str(tmp_path)]) == 0
     assert _untimed(tmp_path / "scalability.csv") == sequential
@@ -263,7 +303,7 @@ def test_a_scheduler_and_two_worker_processes_give_the_sequential_csv(
 
 def test_a_failed_case_on_the_cluster_is_reported_with_its_parameters(small, separate_cluster):
     scenarios, cases = small
-    address, _ = separate_cluster
+    address, _, _ = separate_cluster
     bad = Case(cases[0].scenario, "dec", 3, latency=-1.0)
     outcomes = run_cases(scenarios, [*cases[:4], bad], scheduler=address)
     assert [o.ok for o in outcomes] == [True] * 4 + [False]
