@@ -472,7 +472,9 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "dynamic: the same with tasks released during the mission (500 known, 13 more "
             "every 13 minutes); latency: dec with 0 and 1 minute of communication latency. "
             "Writes EXPERIMENT.csv (one row per mission) and EXPERIMENT.png into --out, "
-            "with a progress bar on stderr."
+            "with a progress bar on stderr. The missions run over every core (--workers) or "
+            "on a Dask cluster (--scheduler), with the same results; a failed mission keeps "
+            "its row, with the error, and the command then exits 1 naming it."
         ),
         epilog="example: mrta experiment scalability --out results/",
     )
