@@ -21,6 +21,7 @@ import re
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from numbers import Integral
 from typing import Any
@@ -183,13 +184,19 @@ def _pool_context():
     return multiprocessing.get_context("spawn")
 
 
-def _process_pool(scenarios, cases, workers: int) -> Iterator[tuple[int, Outcome]]:
-    with ProcessPoolExecutor(
+def _pool(ctx, scenarios, workers: int) -> ProcessPoolExecutor:
+    return ProcessPoolExecutor(
         max_workers=workers,
-        mp_context=_pool_context(),
+        mp_context=ctx,
         initializer=_keep_scenarios,
         initargs=(dict(scenarios),),
-    ) as pool:
+    )
+
+
+def _process_pool(scenarios, cases, workers: int) -> Iterator[tuple[int, Outcome]]:
+    ctx = _pool_context()
+    broken: list[int] = []
+    with _pool(ctx, scenarios, workers) as pool:
         pending = {pool.submit(_run_case, cases[i]): i for i in _largest_first(cases)}
         try:
             while pending:
@@ -197,11 +204,30 @@ def _process_pool(scenarios, cases, workers: int) -> Iterator[tuple[int, Outcome
                 for fut in done:
                     i = pending.pop(fut)
                     exc = fut.exception()
-                    # a worker that died (killed, out of memory) fails its case, not the sweep
-                    yield i, Outcome(cases[i], error=_error_text(exc)) if exc else fut.result()
+                    if isinstance(exc, BrokenProcessPool):
+                        broken.append(i)
+                    elif exc is not None:  # could not be sent or sent back
+                        yield i, Outcome(cases[i], error=_error_text(exc))
+                    else:
+                        yield i, fut.result()
         finally:
             for fut in pending:
                 fut.cancel()
+    # A worker died (killed, out of memory, a crash in C): the pool takes every case
+    # not yet finished down with it, and which one killed it is unknown. Each of them
+    # runs again alone, so only a case that kills its own process fails.
+    for i in sorted(broken):
+        with _pool(ctx, scenarios, 1) as alone:
+            fut = alone.submit(_run_case, cases[i])
+            try:
+                yield i, fut.result()
+            except BrokenProcessPool:
+                yield i, Outcome(cases[i], error=_DIED)
+            except Exception as exc:
+                yield i, Outcome(cases[i], error=_error_text(exc))
+
+
+_DIED = "the worker process running it died (killed, out of memory or crashed)"
 
 
 def _ready() -> bool:

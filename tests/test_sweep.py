@@ -116,12 +116,17 @@ def test_a_failed_case_keeps_its_row_and_the_sweep_completes(tmp_path):
 
 def test_a_worker_that_dies_fails_its_case_only(small, monkeypatch):
     scenarios, cases = small
-    cases = cases[:3]
-    # os._exit in the worker: the pool breaks; the cases are reported, not lost or hung
+    cases = cases[:6]  # dec and rnd, one and three robots
+    # os._exit in the worker breaks the pool and every case still in it: those run
+    # again one by one, and only the case that kills its own process fails
     monkeypatch.setattr(sweep_mod, "_run_case", _die_on_rnd)
     outcomes = run_cases(scenarios, cases, workers=2)
-    assert len(outcomes) == 3 and any(not o.ok for o in outcomes)
-    assert all(o.error and "BrokenProcessPool" in o.error for o in outcomes if not o.ok)
+    assert [o.case for o in outcomes] == cases
+    for o in outcomes:
+        if o.case.method == "rnd":
+            assert o.error.startswith("the worker process running it died (killed")
+        else:
+            assert o.ok and o.metrics == {"robots": o.case.robots}
 
 
 def _die_on_rnd(case, scenarios=None):
