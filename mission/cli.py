@@ -217,7 +217,7 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
 
 
 def add_parser(sub: argparse._SubParsersAction) -> None:
-    from .experiments import add_parser as add_experiment
+    from .experiment_cli import add_parser as add_experiment
 
     _add_allocate(sub)
     _add_simulate(sub)

@@ -34,6 +34,7 @@ __all__ = [
     "Case",
     "CasesFailed",
     "Outcome",
+    "SweepInterrupted",
     "default_workers",
     "run_cases",
     "scheduler_address",
@@ -108,6 +109,15 @@ class CasesFailed(RuntimeError):
             f"{len(self.failures)} of {total} cases failed; first: case "
             f"{first.case.describe()}: {first.error}{more}"
         )
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Ctrl-C during a sweep; `outcomes` holds the cases finished by then, in case order."""
+
+    def __init__(self, outcomes: Sequence[Outcome], total: int) -> None:
+        self.outcomes, self.total = list(outcomes), total
+        self.files: list[Any] = []  # what the caller wrote of them
+        super().__init__(f"interrupted after {len(self.outcomes)} of {total} cases")
 
 
 def default_workers() -> int:
@@ -327,6 +337,8 @@ def run_cases(
         If the scheduler cannot be reached.
     TimeoutError
         If it has no worker.
+    SweepInterrupted
+        On Ctrl-C (a KeyboardInterrupt), with the outcomes of the cases finished.
     """
     cases = list(cases)
     if workers is not None and (
@@ -342,14 +354,18 @@ def run_cases(
         n = min(default_workers() if workers is None else int(workers), len(cases))
         runs = _in_process(scenarios, cases) if n <= 1 else _process_pool(scenarios, cases, n)
     outcomes: list[Outcome | None] = [None] * len(cases)
-    if progress and cases:
-        progress(0.0, f"{len(cases)} cases")
-    for done, (i, outcome) in enumerate(runs, 1):
-        outcomes[i] = outcome
-        if progress:
-            c = outcome.case
-            note = f"{c.method} m={c.robots} L={c.latency:g}" + ("" if outcome.ok else " FAILED")
-            progress(done / len(cases), note)
+    try:
+        if progress and cases:
+            progress(0.0, f"{len(cases)} cases")
+        for done, (i, outcome) in enumerate(runs, 1):
+            outcomes[i] = outcome
+            if progress:
+                c = outcome.case
+                failed = "" if outcome.ok else " FAILED"
+                progress(done / len(cases), f"{c.method} m={c.robots} L={c.latency:g}{failed}")
+    except KeyboardInterrupt:
+        # what finished is kept: the caller writes it before giving up
+        raise SweepInterrupted([o for o in outcomes if o is not None], len(cases)) from None
     if progress:
         progress(1.0, "done")
     return outcomes  # type: ignore[return-value]

@@ -22,7 +22,7 @@ import pytest
 from mission import sweep as sweep_mod
 from mission.experiments import COLUMNS, scalability
 from mission.generator import generate
-from mission.sweep import TIMING_COLUMNS, Case, CasesFailed, run_cases
+from mission.sweep import TIMING_COLUMNS, Case, CasesFailed, SweepInterrupted, run_cases
 from uav_bridge.cli import main
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -159,6 +159,39 @@ def test_the_command_names_a_failed_case_and_exits_non_zero(tmp_path, capsys, mo
 
 def _scenario_name() -> str:
     return generate(1000, 0).name
+
+
+def test_ctrl_c_keeps_the_cases_finished(tmp_path, capsys, monkeypatch):
+    def progress(fraction, note):
+        if fraction >= 2 / 3:  # Ctrl-C as the second of three cases finishes
+            raise KeyboardInterrupt
+
+    with pytest.raises(SweepInterrupted) as info:
+        scalability(
+            tmp_path,
+            generated=True,
+            robots=[1, 2, 3],
+            methods=["dec"],
+            progress=progress,
+            workers=1,
+        )
+    assert len(info.value.outcomes) == 2 and info.value.total == 3
+    rows = list(csv.DictReader((tmp_path / "scalability.csv").open()))
+    assert [r["robots"] for r in rows] == ["1", "2"] and all(not r["error"] for r in rows)
+    # the command: what was written, then the usual interruption
+    monkeypatch.setattr(
+        "mission.experiment_cli.ProgressBar.update", lambda self, f, n="": progress(f, n)
+    )
+    argv = ["experiment", "scalability", "--generate", "--robots", "1,2,3", "--methods", "dec"]
+    assert main([*argv, "--workers", "2", "--out", str(tmp_path / "cli")]) == 130
+    err = capsys.readouterr().err.splitlines()
+    assert err[-2] == (
+        f"mrta experiment: 2 of 3 cases finished, written to {tmp_path / 'cli' / 'scalability.csv'}"
+    )
+    assert err[-1] == "mrta: interrupted"
+    rows = list(csv.DictReader((tmp_path / "cli" / "scalability.csv").open()))
+    robots = [int(r["robots"]) for r in rows]
+    assert len(robots) == 2 and robots == sorted(robots)  # in case order
 
 
 @pytest.mark.parametrize(
