@@ -214,6 +214,9 @@ def _process_pool(scenarios, cases, workers: int) -> Iterator[tuple[int, Outcome
                 for fut in done:
                     i = pending.pop(fut)
                     exc = fut.exception()
+                    if isinstance(exc, KeyboardInterrupt):
+                        # Ctrl-C reached a worker (same process group) before this process
+                        raise KeyboardInterrupt
                     if isinstance(exc, BrokenProcessPool):
                         broken.append(i)
                     elif exc is not None:  # could not be sent or sent back
