@@ -52,7 +52,8 @@ def _cmd(args: argparse.Namespace) -> int:
         # the rest of the sweep is written: list it, then one line per failed case
         for f in exc.files:
             print(f)
-        for o in exc.failures:
+        # a cluster-wide fault fails every case the same way: the CSV has them all
+        for o in exc.failures[:_SHOWN_FAILURES]:
             print(
                 f"mrta experiment: error: case {o.case.describe()} failed: {o.error}",
                 file=sys.stderr,
@@ -66,6 +67,9 @@ def _cmd(args: argparse.Namespace) -> int:
     for f in files:
         print(f)
     return 0
+
+
+_SHOWN_FAILURES = 10
 
 
 def _run_experiment(args: argparse.Namespace, common: dict[str, Any]) -> list[Path]:

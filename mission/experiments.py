@@ -196,7 +196,8 @@ def _plot_sweep(
         )
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
-        ax.legend()
+        if series:  # none when every case failed: the axes stay, empty
+            ax.legend()
     fig.tight_layout()
     path = out / f"{name}.png"
     fig.savefig(path, dpi=120)

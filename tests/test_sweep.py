@@ -155,6 +155,15 @@ def test_the_command_names_a_failed_case_and_exits_non_zero(tmp_path, capsys, mo
     )
     assert lines[1].startswith("mrta experiment: 1 of 2 cases failed")
     assert "Traceback" not in err and "100%" in err
+    # many failures: the first ten named, all of them in the CSV
+    monkeypatch.setattr(sweep_mod, "simulate", lambda *a, **k: 1 / 0)
+    robots = ",".join(map(str, range(1, 13)))
+    argv = ["experiment", "latency", "--generate", "--robots", robots, "--latencies", "0"]
+    assert main([*argv, "--workers", "1", "--out", str(tmp_path)]) == 1
+    lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("mrta experiment")]
+    assert len(lines) == 11 and lines[0].endswith("failed: ZeroDivisionError: division by zero")
+    assert lines[-1].startswith("mrta experiment: 12 of 12 cases failed")
+    assert len(list(csv.DictReader((tmp_path / "latency.csv").open()))) == 12
 
 
 def _scenario_name() -> str:
