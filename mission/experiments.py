@@ -6,7 +6,9 @@
 - dynamic: the same with tasks released during the mission (:func:`dynamic_release`).
 - latency: Dec-MRTA with 0 and 1 minute of communication latency, 1 to 100 robots.
 
-Each writes a CSV (one row per simulated mission) and PNG plots into a folder.
+Each writes a CSV (one row per simulated mission) and PNG plots into a folder. The
+missions run in parallel (:mod:`mission.sweep`: processes or a Dask cluster); a failed
+one keeps its row, with its parameters and the error in the ``error`` column.
 """
 
 from __future__ import annotations
@@ -239,11 +241,23 @@ def scalability(
         The dynamic case: 500 tasks known at the start, 13 more every 13 minutes.
     time_step : float, optional
         Fixed-step decisions (see :func:`simulate`).
+    progress : callable, optional
+        ``progress(fraction, note)`` as each mission finishes.
+    workers, scheduler
+        Where the missions run: see :func:`mission.sweep.run_cases` (default every
+        core of this machine). The results are the same but for the timing columns.
 
     Returns
     -------
     list of Path
         The files written.
+
+    Raises
+    ------
+    CasesFailed
+        After writing the files, if some missions failed (their rows carry the error).
+    SweepInterrupted
+        On Ctrl-C, after writing the CSV of the missions finished.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -280,7 +294,8 @@ def latency(
     """Dec-MRTA on the 1000-task set with and without communication latency.
 
     Writes ``latency.csv`` and ``latency.png`` (completion against robots, one
-    line per latency, and the conflicts it caused).
+    line per latency, and the conflicts it caused). Runs its missions, and fails, as
+    :func:`scalability` does.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -330,6 +345,18 @@ def compare(
     centralized_max_tasks : int
         Centralized planners (ilp, vrp) run only on sets of at most this many
         tasks: the ILP does not finish on the 50-task sets in reasonable time.
+    progress : callable, optional
+        ``progress(fraction, note)`` as each mission finishes.
+    workers, scheduler
+        Where the missions run: see :func:`mission.sweep.run_cases` (default every
+        core of this machine). The results are the same but for the timing columns.
+
+    Raises
+    ------
+    CasesFailed
+        After writing the files, if some missions failed (their rows carry the error).
+    SweepInterrupted
+        On Ctrl-C, after writing the CSV of the missions finished.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
