@@ -292,10 +292,11 @@ def _dask(scenarios, cases, address: str, timeout: float) -> Iterator[tuple[int,
         try:
             for fut in as_completed(futures, loop=client.loop):
                 i = index[fut.key]
-                if fut.status == "error":  # a worker lost, a case that could not be unpickled
-                    yield i, Outcome(cases[i], error=_error_text(fut.exception()))
-                else:
-                    yield i, fut.result()
+                try:
+                    outcome = fut.result()
+                except Exception as exc:  # a worker lost (KilledWorker), a case cancelled
+                    outcome = Outcome(cases[i], error=_error_text(exc))
+                yield i, outcome
         finally:
             client.cancel([f for f in futures if not f.done()])
 

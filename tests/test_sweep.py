@@ -15,6 +15,7 @@ import os
 import socket
 import subprocess
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
@@ -270,6 +271,45 @@ def test_a_local_cluster_gives_the_sequential_csv(tmp_path, sequential, local_cl
     assert _listening(p.pid for p in psutil.Process().children(recursive=True)) == {"127.0.0.1"}
     scalability(tmp_path, generated=True, robots=ROBOTS, scheduler=address)
     assert _untimed(tmp_path / "scalability.csv") == sequential
+
+
+@dataclass(frozen=True)
+class _KillerCase(Case):
+    """A case that kills the Dask worker process that reads it (not the test's process)."""
+
+    home: int = os.getpid()
+
+    def __getattribute__(self, name):
+        if name == "method" and os.getpid() != object.__getattribute__(self, "home"):
+            os._exit(7)
+        return super().__getattribute__(name)
+
+
+def test_a_case_that_kills_its_dask_worker_is_reported_and_the_rest_run(small, local_cluster):
+    scenarios, cases = small
+    sched = local_cluster.scheduler
+    # no retry on another worker (Dask's allowed-failures, 3 by default, would kill
+    # four workers first): the case fails as the worker dies
+    before, sched.allowed_failures = sched.allowed_failures, 0
+    try:
+        killer = _KillerCase(cases[0].scenario, "dec", 2)
+        outcomes = run_cases(
+            scenarios, [*cases[:3], killer], scheduler=local_cluster.scheduler_address
+        )
+    finally:
+        sched.allowed_failures = before
+    assert [o.case for o in outcomes] == [*cases[:3], killer]
+    assert outcomes[-1].error.startswith("KilledWorker: Attempted to run task")
+    # a case queued on the same worker may die with it; the others ran, as they do alone
+    assert all(o.error.startswith("KilledWorker") for o in outcomes if not o.ok)
+    alone = run_cases(scenarios, cases[:3], workers=1)
+    assert any(o.ok for o in outcomes[:3])
+    assert all(
+        m == a
+        for m, a in zip(_metrics(outcomes[:3]), _metrics(alone), strict=True)
+        if isinstance(m, dict)
+    )
+    local_cluster.wait_for_workers(2, timeout=60)  # the nanny starts a new one
 
 
 def test_a_scheduler_without_workers_is_one_clear_error(small):
