@@ -18,6 +18,7 @@ from __future__ import annotations
 import multiprocessing
 import os
 import re
+import socket
 import threading
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
@@ -271,6 +272,20 @@ def _largest_first(cases: Sequence[Case]) -> list[int]:
     return sorted(range(len(cases)), key=lambda i: (-cases[i].robots, i))
 
 
+def _knock(address: str, timeout: float) -> None:
+    # Dask retries a refused connection until its timeout: a port with nobody on it
+    # is known at once
+    scheme, _, rest = address.partition("://")
+    host, _, port = rest.rstrip("/").rpartition(":")
+    if scheme != "tcp" or not port:
+        return
+    try:
+        socket.create_connection((host, int(port)), timeout=timeout).close()
+    except OSError as exc:
+        reason = exc.strerror or type(exc).__name__
+        raise OSError(f"no Dask scheduler at {address}: {reason}") from None
+
+
 def _dask(scenarios, cases, address: str, timeout: float) -> Iterator[tuple[int, Outcome]]:
     try:
         from distributed import Client, as_completed
@@ -278,6 +293,7 @@ def _dask(scenarios, cases, address: str, timeout: float) -> Iterator[tuple[int,
         raise ValueError(
             '--scheduler needs Dask distributed: pip install "dask[distributed]"'
         ) from None
+    _knock(address, timeout)
     try:
         client = Client(address, timeout=timeout, set_as_default=False)
     except (OSError, TimeoutError) as exc:

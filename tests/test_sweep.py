@@ -15,6 +15,7 @@ import os
 import socket
 import subprocess
 import sys
+import time
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -223,8 +224,11 @@ def test_bad_parallel_options(tmp_path, capsys, extra, message):
 
 def test_no_scheduler_there_is_one_clear_error(small):
     scenarios, cases = small
-    with pytest.raises(OSError, match=r"no Dask scheduler at tcp://127\.0\.0\.1:\d+"):
-        run_cases(scenarios, cases[:1], scheduler=f"tcp://127.0.0.1:{_free_port()}", timeout=1)
+    address = f"tcp://127.0.0.1:{_free_port()}"
+    t0 = time.monotonic()
+    with pytest.raises(OSError, match=rf"^no Dask scheduler at {address}: Connection refused$"):
+        run_cases(scenarios, cases[:1], scheduler=address)
+    assert time.monotonic() - t0 < 2  # not Dask's 10 s of retries
     with pytest.raises(ValueError, match="workers is 0"):
         run_cases(scenarios, cases, workers=0)
     with pytest.raises(ValueError, match="unknown scenarios: 'elsewhere'"):
