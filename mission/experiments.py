@@ -6,12 +6,13 @@
 - dynamic: the same with tasks released during the mission (:func:`dynamic_release`).
 - latency: Dec-MRTA with 0 and 1 minute of communication latency, 1 to 100 robots.
 
-Each writes a CSV (one row per simulated mission) and PNG plots into a folder.
+Each writes a CSV (one row per simulated mission) and PNG plots into a folder. The
+missions run in parallel (:mod:`mission.sweep`: processes or a Dask cluster); a failed
+one keeps its row, with its parameters and the error in the ``error`` column.
 """
 
 from __future__ import annotations
 
-import argparse
 import csv
 import os
 from collections.abc import Callable, Sequence
@@ -20,13 +21,17 @@ from typing import Any
 
 import numpy as np
 
-from .argtypes import float_list, int_list, positive, positive_int
 from .datasets import dataset_dir, flood_set, load_mat
 from .domain import Scenario
 from .generator import generate
-from .progress import ProgressBar
 from .scenario import dynamic_release
-from .simulator import simulate
+from .sweep import (
+    Case,
+    CasesFailed,
+    Outcome,
+    SweepInterrupted,
+    run_cases,
+)
 
 __all__ = ["compare", "dynamic", "latency", "scalability"]
 
@@ -50,15 +55,36 @@ COLUMNS = (
     "compute_time_s_total",
     "conflicts",
     "wall_time_s",
+    "error",
 )
+# The columns a failed case still has: what it was asked to run.
+CASE_COLUMNS = ("experiment", "scenario", "tasks", "method", "robots", "seed", "latency_min")
 
 Progress = Callable[[float, str], None]
 
 
-def _row(experiment: str, res, n: int) -> dict[str, Any]:
-    d = res.to_dict(routes=False)
-    d.update(experiment=experiment, tasks=n)
-    return {k: d[k] for k in COLUMNS}
+def _row(experiment: str, out: Outcome, sc: Scenario, n: int) -> dict[str, Any]:
+    if out.metrics is not None:
+        d = dict(out.metrics, experiment=experiment, tasks=n, error="")
+        return {k: d[k] for k in COLUMNS}
+    # a failed case keeps its row, with what it was asked to run and why it failed
+    c = out.case
+    row = dict.fromkeys(COLUMNS, "")
+    asked = (experiment, sc.name, n, c.method, c.robots, c.seed, c.latency)
+    row.update(zip(CASE_COLUMNS, asked, strict=True), error=out.error)
+    return row
+
+
+def _ok(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    return [r for r in rows if not r["error"]]
+
+
+def _finish(outcomes: Sequence[Outcome], files: list[Path]) -> list[Path]:
+    """The files written, or :class:`CasesFailed` naming the failed cases once they are."""
+    failed = [o for o in outcomes if not o.ok]
+    if failed:
+        raise CasesFailed(failed, files, len(outcomes))
+    return files
 
 
 def _write_csv(rows: list[dict[str, Any]], path: Path) -> None:
@@ -103,22 +129,42 @@ def _sweep(
     seeds: int,
     progress: Progress | None,
     time_step: float | None,
-) -> list[dict[str, Any]]:
-    jobs = [
-        (method, m, lat, seed)
+    parallel: dict[str, Any],
+    csv_path: Path,
+) -> tuple[list[Outcome], list[dict[str, Any]]]:
+    cases = [
+        Case(sc.name, method, m, seed, lat, time_step)
         for m in robots
         for method, base_seed, lat in runs
         for seed in (range(base_seed, base_seed + seeds) if method == "rnd" else [base_seed])
     ]
-    rows = []
-    for k, (method, m, lat, seed) in enumerate(jobs):
-        if progress:
-            progress(k / len(jobs), f"{method} m={m} L={lat:g}")
-        res = simulate(sc, method, robots=m, seed=seed, latency=lat, time_step=time_step)
-        rows.append(_row(experiment, res, len(sc.tasks)))
-    if progress:
-        progress(1.0, "done")
-    return rows
+    jobs = [(len(sc.tasks), c) for c in cases]
+    return _run_and_write(experiment, {sc.name: sc}, jobs, csv_path, progress, parallel)
+
+
+def _run_and_write(
+    experiment: str,
+    scenarios: dict[str, Scenario],
+    jobs: list[tuple[int, Case]],
+    csv_path: Path,
+    progress: Progress | None,
+    parallel: dict[str, Any],
+) -> tuple[list[Outcome], list[dict[str, Any]]]:
+    """Run the cases (``(tasks, case)``), write the CSV; on Ctrl-C, what had finished."""
+    tasks = {c: n for n, c in jobs}
+
+    def rows(outcomes):
+        return [_row(experiment, o, scenarios[o.case.scenario], tasks[o.case]) for o in outcomes]
+
+    try:
+        outcomes = run_cases(scenarios, [c for _, c in jobs], progress=progress, **parallel)
+    except SweepInterrupted as exc:
+        _write_csv(rows(exc.outcomes), csv_path)
+        exc.files = [csv_path]
+        raise
+    done = rows(outcomes)
+    _write_csv(done, csv_path)
+    return outcomes, done
 
 
 def _plot_sweep(
@@ -152,7 +198,8 @@ def _plot_sweep(
         )
     for ax in (ax1, ax2):
         ax.grid(alpha=0.3)
-        ax.legend()
+        if series:  # none when every case failed: the axes stay, empty
+            ax.legend()
     fig.tight_layout()
     path = out / f"{name}.png"
     fig.savefig(path, dpi=120)
@@ -171,6 +218,8 @@ def scalability(
     release: bool = False,
     time_step: float | None = None,
     progress: Progress | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> list[Path]:
     """Completion and compute time on the 1000-task set as robots are added.
 
@@ -192,11 +241,23 @@ def scalability(
         The dynamic case: 500 tasks known at the start, 13 more every 13 minutes.
     time_step : float, optional
         Fixed-step decisions (see :func:`simulate`).
+    progress : callable, optional
+        ``progress(fraction, note)`` as each mission finishes.
+    workers, scheduler
+        Where the missions run: see :func:`mission.sweep.run_cases` (default every
+        core of this machine). The results are the same but for the timing columns.
 
     Returns
     -------
     list of Path
         The files written.
+
+    Raises
+    ------
+    CasesFailed
+        After writing the files, if some missions failed (their rows carry the error).
+    SweepInterrupted
+        On Ctrl-C, after writing the CSV of the missions finished.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -204,11 +265,12 @@ def scalability(
     name = "dynamic" if release else "scalability"
     if release:
         sc = dynamic_release(sc)
-    rows = _sweep(name, sc, [(m, 0, 0.0) for m in methods], robots, seeds, progress, time_step)
+    parallel = dict(workers=workers, scheduler=scheduler)
+    runs = [(m, 0, 0.0) for m in methods]
     csv_path = out / f"{name}.csv"
-    _write_csv(rows, csv_path)
+    outcomes, rows = _sweep(name, sc, runs, robots, seeds, progress, time_step, parallel, csv_path)
     title = f"{len(sc.tasks)} tasks" + (", dynamic release" if release else ", static")
-    return [csv_path, *_plot_sweep(rows, out, name, title, "method")]
+    return _finish(outcomes, [csv_path, *_plot_sweep(_ok(rows), out, name, title, "method")])
 
 
 def dynamic(out: str | os.PathLike, **kwargs: Any) -> list[Path]:
@@ -226,26 +288,25 @@ def latency(
     method: str = "dec",
     time_step: float | None = None,
     progress: Progress | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> list[Path]:
     """Dec-MRTA on the 1000-task set with and without communication latency.
 
     Writes ``latency.csv`` and ``latency.png`` (completion against robots, one
-    line per latency, and the conflicts it caused).
+    line per latency, and the conflicts it caused). Runs its missions, and fails, as
+    :func:`scalability` does.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sc = _big_scenario(dataset, generated)
-    rows = _sweep(
-        "latency", sc, [(method, 0, float(v)) for v in latencies], robots, 1, progress, time_step
-    )
+    runs = [(method, 0, float(v)) for v in latencies]
+    parallel = dict(workers=workers, scheduler=scheduler)
     csv_path = out / "latency.csv"
-    _write_csv(rows, csv_path)
-    return [
-        csv_path,
-        *_plot_sweep(
-            rows, out, "latency", f"{method}, communication latency", "latency_min", conflicts=True
-        ),
-    ]
+    outcomes, rows = _sweep("latency", sc, runs, robots, 1, progress, time_step, parallel, csv_path)
+    title = f"{method}, communication latency"
+    plots = _plot_sweep(_ok(rows), out, "latency", title, "latency_min", conflicts=True)
+    return _finish(outcomes, [csv_path, *plots])
 
 
 def compare(
@@ -259,6 +320,8 @@ def compare(
     seeds: int = 5,
     time_step: float | None = None,
     progress: Progress | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
     centralized_max_tasks: int = 10,
 ) -> list[Path]:
     """The methods side by side on the small flood sets.
@@ -282,12 +345,24 @@ def compare(
     centralized_max_tasks : int
         Centralized planners (ilp, vrp) run only on sets of at most this many
         tasks: the ILP does not finish on the 50-task sets in reasonable time.
+    progress : callable, optional
+        ``progress(fraction, note)`` as each mission finishes.
+    workers, scheduler
+        Where the missions run: see :func:`mission.sweep.run_cases` (default every
+        core of this machine). The results are the same but for the timing columns.
+
+    Raises
+    ------
+    CasesFailed
+        After writing the files, if some missions failed (their rows carry the error).
+    SweepInterrupted
+        On Ctrl-C, after writing the CSV of the missions finished.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sizes = dict(COMPARE_ROBOTS if sizes is None else sizes)
     base = Path(folder) if folder is not None else dataset_dir()
-    scenarios = []
+    scenarios: list[tuple[int, int, str, Scenario]] = []
     for n, m in sizes.items():
         for k in range(1, runs + 1):
             if generated:
@@ -299,28 +374,24 @@ def compare(
                         f"{path}: data set missing; give --dataset DIR or --generate"
                     )
                 sc = load_mat(path)
-            scenarios.append((n, m, sc))
+            # the key a case names its scenario by (and a failed case is reported with)
+            key = sc.name if all(sc.name != s[2] for s in scenarios) else f"{sc.name} #{k}"
+            scenarios.append((n, m, key, sc))
     from .methods import make_method
 
     central = {meth for meth in methods if make_method(meth).centralized}
     jobs = [
-        (n, m, sc, method, seed)
-        for n, m, sc in scenarios
+        (n, Case(key, method, m, seed, 0.0, time_step))
+        for n, m, key, sc in scenarios
         for method in methods
         for seed in (range(seeds) if method == "rnd" else [0])
         if method not in central or n <= centralized_max_tasks
     ]
-    rows = []
-    for k, (n, m, sc, method, seed) in enumerate(jobs):
-        if progress:
-            progress(k / len(jobs), f"{method} {sc.name}")
-        rows.append(
-            _row("compare", simulate(sc, method, robots=m, seed=seed, time_step=time_step), n)
-        )
-    if progress:
-        progress(1.0, "done")
+    by_key = {key: sc for _, _, key, sc in scenarios}
     csv_path = out / "compare.csv"
-    _write_csv(rows, csv_path)
+    parallel = dict(workers=workers, scheduler=scheduler)
+    outcomes, rows = _run_and_write("compare", by_key, jobs, csv_path, progress, parallel)
+    rows = _ok(rows)  # the plots show what ran
     plt = _plt()
     rate = _mean_by(rows, ("method", "tasks"), "completion_rate")
     low = {}
@@ -362,142 +433,4 @@ def compare(
     png = out / "compare.png"
     fig.savefig(png, dpi=120)
     plt.close(fig)
-    return [csv_path, png]
-
-
-# ---------------------------------------------------------------- command line
-def _sizes(text: str) -> dict[int, int]:
-    try:
-        pairs = [p.split(":") for p in text.split(",") if p.strip()]
-        sizes = {int(n): int(m) for n, m in pairs}
-    except ValueError:
-        raise argparse.ArgumentTypeError(
-            f"{text!r} is not TASKS:ROBOTS[,TASKS:ROBOTS...]"
-        ) from None
-    if not sizes or min(min(sizes), min(sizes.values())) < 1:
-        raise argparse.ArgumentTypeError(f"{text!r}: give whole numbers >= 1")
-    return sizes
-
-
-def _cmd(args: argparse.Namespace) -> int:
-    from .outputs import check_output_dir
-
-    check_output_dir(args.out, "--out")  # before hours of simulation, not after
-    bar = ProgressBar(f"experiment {args.experiment}")
-    common = dict(generated=args.generate, time_step=args.time_step, progress=bar.update)
-    if args.experiment == "compare":
-        files = compare(
-            args.out,
-            folder=args.dataset,
-            sizes=args.sizes,
-            runs=args.runs,
-            methods=args.methods,
-            seeds=args.seeds,
-            **common,
-        )
-    elif args.experiment == "latency":
-        files = latency(
-            args.out, dataset=args.dataset, robots=args.robots, latencies=args.latencies, **common
-        )
-    else:
-        files = scalability(
-            args.out,
-            dataset=args.dataset,
-            robots=args.robots,
-            methods=args.methods,
-            seeds=args.seeds,
-            release=args.experiment == "dynamic",
-            **common,
-        )
-    for f in files:
-        print(f)
-    return 0
-
-
-def add_parser(sub: argparse._SubParsersAction) -> None:
-    """Register ``mrta experiment``."""
-    p = sub.add_parser(
-        "experiment",
-        help="run one of the paper's experiments; write CSV and PNG plots",
-        description=(
-            "compare: the methods on the ten 10-, 50- and 100-task flood sets; "
-            "scalability: the 1000-task set with 1 to 100 robots, dec against rnd; "
-            "dynamic: the same with tasks released during the mission (500 known, 13 more "
-            "every 13 minutes); latency: dec with 0 and 1 minute of communication latency. "
-            "Writes EXPERIMENT.csv (one row per mission) and EXPERIMENT.png into --out, "
-            "with a progress bar on stderr."
-        ),
-        epilog="example: mrta experiment scalability --out results/",
-    )
-    p.add_argument("experiment", choices=("compare", "scalability", "dynamic", "latency"))
-    p.add_argument("--out", required=True, metavar="DIR", help="folder for the CSV and PNG files")
-    p.add_argument(
-        "--dataset",
-        metavar="PATH",
-        help="compare: folder of the FloodSim .mat sets; others: the scenario file "
-        f"(default: the paper's sets in {dataset_dir()})",
-    )
-    p.add_argument(
-        "--generate",
-        action="store_true",
-        help="use seeded generated flood scenarios of the same sizes instead of the paper's",
-    )
-    p.add_argument(
-        "--robots",
-        type=int_list,
-        default=list(SWEEP),
-        metavar="LIST",
-        help="swarm sizes of the sweeps (default: " + ",".join(map(str, SWEEP)) + ")",
-    )
-    p.add_argument(
-        "--sizes",
-        type=_sizes,
-        default=dict(COMPARE_ROBOTS),
-        metavar="N:M,...",
-        help="compare: tasks:robots per set size (default: 10:4,50:10,100:20)",
-    )
-    p.add_argument(
-        "--runs", type=positive_int, default=10, help="compare: sets per size (default: 10)"
-    )
-    p.add_argument(
-        "--methods",
-        type=lambda s: [m for m in s.split(",") if m],
-        default=None,
-        metavar="LIST",
-        help="methods to run (default: dec,rnd,ilp for compare, the ILP on the 10-task "
-        "sets only; dec,rnd otherwise)",
-    )
-    p.add_argument(
-        "--seeds",
-        type=positive_int,
-        default=None,
-        help="runs of the random method per case, seeds 0.. (default: 5 for compare, 1 else)",
-    )
-    p.add_argument(
-        "--latencies",
-        type=float_list,
-        default=[0.0, 1.0],
-        metavar="LIST",
-        help="latency: minutes of latency to compare (default: 0,1)",
-    )
-    p.add_argument(
-        "--time-step",
-        type=positive,
-        default=None,
-        metavar="MIN",
-        help="decide only every MIN minutes like the reference code (default: event-driven)",
-    )
-    p.set_defaults(func=_with_defaults)
-
-
-def _with_defaults(args: argparse.Namespace) -> int:
-    if args.seeds is None:
-        args.seeds = 5 if args.experiment == "compare" else 1
-    if args.methods is None:
-        args.methods = ["dec", "rnd", "ilp"] if args.experiment == "compare" else ["dec", "rnd"]
-    from .methods import METHODS
-
-    for m in args.methods:
-        if m not in METHODS:
-            raise ValueError(f"unknown method {m!r}; choose from {', '.join(METHODS)}")
-    return _cmd(args)
+    return _finish(outcomes, [csv_path, png])
