@@ -18,6 +18,7 @@ from .incentive import (
 )
 from .matching import _match_positive
 from .state import IncentiveParams, Robots, Tasks
+from .weight_cache import thread_cache
 
 __all__ = ["Allocation", "Decision", "Reason", "allocate", "decide"]
 
@@ -192,7 +193,10 @@ def decide(
             robot_id, None, Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
         )
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
-    w = _swarm_weights(robots, rows, tasks, cols, p, d0)
+    # Rows of robots whose state is as at an earlier decision are reused (exactly)
+    w = thread_cache().weights(robots, rows, tasks, cols, p)
+    if w is None:
+        w = _swarm_weights(robots, rows, tasks, cols, p, d0)
     k = int(np.flatnonzero(rows == r)[0])
     j = int(_match_positive(w, presorted=True)[k])
     if j < 0:

@@ -1,17 +1,28 @@
-"""Speed of one Dec-MRTA decision against networkx's matching, on mid-mission states.
+"""Speed of one Dec-MRTA decision against raw scipy assignment and networkx, on mid-mission states.
 
 Robot states come from a Dec-MRTA run of M robots on the paper's 1000-task flood set
 in the simulator, frozen at --at minutes (positions, next-free times, range and
 payload as they are then; ``mission.simulator.snapshot``). The tasks of an M x N
 case are N tasks of the set drawn with a fixed seed, so that the largest case
-(100 x 1000) has a thousand columns mid-mission. For each case it times a whole
-decision (incentive graph + matching) and, on the same graph,
-``networkx.max_weight_matching``; it prints one JSON object per case:
-``{m, n, at_min, edges, ours_ms_median, networkx_ms_median, ratio, same_weight}``.
+(100 x 1000) has a thousand columns mid-mission.
 
-With 100 robots that run lasts about 105 minutes, so the default, 60, is the middle
-of it; ``--at 30,60,90`` also shows the early and the late mission (late, more
-robots want the same few tasks and the matching works harder).
+From that state the benchmark replays --repeat decisions as the simulator makes
+them: the robot next free decides, takes its task (its next-free state moves there,
+the task leaves the open set), and the next one decides. Each decision is timed
+twice, interleaved with the reference on the same state:
+
+- ``ours_ms``: ``decide`` as the simulator calls it, after the previous decision
+  (the weight rows of robots that did not move are reused, ``allocator.weight_cache``);
+- ``cold_ms``: the same decision with that cache emptied first (every weight computed);
+- ``lsa_ms``: raw ``scipy.optimize.linear_sum_assignment(w, maximize=True)`` alone on
+  the weights w of that state's whole bigraph (``incentive_graph``), the floor the
+  issue compares against; ``ratio = ours / lsa`` (medians, same run);
+- ``networkx_ms``: ``networkx.max_weight_matching`` on the first state's graph, and
+  whether its weight equals ours.
+
+It prints one JSON object per case. With 100 robots the run lasts about 105 minutes,
+so the default, 60, is the middle of it; ``--at 30,60,90`` also shows the early and
+the late mission.
 
     python benchmarks/allocator.py [--at 60[,90...]] [--repeat 200] [--nx-repeat 1]
 """
@@ -29,7 +40,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from allocator import Tasks, allocate, decide, matching_weight
+from scipy.optimize import linear_sum_assignment
+
+from allocator import Robots, Tasks, allocate, decide, incentive_graph, matching_weight
+from allocator.weight_cache import thread_cache
 from mission.datasets import flood_set, load_mat
 from mission.domain import Fleet
 from mission.simulator import snapshot
@@ -48,13 +62,36 @@ def networkx_matching(weights: np.ndarray) -> tuple[float, float]:
     return elapsed, float(sum(g[u][v]["weight"] for u, v in pairs))
 
 
-def median_ms(fn, repeat: int) -> float:
-    times = []
-    for _ in range(repeat):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return float(np.median(times) * 1e3)
+def replay(robots: Robots, tasks: Tasks, count: int) -> list[tuple[int, Robots, Tasks]]:
+    """`count` successive decision states from (robots, tasks), as the simulator
+    makes them with no latency: the next-free robot with payload decides and moves
+    to its task, which leaves the open set; a robot sent home stops deciding."""
+    states = []
+    out = np.zeros(len(robots), dtype=bool)
+    pos, free = robots.position.copy(), robots.free_time.copy()
+    rng, pay = robots.range_left.copy(), robots.payload.copy()
+    while len(states) < count:
+        ok = np.flatnonzero((pay > 0) & ~out)
+        if ok.size == 0 or len(tasks) == 0:
+            break
+        r = int(ok[np.argmin(free[ok])])
+        now = Robots(pos.copy(), free.copy(), rng.copy(), pay.copy(), robots.speed, robots.depot)
+        states.append((r, now, tasks))
+        d = decide(r, now, tasks)
+        if d.task_id is None:
+            out[r] = True
+            continue
+        i = int(np.flatnonzero(tasks.ids == d.task_id)[0])
+        km = float(np.hypot(*(tasks.position[i] - pos[r])))
+        pos[r], free[r], rng[r], pay[r] = tasks.position[i], d.finish_time, rng[r] - km, pay[r] - 1
+        tasks = tasks.subset(np.arange(len(tasks)) != i)
+    return states
+
+
+def timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
 
 
 def main() -> int:
@@ -92,10 +129,18 @@ def main() -> int:
             every = scenario.tasks
             idx = np.sort(np.random.default_rng(0).choice(len(every.ids), n, replace=False))
             tasks = Tasks(every.position[idx], every.deadline[idx], every.ids[idx])
-            # the decider: the robot that is next free, as in the simulator
-            active = np.flatnonzero(robots.payload > 0)
-            decider = int(robots.ids[active[np.argmin(robots.free_time[active])]])
-            ours = median_ms(lambda r=robots, t=tasks, d=decider: decide(d, r, t), args.repeat)
+            states = replay(robots, tasks, args.repeat)
+            cache = thread_cache()
+            ours, cold, raw = [], [], []
+            for r, rob, tk in states:
+                w = incentive_graph(rob, tk).weights
+                raw.append(timed(lambda w=w: linear_sum_assignment(w, maximize=True)))
+                cache.clear()
+                cold.append(timed(lambda r=r, rob=rob, tk=tk: decide(r, rob, tk)))
+            cache.clear()
+            for r, rob, tk in states:
+                ours.append(timed(lambda r=r, rob=rob, tk=tk: decide(r, rob, tk)))
+            ours_ms, cold_ms, lsa_ms = (float(np.median(v) * 1e3) for v in (ours, cold, raw))
             alloc = allocate(robots, tasks)
             w = alloc.graph.weights
             ours_weight = matching_weight(w, alloc.task_index)
@@ -112,9 +157,17 @@ def main() -> int:
                         "n": n,
                         "at_min": at,
                         "edges": int(alloc.graph.feasible.sum()),
-                        "ours_ms_median": round(ours, 4),
+                        "decisions": len(states),
+                        "ours_ms_median": round(ours_ms, 4),
+                        "cold_ms_median": round(cold_ms, 4),
+                        "lsa_ms_median": round(lsa_ms, 4),
+                        "ratio_ours_over_lsa": round(ours_ms / lsa_ms, 3),
+                        "ratio_cold_over_lsa": round(cold_ms / lsa_ms, 3),
+                        # the issue's target, set for 100 x 1000
+                        "target_ms": round(min(0.5, 1.2 * lsa_ms), 4),
+                        "ok": ours_ms <= min(0.5, 1.2 * lsa_ms) if (m, n) == (100, 1000) else None,
                         "networkx_ms_median": None if nx_ms is None else round(nx_ms, 2),
-                        "ratio": None if nx_ms is None else round(nx_ms / ours, 1),
+                        "networkx_over_ours": None if nx_ms is None else round(nx_ms / ours_ms, 1),
                         "same_weight": same,
                     }
                 ),

@@ -1,0 +1,184 @@
+"""Incremental weights of Eq. (1): recompute only the rows whose robot changed.
+
+Between two decisions of a swarm most of the state stays as it was: one robot
+took a task (its next-free state moved), that task left the open set, and every
+other robot's row of Eq. (1) is the same, bit for bit. :class:`WeightCache`
+keeps the weight row of each robot id over a *universe* of tasks (the open
+tasks when it was last rebuilt) together with the robot state it was computed
+from, and hands back the weights of a decision by recomputing the stale rows
+only and gathering the rest.
+
+Exactness: a row is reused only when the robot's position, next-free time,
+range, speed and depot are equal to the ones it was computed from, and a task
+column only when its id, position and deadline are equal; every row is computed
+by :func:`allocator.incentive._fill`, whose passes are elementwise, so a row
+computed alone over the universe has the bits a row of the full array has (the
+tests compare the two with ``array_equal``). The cache therefore changes the
+cost of a decision, never its result.
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from .incentive import _distance, _fill, _one_depot
+from .state import IncentiveParams, Robots, Tasks
+
+__all__ = ["WeightCache"]
+
+# Largest cached array (entries); beyond it a decision computes its weights afresh
+# rather than keep hundreds of megabytes alive between decisions.
+MAX_ENTRIES = 4_000_000
+
+
+def _state(robots: Robots, rows: np.ndarray) -> np.ndarray:
+    """The inputs of a robot's row of Eq. (1): x, y, free time, range, speed, depot."""
+    s = np.empty((rows.size, 7))
+    s[:, 0:2] = robots.position[rows]
+    s[:, 2] = robots.free_time[rows]
+    s[:, 3] = robots.range_left[rows]
+    s[:, 4] = robots.speed[rows]
+    s[:, 5:7] = robots.depot[rows]
+    return s
+
+
+class WeightCache:
+    """Weight rows of Eq. (1) per robot id over a universe of tasks, reused while
+    neither the robot's state nor the task has changed.
+
+    Attributes
+    ----------
+    computed_rows : int
+        Rows of Eq. (1) computed so far (over the universe), for tests and
+        benchmarks: a decision after one robot moved computes one row.
+    """
+
+    def __init__(self) -> None:
+        self.params: IncentiveParams | None = None
+        self.uid = np.empty(0, dtype=np.int64)  # universe task ids, ascending
+        self.ux = self.uy = self.udl = np.empty(0)
+        self.rid = np.empty(0, dtype=np.int64)  # robot ids with a slot, ascending
+        self.state = np.empty((0, 7))
+        self.valid = np.zeros(0, dtype=bool)
+        self.rows = np.empty((0, 0))  # slot x universe weights
+        self.computed_rows = 0
+        self._gather = np.empty(0)
+
+    def clear(self) -> None:
+        """Forget every row and the universe."""
+        self.__init__()
+
+    # ---------------------------------------------------------------- tasks
+    def _columns(self, ids: np.ndarray, x: np.ndarray, y: np.ndarray, dl: np.ndarray):
+        """Universe positions of the given tasks (ids ascending), or None when some
+        task is not in the universe as it is now."""
+        u = self.uid.size
+        if u == 0 or ids.size == 0 or ids.size * 2 < u:
+            return None  # empty, or mostly gone: rebuild on the tasks of now
+        if ids.size == u:
+            if (ids == self.uid).all() and (x == self.ux).all() and (y == self.uy).all():
+                if (dl == self.udl).all():
+                    return slice(None)
+            return None
+        pos = np.searchsorted(self.uid, ids)
+        if pos[-1] >= u:
+            return None
+        if not (self.uid[pos] == ids).all():
+            return None
+        if (self.ux[pos] != x).any() or (self.uy[pos] != y).any() or (self.udl[pos] != dl).any():
+            return None
+        return pos
+
+    def _new_universe(self, ids, x, y, dl) -> None:
+        self.uid, self.ux, self.uy, self.udl = ids.copy(), x.copy(), y.copy(), dl.copy()
+        self.valid[:] = False
+        self.rows = np.empty((self.rid.size, ids.size))
+
+    # ---------------------------------------------------------------- robots
+    def _slots(self, robots: Robots, rows: np.ndarray) -> np.ndarray:
+        ids = robots.ids[rows]
+        if self.rid.size:
+            pos = np.minimum(np.searchsorted(self.rid, ids), self.rid.size - 1)
+            if (self.rid[pos] == ids).all():
+                return pos
+        # a robot never seen: slots for the union of the ids known and these
+        union = np.union1d(self.rid, robots.ids)
+        old = np.searchsorted(union, self.rid)
+        state = np.full((union.size, 7), np.nan)
+        valid = np.zeros(union.size, dtype=bool)
+        table = np.empty((union.size, self.uid.size))
+        state[old], valid[old], table[old] = self.state, self.valid, self.rows
+        self.rid, self.state, self.valid, self.rows = union, state, valid, table
+        return np.searchsorted(self.rid, ids)
+
+    # ---------------------------------------------------------------- weights
+    def weights(
+        self,
+        robots: Robots,
+        rows: np.ndarray,
+        tasks: Tasks,
+        order: np.ndarray | None,
+        p: IncentiveParams,
+    ) -> np.ndarray | None:
+        """The weights of Eq. (1) for the robots at `rows` and the tasks in `order`
+        (ascending id; all, as given, when None); None when the array would be too
+        large to cache. The result is valid until the next call.
+
+        Bit for bit the array :func:`allocator.incentive._swarm_weights` gives.
+        """
+        ids, x, y, dl = tasks.ids, tasks.x, tasks.y, tasks.deadline
+        if order is not None:
+            ids, x, y, dl = ids[order], x[order], y[order], dl[order]
+        if max(robots.ids.size, 1) * max(ids.size, self.uid.size) > MAX_ENTRIES:
+            return None
+        if p != self.params:
+            self.clear()
+            self.params = p
+        slots = self._slots(robots, rows)
+        cols = self._columns(ids, x, y, dl)
+        if cols is None:
+            self._new_universe(ids, x, y, dl)
+            cols = slice(None)
+        state = _state(robots, rows)
+        stale = ~self.valid[slots] | (self.state[slots] != state).any(axis=1)
+        if stale.any():
+            self._refresh(robots, rows[stale], slots[stale], state[stale], p)
+        k, n = slots.size, ids.size
+        if self._gather.size < k * n:
+            self._gather = np.empty(2 * k * n)
+        out = self._gather[: k * n].reshape(k, n)
+        if isinstance(cols, slice):
+            np.take(self.rows, slots, axis=0, out=out, mode="clip")
+        else:
+            np.take(self.rows[slots], cols, axis=1, out=out, mode="clip")
+        return out
+
+    def _refresh(
+        self, robots: Robots, rows: np.ndarray, slots: np.ndarray, state, p: IncentiveParams
+    ) -> None:
+        """Rows of Eq. (1) over the universe for the robots at `rows`."""
+        u = self.uid.size
+        finish, excess = np.empty((2, rows.size, u))
+        on_time = np.empty((rows.size, u), dtype=bool)
+        ref = _one_depot(robots.depot[rows])
+        d0 = None if ref is None else _distance(self.ux, self.uy, ref[0], ref[1])
+        _fill(robots, rows, self.ux, self.uy, self.udl, p, finish, excess, on_time, d0=d0)
+        self.rows[slots] = finish
+        self.state[slots] = state
+        self.valid[slots] = True
+        self.computed_rows += rows.size
+
+
+class _Local(threading.local):
+    def __init__(self) -> None:
+        self.cache = WeightCache()
+
+
+_local = _Local()
+
+
+def thread_cache() -> WeightCache:
+    """This thread's cache, which :func:`allocator.decide` uses."""
+    return _local.cache
