@@ -199,8 +199,15 @@ def _match_positive(w: np.ndarray, *, presorted: bool = False) -> np.ndarray:
         rows = np.flatnonzero(best > 0)
         if not presorted:
             rows = rows[np.argsort(-best[rows], kind="stable")]
-        cols = np.flatnonzero((w[rows] > 0).any(axis=0))
-        cost = w[np.ix_(rows, cols)]
+        if presorted and rows.size == m:
+            # every row has an edge (the usual decision): the same array as below,
+            # gathered in one pass instead of a row copy and a 2-D fancy index
+            cols = np.flatnonzero((w > 0).any(axis=0))
+            cost = _scratch.cost_buffer(m, cols.size)
+            np.take(w, cols, axis=1, out=cost, mode="clip")
+        else:
+            cols = np.flatnonzero((w[rows] > 0).any(axis=0))
+            cost = w[np.ix_(rows, cols)]
     if rows.size == 0 or cols.size == 0:
         return match
     np.negative(cost, out=cost)

@@ -46,7 +46,8 @@ def _ids(value: ArrayLike | None, n: int, owner: str) -> np.ndarray:
     if value is None:
         return np.arange(n, dtype=np.int64)
     ids = _vector("ids", value, n, owner, dtype=np.int64)
-    if np.unique(ids).size != n:
+    # ascending ids (the usual case) are unique without the sort of np.unique
+    if not (ids[1:] > ids[:-1]).all() and np.unique(ids).size != n:
         raise ValueError(f"{owner}.ids must be unique")
     return ids
 

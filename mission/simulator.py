@@ -44,6 +44,13 @@ _VISIBLE, _ARRIVE, _DECIDE = 0, 1, 2
 _AWAKE, _WAIT_RELEASE, _WAIT_NEWS = 0, 1, 2
 
 
+def _at(a: np.ndarray, b: np.ndarray) -> bool:
+    """``np.allclose(a, b)`` for two points, without its per-call overhead (one call
+    per decision)."""
+    pairs = zip(a.tolist(), b.tolist(), strict=True)
+    return all(abs(p - q) <= 1e-8 + 1e-5 * abs(q) for p, q in pairs)
+
+
 @dataclass
 class _Leg:
     task: int  # task index, or DEPOT
@@ -262,10 +269,7 @@ class _Run:
             spent = time.perf_counter() - c0
             if tid is not None:
                 k = np.flatnonzero(tasks.ids == tid)
-                if (
-                    k.size == 0
-                    or not feasible_row(robots, r, tasks.subset(k[:1]), self.params, tol=_TOL)[0]
-                ):
+                if k.size == 0 or not feasible_row(robots, r, tasks, self.params, tol=_TOL)[k[0]]:
                     raise RuntimeError(
                         f"method {self.method.name!r} gave robot {r} task {tid} at "
                         f"t={t:.2f} min, which is not open and feasible for it"
@@ -277,7 +281,7 @@ class _Run:
         self.decision_ms.append(spent * 1e3)
         if choice is not None:
             self._go(r, choice, free)
-        elif np.allclose(self.pos[r], self.depot[r]) and self.pay[r] == self.capacity:
+        elif _at(self.pos[r], self.depot[r]) and self.pay[r] == self.capacity:
             # idle at the depot: wait for news rather than re-deciding every minute
             self.free[r] = free
             self.waiting[r] = _WAIT_NEWS if feasible.any() else _WAIT_RELEASE
@@ -342,7 +346,7 @@ class _Run:
         k = self.cursor[r]
         route = self.plan[r] if self.plan is not None else []
         if k >= len(route):
-            if not np.allclose(self.pos[r], self.depot[r]):
+            if not _at(self.pos[r], self.depot[r]):
                 self._go(r, DEPOT, free)
             return
         self.cursor[r] = k + 1
@@ -374,7 +378,7 @@ class _Run:
                 self.now = max(self.now, self.legs[ev[1]][0].arrive)
                 self._arrive(ev[1])
         for r in range(self.m):
-            if not np.allclose(self.pos[r], self.depot[r]):
+            if not _at(self.pos[r], self.depot[r]):
                 depart = max(self.free[r], self.horizon)
                 end = self.depot[r]
                 km = float(np.hypot(*(end - self.pos[r])))
