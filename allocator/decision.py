@@ -169,6 +169,15 @@ def decide(
     ValueError
         If `robot_id` is not among ``robots.ids``.
 
+    Notes
+    -----
+    Successive decisions share work: the weight row of a robot whose state
+    (position, next-free time, range, speed, depot) and tasks are as at an
+    earlier decision in the same thread is reused, not recomputed
+    (:mod:`allocator.weight_cache`); it is the same row bit for bit, so the
+    decision is a function of its arguments alone. The matching is solved on the
+    rows that take part and the columns that can hold a maximum weight matching.
+
     References
     ----------
     .. [1] P. Ghassemi, D. DePauw, S. Chowdhury, "Decentralized Dynamic Task

@@ -30,7 +30,7 @@ __all__ = ["WeightCache"]
 
 # Largest cached array (entries); beyond it a decision computes its weights afresh
 # rather than keep hundreds of megabytes alive between decisions.
-MAX_ENTRIES = 4_000_000
+MAX_ENTRIES = 2_000_000
 
 
 def _state(robots: Robots, rows: np.ndarray) -> np.ndarray:
@@ -103,8 +103,14 @@ class WeightCache:
             pos = np.minimum(np.searchsorted(self.rid, ids), self.rid.size - 1)
             if (self.rid[pos] == ids).all():
                 return pos
-        # a robot never seen: slots for the union of the ids known and these
+        # a robot never seen: slots for the union of the ids known and these, unless
+        # the known ones are mostly other robots (a new swarm): then these alone
         union = np.union1d(self.rid, robots.ids)
+        if union.size > 2 * robots.ids.size:
+            self.rid = np.empty(0, dtype=np.int64)
+            self.state, self.valid = np.empty((0, 7)), np.zeros(0, dtype=bool)
+            self.rows = np.empty((0, self.uid.size))
+            union = np.unique(robots.ids)
         old = np.searchsorted(union, self.rid)
         state = np.full((union.size, 7), np.nan)
         valid = np.zeros(union.size, dtype=bool)

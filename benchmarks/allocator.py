@@ -14,6 +14,8 @@ twice, interleaved with the reference on the same state:
 - ``ours_ms``: ``decide`` as the simulator calls it, after the previous decision
   (the weight rows of robots that did not move are reused, ``allocator.weight_cache``);
 - ``cold_ms``: the same decision with that cache emptied first (every weight computed);
+- ``ours_in_solver_ms``: of a decision, the time inside linear_sum_assignment (on the
+  rows that take part and the columns that can hold the matching), in another pass;
 - ``lsa_ms``: raw ``scipy.optimize.linear_sum_assignment(w, maximize=True)`` alone on
   the weights w of that state's whole bigraph (``incentive_graph``), the floor the
   issue compares against; ``ratio = ours / lsa`` (medians, same run);
@@ -42,6 +44,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scipy.optimize import linear_sum_assignment
 
+import allocator.matching
 from allocator import Robots, Tasks, allocate, decide, incentive_graph, matching_weight
 from allocator.weight_cache import thread_cache
 from mission.datasets import flood_set, load_mat
@@ -140,6 +143,25 @@ def main() -> int:
             cache.clear()
             for r, rob, tk in states:
                 ours.append(timed(lambda r=r, rob=rob, tk=tk: decide(r, rob, tk)))
+            # once more, the solver timed inside the decision (the rest is ours)
+            inner, spent = allocator.matching.linear_sum_assignment, []
+
+            def solver(*a, inner=inner, spent=spent, **k):
+                t0 = time.perf_counter()
+                out = inner(*a, **k)
+                spent.append(time.perf_counter() - t0)
+                return out
+
+            allocator.matching.linear_sum_assignment = solver
+            inside = []
+            try:
+                cache.clear()
+                for r, rob, tk in states:
+                    spent.clear()
+                    decide(r, rob, tk)
+                    inside.append(sum(spent))
+            finally:
+                allocator.matching.linear_sum_assignment = inner
             ours_ms, cold_ms, lsa_ms = (float(np.median(v) * 1e3) for v in (ours, cold, raw))
             alloc = allocate(robots, tasks)
             w = alloc.graph.weights
@@ -160,6 +182,7 @@ def main() -> int:
                         "decisions": len(states),
                         "ours_ms_median": round(ours_ms, 4),
                         "cold_ms_median": round(cold_ms, 4),
+                        "ours_in_solver_ms_median": round(float(np.median(inside)) * 1e3, 4),
                         "lsa_ms_median": round(lsa_ms, 4),
                         "ratio_ours_over_lsa": round(ours_ms / lsa_ms, 3),
                         "ratio_cold_over_lsa": round(cold_ms / lsa_ms, 3),

@@ -1,6 +1,8 @@
 """Speed of the mission simulator (prints one JSON object).
 
-- the static 1000-task run with 100 robots (Dec-MRTA), target <= 5 s wall;
+- the static 1000-task run with 100 robots (Dec-MRTA), target <= 1 s wall (issue 15),
+  with the time spent inside scipy's linear_sum_assignment in one more such run (the
+  part of the wall time no change around the matching can remove);
 - the whole scalability sweep (1..100 robots, dec and rnd), target <= 60 s;
 - a 200-task, 20-robot run with the matching done by networkx's
   max_weight_matching instead of the allocator's, in the same process: the ratio
@@ -23,6 +25,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
+import allocator.matching
 from allocator import incentive_graph
 from mission.datasets import flood_set, load_mat
 from mission.experiments import SWEEP
@@ -61,6 +64,30 @@ def _best(fn, repeat):
     return min(times), out
 
 
+def _assignment_time(fn) -> tuple[float, int, float]:
+    """CPU seconds inside linear_sum_assignment while `fn` runs, its calls, and all
+    CPU seconds of the run."""
+    inner = allocator.matching.linear_sum_assignment
+    spent, calls = [0.0], [0]
+
+    def timed(*args, **kwargs):
+        t0 = time.process_time()
+        try:
+            return inner(*args, **kwargs)
+        finally:
+            spent[0] += time.process_time() - t0
+            calls[0] += 1
+
+    allocator.matching.linear_sum_assignment = timed
+    try:
+        t0 = time.process_time()
+        fn()
+        total = time.process_time() - t0
+    finally:
+        allocator.matching.linear_sum_assignment = inner
+    return spent[0], calls[0], total
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeat", type=int, default=3, help="best of K runs (default 3)")
@@ -69,6 +96,7 @@ def main() -> None:
     big = load_mat(path) if path.exists() else generate(1000, 0)
 
     static_s, res = _best(lambda: simulate(big, "dec", robots=100), args.repeat)
+    lsa_cpu, lsa_calls, run_cpu = _assignment_time(lambda: simulate(big, "dec", robots=100))
 
     t0 = time.perf_counter()
     for m in SWEEP:
@@ -86,8 +114,11 @@ def main() -> None:
                 "scenario": big.name,
                 "static_1000_tasks_100_robots": {
                     "wall_s": round(static_s, 3),
-                    "target_s": 5.0,
-                    "ok": static_s <= 5.0,
+                    "target_s": 1.0,
+                    "ok": static_s <= 1.0,
+                    "cpu_s": round(run_cpu, 3),
+                    "linear_sum_assignment_cpu_s": round(lsa_cpu, 3),
+                    "linear_sum_assignment_calls": lsa_calls,
                     "tasks_done": res.tasks_done,
                     "decisions": res.decisions,
                     "decision_time_ms_median": round(res.decision_time_ms_median, 3),

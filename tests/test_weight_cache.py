@@ -167,3 +167,21 @@ def test_simulation_with_the_cache_is_the_simulation_without(monkeypatch, n, run
     assert [[(s.task, s.arrive_min) for s in r] for r in warm.routes] == [
         [(s.task, s.arrive_min) for s in r] for r in cold.routes
     ]
+
+
+def test_a_new_swarm_replaces_the_robots_known():
+    cache, p = WeightCache(), IncentiveParams()
+    for swarm in range(4):  # four swarms of ten, disjoint ids, on the same tasks
+        robots, tasks = _state(np.random.default_rng(swarm), 10, 50)
+        robots = Robots(
+            robots.position,
+            robots.free_time,
+            robots.range_left,
+            2,
+            robots.speed,
+            robots.depot,
+            ids=np.arange(10) + 100 * swarm,
+        )
+        rows, cols, want = _fresh(robots, tasks, p)
+        assert np.array_equal(cache.weights(robots, rows, tasks, cols, p), want)
+        assert cache.rid.size <= 20
