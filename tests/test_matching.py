@@ -150,3 +150,37 @@ def test_pruning_keeps_a_row_whose_only_edges_are_poor():
     w[:, 0] = [1.0, 9.0, 9.0, 9.0]
     w[1:, 1:] = np.linspace(5.0, 1.0, 49)
     check_against_oracle(w)
+
+
+@settings(max_examples=150, deadline=None)
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    m=st.integers(1, 12),
+    n_per_m=st.integers(1, 3),
+    ties=st.booleans(),
+)
+def test_presorted_rows_with_edges_solve_the_array_they_always_did(seed, m, n_per_m, ties):
+    # The decision's path when every row has an edge and tasks are at most 3x the
+    # robots gathers the cost in one pass; the solver must see the very array that
+    # w[np.ix_(rows, cols)] gave, so that ties (equal rows, small integers) are
+    # broken as before.
+    from scipy.optimize import linear_sum_assignment
+
+    from allocator.matching import _match_positive
+
+    rng = np.random.default_rng(seed)
+    n = m * n_per_m
+    w = rng.integers(0, 4, (m, n)).astype(float) if ties else rng.random((m, n))
+    w[rng.random((m, n)) < 0.3] = 0.0
+    w[:, 0] = np.maximum(w[:, 0], 0.5)  # every row has an edge
+    if ties and m > 1:
+        w[1] = w[0]
+    rows = np.arange(m)
+    cols = np.flatnonzero((w[rows] > 0).any(axis=0))
+    cost = -w[np.ix_(rows, cols)]
+    np.minimum(cost, 0.0, out=cost)
+    r, c = linear_sum_assignment(cost)
+    want = np.full(m, -1)
+    real = cost[r, c] < 0
+    want[rows[r[real]]] = cols[c[real]]
+    assert np.array_equal(_match_positive(w, presorted=True), want)
