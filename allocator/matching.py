@@ -154,7 +154,9 @@ def _top_columns(w: np.ndarray) -> np.ndarray:
     tau = np.partition(sample, sample.shape[1] - q, axis=1)[:, sample.shape[1] - q]
     np.maximum(tau, 1, out=tau)
     keep, words = _scratch.mask(k, n)
-    np.greater_equal(bits, tau[:, None], out=keep)
+    # The same test on the floats (tau >= 1 is a positive float, above which the
+    # two orders agree and no float <= 0 lies): the float comparison is faster.
+    np.greater_equal(w, tau.view(np.float64)[:, None], out=keep)
     # Each True is one set bit of a word: a popcount of 1/8 of the row beats
     # count_nonzero, which casts every bool.
     short = np.flatnonzero((np.bitwise_count(words).sum(axis=1) < k) & (tau > 1))
