@@ -22,6 +22,10 @@ from .weight_cache import thread_cache
 
 __all__ = ["Allocation", "Decision", "Reason", "allocate", "decide"]
 
+# Robots x tasks from which a decision reuses weight rows (allocator.weight_cache):
+# at 10 x 100 computing them afresh is faster, at 50 x 500 reusing them is.
+CACHE_FROM = 10_000
+
 
 class Reason(StrEnum):
     """Why a decision came out as it did."""
@@ -202,8 +206,11 @@ def decide(
             robot_id, None, Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
         )
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
-    # Rows of robots whose state is as at an earlier decision are reused (exactly)
-    w = thread_cache().weights(robots, rows, tasks, cols, p)
+    # Rows of robots whose state is as at an earlier decision are reused (exactly);
+    # on small arrays the bookkeeping costs more than the arithmetic it saves.
+    w = None
+    if rows.size * len(tasks) >= CACHE_FROM:
+        w = thread_cache().weights(robots, rows, tasks, cols, p)
     if w is None:
         w = _swarm_weights(robots, rows, tasks, cols, p, d0)
     k = int(np.flatnonzero(rows == r)[0])

@@ -6,7 +6,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from allocator import IncentiveParams, Robots, Tasks, decide
+from allocator import IncentiveParams, Robots, Tasks, decide, decision
 from allocator import weight_cache as wc
 from allocator.decision import _canonical_rows, _order
 from allocator.incentive import _shared_depot_distance, _swarm_weights
@@ -103,10 +103,22 @@ def test_decision_with_the_cache_is_the_decision_without(seed, m, n, ties):
     robots, tasks = _state(rng, m, n, ties=ties)
     for _ in range(6):
         for rid in robots.ids[:5]:
-            warm = decide(int(rid), robots, tasks)
+            warm = _decide_cached(int(rid), robots, tasks)
             thread_cache().clear()
+            assert _decide_cached(int(rid), robots, tasks) == warm
+            # and the path of small arrays, which computes every weight afresh
             assert decide(int(rid), robots, tasks) == warm
         robots, tasks = _step(rng, robots, tasks)
+
+
+def _decide_cached(rid, robots, tasks):
+    """decide with the cache used whatever the size (hypothesis and pytest's
+    monkeypatch fixture do not mix)."""
+    saved, decision.CACHE_FROM = decision.CACHE_FROM, 0
+    try:
+        return decide(rid, robots, tasks)
+    finally:
+        decision.CACHE_FROM = saved
 
 
 def test_only_the_rows_of_robots_that_moved_are_computed():
@@ -144,10 +156,10 @@ def test_too_large_arrays_are_not_cached(monkeypatch):
     p = IncentiveParams()
     rows, cols, _ = _fresh(robots, tasks, p)
     assert WeightCache().weights(robots, rows, tasks, cols, p) is None
-    d = decide(int(robots.ids[0]), robots, tasks)  # the uncached path decides alike
+    d = _decide_cached(int(robots.ids[0]), robots, tasks)  # the uncached path decides alike
     monkeypatch.undo()
     thread_cache().clear()
-    assert decide(int(robots.ids[0]), robots, tasks) == d
+    assert _decide_cached(int(robots.ids[0]), robots, tasks) == d
 
 
 @pytest.mark.parametrize("n, run, m, latency", [(100, 1, 10, 0.0), (150, 2, 15, 1.0)])
@@ -159,6 +171,7 @@ def test_simulation_with_the_cache_is_the_simulation_without(monkeypatch, n, run
     if not path.exists():
         pytest.skip(f"data set not found: {path}")
     sc = load_mat(path)
+    monkeypatch.setattr(decision, "CACHE_FROM", 0)
     warm = simulate(sc, "dec", robots=m, latency=latency)
     monkeypatch.setattr(wc, "MAX_ENTRIES", 0)
     cold = simulate(sc, "dec", robots=m, latency=latency)
