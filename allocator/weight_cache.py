@@ -65,10 +65,17 @@ class WeightCache:
         self.rows = np.empty((0, 0))  # slot x universe weights
         self.computed_rows = 0
         self._gather = np.empty(0)
+        self._fresh = np.empty(0)
+        self._excess = np.empty(0)
+        self._on_time = np.empty(0, dtype=bool)
 
     def clear(self) -> None:
-        """Forget every row and the universe."""
+        """Forget every row and the universe, and free the buffers."""
         self.__init__()
+
+    def invalidate(self) -> None:
+        """Mark every row stale (as if every robot had moved); buffers are kept."""
+        self.valid[:] = False
 
     # ---------------------------------------------------------------- tasks
     def _columns(self, ids: np.ndarray, x: np.ndarray, y: np.ndarray, dl: np.ndarray):
@@ -149,32 +156,50 @@ class WeightCache:
             cols = slice(None)
         state = _state(robots, rows)
         stale = ~self.valid[slots] | (self.state[slots] != state).any(axis=1)
+        k, n, u = slots.size, ids.size, self.uid.size
+        out = self._buffer("_gather", k * n).reshape(k, n)
+        if 2 * np.count_nonzero(stale) > k:
+            # most rows new (a first decision, a swarm that mostly moved): all of them
+            # computed into the result on the tasks of now and copied into the table,
+            # which costs one copy more than computing without a cache
+            if not isinstance(cols, slice):
+                self._new_universe(ids, x, y, dl)
+            self._compute(robots, rows, out)
+            self._store(slots, out, state)
+            return out
         if stale.any():
-            self._refresh(robots, rows[stale], slots[stale], state[stale], p)
-        k, n = slots.size, ids.size
-        if self._gather.size < k * n:
-            self._gather = np.empty(2 * k * n)
-        out = self._gather[: k * n].reshape(k, n)
+            s = np.flatnonzero(stale)
+            fresh = self._buffer("_fresh", s.size * u).reshape(s.size, u)
+            self._compute(robots, rows[s], fresh)
+            self._store(slots[s], fresh, state[s])
         if isinstance(cols, slice):
             np.take(self.rows, slots, axis=0, out=out, mode="clip")
         else:
             np.take(self.rows[slots], cols, axis=1, out=out, mode="clip")
         return out
 
-    def _refresh(
-        self, robots: Robots, rows: np.ndarray, slots: np.ndarray, state, p: IncentiveParams
-    ) -> None:
-        """Rows of Eq. (1) over the universe for the robots at `rows`."""
-        u = self.uid.size
-        finish, excess = np.empty((2, rows.size, u))
-        on_time = np.empty((rows.size, u), dtype=bool)
+    def _buffer(self, name: str, size: int) -> np.ndarray:
+        """A reused flat buffer (a fresh one pays a page fault per 4 KiB)."""
+        buf = getattr(self, name)
+        if buf.size < size:
+            buf = np.empty(2 * size, dtype=buf.dtype)
+            setattr(self, name, buf)
+        return buf[:size]
+
+    def _compute(self, robots: Robots, rows: np.ndarray, out: np.ndarray) -> None:
+        """Rows of Eq. (1) over the universe for the robots at `rows`, into `out`."""
+        shape = out.shape
+        excess = self._buffer("_excess", out.size).reshape(shape)
+        on_time = self._buffer("_on_time", out.size).reshape(shape)
         ref = _one_depot(robots.depot[rows])
         d0 = None if ref is None else _distance(self.ux, self.uy, ref[0], ref[1])
-        _fill(robots, rows, self.ux, self.uy, self.udl, p, finish, excess, on_time, d0=d0)
-        self.rows[slots] = finish
+        _fill(robots, rows, self.ux, self.uy, self.udl, self.params, out, excess, on_time, d0=d0)
+
+    def _store(self, slots: np.ndarray, weights: np.ndarray, state: np.ndarray) -> None:
+        self.rows[slots] = weights
         self.state[slots] = state
         self.valid[slots] = True
-        self.computed_rows += rows.size
+        self.computed_rows += slots.size
 
 
 class _Local(threading.local):

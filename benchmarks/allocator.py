@@ -13,7 +13,8 @@ twice, interleaved with the reference on the same state:
 
 - ``ours_ms``: ``decide`` as the simulator calls it, after the previous decision
   (the weight rows of robots that did not move are reused, ``allocator.weight_cache``);
-- ``cold_ms``: the same decision with that cache emptied first (every weight computed);
+- ``cold_ms``: the same decision with every cached row marked stale first (every
+  weight computed, as when every robot has moved since the last decision);
 - ``ours_in_solver_ms``: of a decision, the time inside linear_sum_assignment (on the
   rows that take part and the columns that can hold the matching), in another pass;
 - ``lsa_ms``: raw ``scipy.optimize.linear_sum_assignment(w, maximize=True)`` alone on
@@ -138,7 +139,7 @@ def main() -> int:
             for r, rob, tk in states:
                 w = incentive_graph(rob, tk).weights
                 raw.append(timed(lambda w=w: linear_sum_assignment(w, maximize=True)))
-                cache.clear()
+                cache.invalidate()
                 cold.append(timed(lambda r=r, rob=rob, tk=tk: decide(r, rob, tk)))
             cache.clear()
             for r, rob, tk in states:
