@@ -9,8 +9,8 @@ from, and hands back the weights of a decision by recomputing the stale rows
 only and gathering the rest.
 
 Exactness: a row is reused only when the robot's position, next-free time,
-range, speed and depot are equal to the ones it was computed from, and a task
-column only when its id, position and deadline are equal; every row is computed
+range, speed and depot have the bits of the ones it was computed from, and a
+task column only when its id, position and deadline do; every row is computed
 by :func:`allocator.incentive._fill`, whose passes are elementwise, so a row
 computed alone over the universe has the bits a row of the full array has (the
 tests compare the two with ``array_equal``). The cache therefore changes the
@@ -42,6 +42,15 @@ def _state(robots: Robots, rows: np.ndarray) -> np.ndarray:
     s[:, 4] = robots.speed[rows]
     s[:, 5:7] = robots.depot[rows]
     return s
+
+
+def _bits(a: np.ndarray) -> np.ndarray:
+    # compared as bit patterns: -0.0 is not 0.0 here, so "equal" means "same bits"
+    return a.view(np.int64)
+
+
+def _same(a: np.ndarray, b: np.ndarray) -> bool:
+    return bool((_bits(a) == _bits(b)).all())
 
 
 class WeightCache:
@@ -85,8 +94,8 @@ class WeightCache:
         if u == 0 or ids.size == 0 or ids.size * 2 < u:
             return None  # empty, or mostly gone: rebuild on the tasks of now
         if ids.size == u:
-            if (ids == self.uid).all() and (x == self.ux).all() and (y == self.uy).all():
-                if (dl == self.udl).all():
+            if (ids == self.uid).all() and _same(x, self.ux) and _same(y, self.uy):
+                if _same(dl, self.udl):
                     return slice(None)
             return None
         pos = np.searchsorted(self.uid, ids)
@@ -94,7 +103,7 @@ class WeightCache:
             return None
         if not (self.uid[pos] == ids).all():
             return None
-        if (self.ux[pos] != x).any() or (self.uy[pos] != y).any() or (self.udl[pos] != dl).any():
+        if not (_same(self.ux[pos], x) and _same(self.uy[pos], y) and _same(self.udl[pos], dl)):
             return None
         return pos
 
@@ -155,7 +164,7 @@ class WeightCache:
             self._new_universe(ids, x, y, dl)
             cols = slice(None)
         state = _state(robots, rows)
-        stale = ~self.valid[slots] | (self.state[slots] != state).any(axis=1)
+        stale = ~self.valid[slots] | (_bits(self.state[slots]) != _bits(state)).any(axis=1)
         k, n, u = slots.size, ids.size, self.uid.size
         out = self._buffer("_gather", k * n).reshape(k, n)
         if 2 * np.count_nonzero(stale) > k:
