@@ -74,6 +74,7 @@ class WeightCache:
         self.rows = np.empty((0, 0))  # slot x universe weights
         self.computed_rows = 0
         self._gather = np.empty(0)
+        self._table = np.empty(0)
         self._fresh = np.empty(0)
         self._excess = np.empty(0)
         self._on_time = np.empty(0, dtype=bool)
@@ -110,7 +111,10 @@ class WeightCache:
     def _new_universe(self, ids, x, y, dl) -> None:
         self.uid, self.ux, self.uy, self.udl = ids.copy(), x.copy(), y.copy(), dl.copy()
         self.valid[:] = False
-        self.rows = np.empty((self.rid.size, ids.size))
+        # every row is stale: the table's memory is reused, not its contents
+        self.rows = self._buffer("_table", self.rid.size * ids.size).reshape(
+            self.rid.size, ids.size
+        )
 
     # ---------------------------------------------------------------- robots
     def _slots(self, robots: Robots, rows: np.ndarray) -> np.ndarray:
