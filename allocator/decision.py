@@ -18,8 +18,13 @@ from .incentive import (
 )
 from .matching import _match_positive
 from .state import IncentiveParams, Robots, Tasks
+from .weight_cache import thread_cache
 
 __all__ = ["Allocation", "Decision", "Reason", "allocate", "decide"]
+
+# Robots x tasks from which a decision reuses weight rows (allocator.weight_cache):
+# at 10 x 100 computing them afresh is faster, at 50 x 500 reusing them is.
+CACHE_FROM = 10_000
 
 
 class Reason(StrEnum):
@@ -168,6 +173,15 @@ def decide(
     ValueError
         If `robot_id` is not among ``robots.ids``.
 
+    Notes
+    -----
+    Successive decisions share work: the weight row of a robot whose state
+    (position, next-free time, range, speed, depot) and tasks are as at an
+    earlier decision in the same thread is reused, not recomputed
+    (:mod:`allocator.weight_cache`); it is the same row bit for bit, so the
+    decision is a function of its arguments alone. The matching is solved on the
+    rows that take part and the columns that can hold a maximum weight matching.
+
     References
     ----------
     .. [1] P. Ghassemi, D. DePauw, S. Chowdhury, "Decentralized Dynamic Task
@@ -192,7 +206,13 @@ def decide(
             robot_id, None, Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
         )
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
-    w = _swarm_weights(robots, rows, tasks, cols, p, d0)
+    # Rows of robots whose state is as at an earlier decision are reused (exactly);
+    # on small arrays the bookkeeping costs more than the arithmetic it saves.
+    w = None
+    if rows.size * len(tasks) >= CACHE_FROM:
+        w = thread_cache().weights(robots, rows, tasks, cols, p)
+    if w is None:
+        w = _swarm_weights(robots, rows, tasks, cols, p, d0)
     k = int(np.flatnonzero(rows == r)[0])
     j = int(_match_positive(w, presorted=True)[k])
     if j < 0:

@@ -154,7 +154,9 @@ def _top_columns(w: np.ndarray) -> np.ndarray:
     tau = np.partition(sample, sample.shape[1] - q, axis=1)[:, sample.shape[1] - q]
     np.maximum(tau, 1, out=tau)
     keep, words = _scratch.mask(k, n)
-    np.greater_equal(bits, tau[:, None], out=keep)
+    # The same test on the floats (tau >= 1 is a positive float, above which the
+    # two orders agree and no float <= 0 lies): the float comparison is faster.
+    np.greater_equal(w, tau.view(np.float64)[:, None], out=keep)
     # Each True is one set bit of a word: a popcount of 1/8 of the row beats
     # count_nonzero, which casts every bool.
     short = np.flatnonzero((np.bitwise_count(words).sum(axis=1) < k) & (tau > 1))
@@ -199,8 +201,15 @@ def _match_positive(w: np.ndarray, *, presorted: bool = False) -> np.ndarray:
         rows = np.flatnonzero(best > 0)
         if not presorted:
             rows = rows[np.argsort(-best[rows], kind="stable")]
-        cols = np.flatnonzero((w[rows] > 0).any(axis=0))
-        cost = w[np.ix_(rows, cols)]
+        if presorted and rows.size == m:
+            # every row has an edge (the usual decision): the same array as below,
+            # gathered in one pass instead of a row copy and a 2-D fancy index
+            cols = np.flatnonzero((w > 0).any(axis=0))
+            cost = _scratch.cost_buffer(m, cols.size)
+            np.take(w, cols, axis=1, out=cost, mode="clip")
+        else:
+            cols = np.flatnonzero((w[rows] > 0).any(axis=0))
+            cost = w[np.ix_(rows, cols)]
     if rows.size == 0 or cols.size == 0:
         return match
     np.negative(cost, out=cost)
