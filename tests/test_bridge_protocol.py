@@ -19,6 +19,7 @@ from uav_bridge.mission_protocol import (
     MIN_HANDSHAKE_TIMEOUT_S,
     MIN_ITEM_TIMEOUT_S,
     MissionAckError,
+    MissionGenericError,
     MissionInvalidParamError,
     MissionNoSpaceError,
     MissionTimeoutError,
@@ -283,7 +284,7 @@ def test_rtt_estimator_follows_rfc6298():
     assert fast.timeout(1.5, MIN_HANDSHAKE_TIMEOUT_S) == MIN_HANDSHAKE_TIMEOUT_S
 
 
-def test_item_waits_adapt_back_off_and_keep_karns_rule():
+def test_item_waits_adapt_and_keep_karns_rule():
     rtt = RttEstimator()
     rtt.add(0.0002)
     sink = _Sink()
@@ -295,16 +296,56 @@ def test_item_waits_adapt_back_off_and_keep_karns_rule():
     up.handle(request)
     assert sink.sent[-1].get_type() == "MISSION_ITEM_INT" and sink.sent[-1].seq == 0
     assert up.wait_s == MIN_ITEM_TIMEOUT_S
+    assert up.budget_s == pytest.approx(11 * ITEM_TIMEOUT_S)  # the spec's schedule
     srtt = rtt.srtt
-    up.on_timeout()
-    up.on_timeout()
-    assert up.wait_s == 4 * MIN_ITEM_TIMEOUT_S and sink.sent[-1].seq == 0  # doubled, re-sent
-    for _ in range(5):
+    for _ in range(7):
         up.on_timeout()
-    assert up.wait_s == ITEM_TIMEOUT_S  # capped by the spec's item timeout
+    # A loss is noise, not congestion: the wait stays the link's, not doubled.
+    assert up.wait_s == MIN_ITEM_TIMEOUT_S and sink.sent[-1].seq == 0
     up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 1, 0))
     assert rtt.srtt == srtt  # the answer to a re-sent item is no sample
     assert up.retries_left == 10  # progress resets the retry budget
+
+
+def test_retries_go_on_until_the_time_budget_is_spent_then_cancel():
+    rtt = RttEstimator()
+    rtt.add(0.0002)
+    sink = _Sink()
+    up = Upload(sink, [MissionItem(0, 6, 16), MissionItem(1, 6, 16)], rtt=rtt, retries=2)
+    up.begin()
+    up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0))
+    t0 = time.perf_counter()
+    while not up.done.is_set():
+        time.sleep(up.wait_s)
+        up.on_timeout()
+    spent = time.perf_counter() - t0
+    # Far more than 2 re-sends, within the 3 * 250 ms the spec's schedule takes.
+    assert up.resends > 10 and 3 * ITEM_TIMEOUT_S <= spent < 3 * ITEM_TIMEOUT_S + 0.2
+    assert isinstance(up.error, MissionTimeoutError)
+    last = sink.sent[-1]
+    assert last.get_type() == "MISSION_ACK"
+    assert last.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+
+
+def test_ardupilot_nacks_of_duplicates_do_not_end_an_upload():
+    sink = _Sink()
+    up = Upload(sink, [MissionItem(0, 6, 16), MissionItem(1, 6, 16)], retries=3)
+    up.begin()
+    up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0))
+    nack = mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_INVALID_SEQUENCE, 0)
+    up.handle(nack)  # our item 0 re-sent: ArduPilot says so and goes on
+    assert not up.done.is_set()
+    up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 1, 0))
+    up.on_timeout()  # the final ACK lost: item 1 again, which ArduPilot no longer expects
+    up.handle(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0))
+    assert up.done.is_set() and up.error is None
+    assert isinstance(up.unconfirmed, MissionGenericError)
+    # The same error before any re-send is the vehicle's verdict.
+    other = Upload(_Sink(), [MissionItem(0, 6, 16)], retries=3)
+    other.begin()
+    other.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0))
+    other.handle(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0))
+    assert isinstance(other.error, MissionGenericError)
 
 
 def test_any_request_order_gives_the_exact_mission(conn):

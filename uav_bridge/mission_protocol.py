@@ -10,18 +10,28 @@ Follows https://mavlink.io/en/services/mission.html:
 * clear: MISSION_CLEAR_ALL -> MISSION_ACK.
 
 Every message that expects an answer is re-sent after a timeout (the spec's
-1500 ms for the handshake, 250 ms while items flow) up to `retries` times, the
-counter starting afresh whenever the transfer makes progress. While items flow
-the wait adapts to the link, as TCP's retransmission timer does (RFC 6298:
-smoothed round trip + 4 deviations, Karn's rule, doubling on each timeout),
-bounded by the spec's item timeout above and :data:`MIN_ITEM_TIMEOUT_S` below:
-on loopback a lost packet costs a few tens of milliseconds instead of 250. The
+1500 ms for the handshake, 250 ms while items flow). The retry budget is time,
+not a count: the spec's schedule of `retries` re-sends at the spec's timeout
+(``(retries + 1) * timeout`` without progress, the clock starting afresh
+whenever the transfer makes progress), and at least `retries` re-sends. The
+wait itself adapts to the link, as TCP's retransmission timer does (RFC 6298:
+smoothed round trip + 4 deviations, Karn's rule), bounded by the spec's timeout
+above and :data:`MIN_ITEM_TIMEOUT_S` below, so on loopback a lost packet costs a
+few tens of milliseconds instead of 250 and a lossy link gets many more tries
+within the same budget. It is not doubled on a timeout: on a radio link a loss
+is noise, not congestion, and an answer to any copy moves the transfer on. The
 handshake (MISSION_COUNT, MISSION_REQUEST_LIST, MISSION_CLEAR_ALL) adapts the
 same way once a round trip has been measured, with a higher floor
 (:data:`MIN_HANDSHAKE_TIMEOUT_S`), since a vehicle may take a while to prepare
-its storage.
+its storage. When the budget is spent the client cancels, as the spec says
+(MISSION_ACK with MAV_MISSION_OPERATION_CANCELLED), so that the vehicle goes
+back to idle at once instead of after its own timeout.
 Re-sent items and re-requests are duplicates the protocol tells both sides to
-tolerate. A MISSION_ACK
+tolerate: ArduPilot answers a duplicate item with MISSION_ACK
+MAV_MISSION_INVALID_SEQUENCE and goes on (the spec: out-of-sequence messages are
+recoverable, not errors), and the last item re-sent after its final ACK was lost
+with MAV_MISSION_ERROR ("not receiving"; :attr:`Upload.unconfirmed`: only a
+read-back can tell). Any other MISSION_ACK
 with an error ends the transfer with the :class:`MissionAckError` subclass that
 names it (e.g. :class:`MissionNoSpaceError` for MAV_MISSION_NO_SPACE).
 
@@ -267,6 +277,9 @@ class Transfer:
         self._sent_at = 0.0
         self._clean = False
         self._upper = timeout
+        self._adaptive = False
+        self._floor = MIN_ITEM_TIMEOUT_S
+        self._progress_at = time.perf_counter()
         self.rtt = rtt
         self.resends = 0
 
@@ -278,10 +291,22 @@ class Transfer:
         (less with `adaptive`, from the link's measured round trip)."""
         self._last = msg
         self._upper = wait_s
-        self.wait_s = self.rtt.timeout(wait_s, floor) if adaptive and self.rtt else wait_s
+        self._adaptive, self._floor = adaptive, floor
+        self.wait_s = self._wait()
         self._sent_at = time.perf_counter()
         self._clean = True
         self.peer.send(msg)
+
+    def _wait(self) -> float:
+        if self._adaptive and self.rtt is not None:
+            return self.rtt.timeout(self._upper, self._floor)
+        return self._upper
+
+    @property
+    def budget_s(self) -> float:
+        """Seconds without progress before giving up: the spec's schedule of
+        `retries` re-sends at the full timeout of the message now awaited."""
+        return (self.retries + 1) * self._upper
 
     def answered(self) -> None:
         """The answer to the last message sent arrived: a round-trip sample
@@ -291,8 +316,9 @@ class Transfer:
         self._clean = False
 
     def progressed(self) -> None:
-        """The transfer moved on: the retry counter starts afresh."""
+        """The transfer moved on: the retry counter and budget start afresh."""
         self.retries_left = self.retries
+        self._progress_at = time.perf_counter()
 
     def finish(self, result: object = None) -> None:
         self.result = result
@@ -312,7 +338,20 @@ class Transfer:
     def timeout_error(self) -> BaseException:
         return MissionTimeoutError(
             f"vehicle {self.peer.sysid}: mission {self.operation} timed out "
-            f"(no answer after {self.retries} retries)"
+            f"(no answer after {self.resends} re-sends)"
+        )
+
+    def cancel(self) -> None:
+        """Tell the vehicle the transfer is given up (nothing to tell by default)."""
+
+    def _cancel_ack(self) -> None:
+        self.peer.send(
+            mavlink.MAVLink_mission_ack_message(
+                self.peer.sysid,
+                self.peer.compid,
+                mavlink.MAV_MISSION_OPERATION_CANCELLED,
+                self.mission_type,
+            )
         )
 
     # -- called by the reader thread and by run_transfer
@@ -330,14 +369,17 @@ class Transfer:
                 self.handle(msg)
 
     def on_timeout(self) -> None:
-        """Nothing came within :attr:`wait_s`: re-send, or give up."""
-        if self.retries_left <= 0:
+        """Nothing came within :attr:`wait_s`: re-send, or give up once both the
+        re-sends and the time budget (:attr:`budget_s`) are spent."""
+        spent = time.perf_counter() - self._progress_at
+        if self.retries_left <= 0 and (self.retries == 0 or spent >= self.budget_s - 1e-3):
             self.fail(self.timeout_error())
+            self.cancel()
             return
-        self.retries_left -= 1
+        self.retries_left = max(0, self.retries_left - 1)
         self.resends += 1
         self._clean = False
-        self.wait_s = min(self._upper, 2 * self.wait_s)
+        self.wait_s = self._wait()
         self.peer.send(self._last)
 
 
@@ -398,6 +440,11 @@ class Upload(Transfer):
         self._encoded: dict[int, object] = {}
         self.highest = -1
         self.all_sent = False
+        self._resent_last = False
+        self._nack: MissionAckError | None = None
+        #: The MISSION_ACK error that ended an upload whose final ACK was lost:
+        #: the vehicle may hold the mission or not (read it back to know).
+        self.unconfirmed: MissionAckError | None = None
 
     def _item_message(self, seq: int):
         msg = self._encoded.get(seq)
@@ -418,12 +465,7 @@ class Upload(Transfer):
 
     def handle(self, msg) -> None:
         if msg.get_type() == "MISSION_ACK":
-            if msg.type != mavlink.MAV_MISSION_ACCEPTED:
-                self.fail(ack_error(msg.type, self.operation, self.peer.sysid))
-            elif self.all_sent or not self.items:
-                self.finish(self.resends)
-            # An ACCEPTED before the last item is a late answer to an earlier
-            # transfer; the vehicle will ask for our items again.
+            self._on_ack(msg.type)
             return
         seq = msg.seq
         if not 0 <= seq < len(self.items):
@@ -437,11 +479,41 @@ class Upload(Transfer):
             self.all_sent = True
         if seq > self.highest:
             self.highest = seq
+            self._nack = None
             self.progressed()
             if self.progress is not None:
                 self.progress(seq + 1, len(self.items))
 
+    def _on_ack(self, result: int) -> None:
+        if result == mavlink.MAV_MISSION_ACCEPTED:
+            if self.all_sent or not self.items:
+                self.finish(self.resends)
+            # An ACCEPTED before the last item is a late answer to an earlier
+            # transfer; the vehicle will ask for our items again.
+        elif result == mavlink.MAV_MISSION_INVALID_SEQUENCE and self.items:
+            # ArduPilot's answer to a duplicate item (ours re-sent, or its
+            # request repeated); it goes on asking for the one it needs. If it
+            # stops instead, this is the error to report.
+            self._nack = ack_error(result, self.operation, self.peer.sysid)
+        elif result == mavlink.MAV_MISSION_ERROR and self.all_sent and self._resent_last:
+            # ArduPilot's answer to an item when no upload runs: the last item
+            # re-sent after the vehicle had finished and its final ACK was lost.
+            self.unconfirmed = ack_error(result, self.operation, self.peer.sysid)
+            self.finish(self.resends)
+        else:
+            self.fail(ack_error(result, self.operation, self.peer.sysid))
+
+    def on_timeout(self) -> None:
+        if self.all_sent:
+            self._resent_last = True
+        super().on_timeout()
+
+    def cancel(self) -> None:
+        self._cancel_ack()
+
     def timeout_error(self) -> BaseException:
+        if self._nack is not None:
+            return self._nack
         if self.highest < 0:
             what = "no MISSION_REQUEST after MISSION_COUNT"
         elif self.all_sent:
@@ -449,7 +521,8 @@ class Upload(Transfer):
         else:
             what = f"no request for item {self.highest + 1} of {len(self.items)}"
         return MissionTimeoutError(
-            f"vehicle {self.peer.sysid}: mission upload timed out ({what}, {self.retries} retries)"
+            f"vehicle {self.peer.sysid}: mission upload timed out ({what}, "
+            f"{self.resends} re-sends in all)"
         )
 
 
@@ -530,8 +603,12 @@ class Download(Transfer):
         )
         return MissionTimeoutError(
             f"vehicle {self.peer.sysid}: mission download timed out ({what}, "
-            f"{self.retries} retries)"
+            f"{self.resends} re-sends in all)"
         )
+
+    def cancel(self) -> None:
+        if self.count is not None:
+            self._cancel_ack()  # PX4 leaves its sending state at once
 
 
 class Clear(Transfer):

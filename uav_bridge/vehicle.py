@@ -340,6 +340,8 @@ class Vehicle:
                 if not (verify and upload.all_sent):
                     raise
                 resends = upload.resends
+            if upload.unconfirmed is not None and not verify:
+                raise upload.unconfirmed  # the final ACK lost: only a read-back can tell
             if verify:
                 problem, read_resends = self._read_back(items, kw)
                 resends += read_resends
