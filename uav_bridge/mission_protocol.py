@@ -82,7 +82,10 @@ ITEM_TIMEOUT_S = 0.25
 # each way 5 retries lose about one item in 60.
 RETRIES = 10
 MIN_ITEM_TIMEOUT_S = 0.03
-MIN_HANDSHAKE_TIMEOUT_S = 0.15
+#: How soon a vehicle asks again for an item it did not get (PX4: 250 ms, the
+#: spec's item timeout; ArduPilot: 1 s).
+VEHICLE_RETRY_S = ITEM_TIMEOUT_S
+MIN_HANDSHAKE_TIMEOUT_S = 0.05
 
 
 class RttEstimator:
@@ -308,11 +311,14 @@ class Transfer:
         `retries` re-sends at the full timeout of the message now awaited."""
         return (self.retries + 1) * self._upper
 
-    def answered(self) -> None:
+    def answered(self, below: float | None = None) -> None:
         """The answer to the last message sent arrived: a round-trip sample
-        (only if that message was not re-sent: Karn's rule)."""
+        (only if that message was not re-sent: Karn's rule; and, with `below`,
+        only a sample shorter than that)."""
         if self._clean and self.rtt is not None:
-            self.rtt.add(time.perf_counter() - self._sent_at)
+            sample = time.perf_counter() - self._sent_at
+            if below is None or sample < below:
+                self.rtt.add(sample)
         self._clean = False
 
     def progressed(self) -> None:
@@ -471,7 +477,13 @@ class Upload(Transfer):
         if not 0 <= seq < len(self.items):
             return
         if seq > self.highest:
-            self.answered()
+            # The vehicle drives an upload: when its request for the next item
+            # was lost it asks again after its own timeout (250 ms on PX4 and the
+            # stub), and that request would pass for a slow answer to our item.
+            # Taken as a sample it lengthens our wait past the vehicle's, so that
+            # every later sample is one too: seen at 30 % loss, 250 ms round trips
+            # on loopback. A sample that long is no sample.
+            self.answered(below=VEHICLE_RETRY_S / 2)
         # Legacy MISSION_REQUEST gets MISSION_ITEM_INT too: ArduPilot and PX4
         # take it, and the float MISSION_ITEM would round positions to ~1 m.
         self.send(self._item_message(seq), self.item_timeout, adaptive=True)
