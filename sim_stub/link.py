@@ -7,8 +7,9 @@ PX4 SITL; otherwise it also answers every address that talks to it. What
 arrives from any address is handled either way.
 Faults, each settable at run time: packet loss per direction (independent per
 datagram, from a seeded generator), added one-way latency, corrupted outgoing
-frames (one byte flipped, so that a client's CRC check rejects them), and
-silence (a lost link: nothing goes out, nothing comes in).
+frames (one byte flipped, so that a client's CRC check rejects them),
+silence (a lost link: nothing goes out, nothing comes in), and, for tests that
+need one particular report lost, outgoing messages of chosen ids dropped.
 """
 
 from __future__ import annotations
@@ -39,6 +40,8 @@ class LinkFaults:
         Probability in [0, 1] that an outgoing datagram is corrupted.
     silent : bool
         Lost link: the vehicle neither sends nor hears anything.
+    drop_out : frozenset of int
+        MAVLink message ids never sent (a loss aimed at one kind of report).
     """
 
     loss_in: float = 0.0
@@ -46,6 +49,7 @@ class LinkFaults:
     latency_ms: float = 0.0
     garbage: float = 0.0
     silent: bool = False
+    drop_out: frozenset[int] = frozenset()
 
     def __post_init__(self) -> None:
         self.validate()
@@ -57,6 +61,9 @@ class LinkFaults:
                 raise ValueError(f"link: {name} must be a probability in [0, 1], got {p!r}")
         if not (math.isfinite(self.latency_ms) and 0.0 <= self.latency_ms <= 60_000.0):
             raise ValueError(f"link: latency_ms must be in [0, 60000], got {self.latency_ms!r}")
+        for msg_id in self.drop_out:
+            if not (isinstance(msg_id, int) and 0 <= msg_id < 1 << 24):
+                raise ValueError(f"link: drop_out holds {msg_id!r}, not a MAVLink message id")
 
 
 class Link:
@@ -104,7 +111,7 @@ class Link:
 
     def send(self, buf: bytes, now: float) -> None:
         f = self.faults
-        if f.silent:
+        if f.silent or (f.drop_out and _msg_id(buf) in f.drop_out):
             return
         for addr in self._destinations(now):
             if f.loss_out and self.rng.random() < f.loss_out:
@@ -177,6 +184,15 @@ class Link:
             self.schedule(now + f.latency_ms / 1000.0, _Deliver(self, data, addr))
         else:
             self.deliver(data, addr, now)
+
+
+def _msg_id(buf: bytes) -> int | None:
+    """The message id of one MAVLink frame (v2: 3 bytes at 7, v1: 1 byte at 5)."""
+    if len(buf) >= 10 and buf[0] == 0xFD:
+        return buf[7] | buf[8] << 8 | buf[9] << 16
+    if len(buf) >= 6 and buf[0] == 0xFE:
+        return buf[5]
+    return None
 
 
 class _Send:

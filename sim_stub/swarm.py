@@ -134,8 +134,10 @@ class VehicleHandle:
         loss_out: float | None = None,
         latency_ms: float | None = None,
         garbage: float | None = None,
+        drop_out: frozenset[int] | None = None,
     ) -> None:
-        """Change this link's faults; `loss` sets both directions at once."""
+        """Change this link's faults; `loss` sets both directions at once;
+        `drop_out` the MAVLink message ids the vehicle never sends."""
         with self._swarm._lock:
             f = self._v.link.faults
             new = LinkFaults(
@@ -144,6 +146,7 @@ class VehicleHandle:
                 latency_ms=f.latency_ms if latency_ms is None else latency_ms,
                 garbage=f.garbage if garbage is None else garbage,
                 silent=f.silent,
+                drop_out=f.drop_out if drop_out is None else frozenset(drop_out),
             )
             if loss is not None:
                 new.loss_in = new.loss_out = _check_probability("loss", loss)

@@ -79,6 +79,7 @@ from mission.metrics import Stop
 from uav_bridge.delivery import GRIPPER_RELEASED, ReleaseWatch
 from uav_bridge.mission_items import FlightProfile, Mission, build_mission
 from uav_bridge.naming import about_vehicle, error_text, without_vehicle
+from uav_bridge.old_progress import old_current
 from uav_bridge.peers import ACTIVE, LOST, RETIRED, PeerBus, PeerState, PeerView, beaten
 from uav_bridge.takeover import take_over
 from uav_bridge.turnaround import SWAP_MODES, turn_around
@@ -960,6 +961,9 @@ class Agent:
             hit = probe.reached(value, at) if kind == "reached" else probe.text(value, at)
             if hit:
                 return probe.how, at
+        # Its report lost: MISSION_CURRENT read after the divert, past the release.
+        if probe.current(old_current(self.vehicle), now := time.perf_counter()):
+            return probe.how, now
         return None
 
     def _fly(

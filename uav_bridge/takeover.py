@@ -41,6 +41,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, Mission
+from uav_bridge.old_progress import read_old_current
 from uav_bridge.vehicle import UploadReport
 
 __all__ = ["TakeoverReport", "take_over"]
@@ -125,7 +126,9 @@ def take_over(
     choose : callable, optional
         ``choose() -> seq``, called once the old mission has stopped
         and the new one is on board, to change the item started at (the old
-        mission may have finished a task in the meantime).
+        mission may have finished a task in the meantime). In flight the old
+        mission's MISSION_CURRENT is read fresh after the divert for it
+        (:func:`uav_bridge.old_progress.old_current`).
     verify : bool, default True
         Read the mission back and compare (what the autopilot keeps, see
         :func:`~uav_bridge.mission_items.same_mission`), before the start: in
@@ -147,8 +150,12 @@ def take_over(
     old_stopped = None
     if flying:
         lat, lon, alt = _divert_target(vehicle, mission, start_seq)
+        t0 = time.perf_counter()
         vehicle.reposition(lat, lon, alt if ardupilot else None)
         old_stopped = time.perf_counter()
+        if choose is not None:
+            # Where the old mission stopped, for choose() (a release's report may be lost).
+            read_old_current(vehicle, old_stopped - t0)
     upload = vehicle.upload_mission(mission, verify=verify, **upload_options)
     acked = time.perf_counter()
     if old_stopped is None:

@@ -522,6 +522,19 @@ class Vehicle:
         interval_us = -1.0 if hz <= 0 else 1e6 / hz
         self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, **kw)
 
+    def request_message(self, message: str | int) -> None:
+        """Ask for one `message` (name or id) now (MAV_CMD_REQUEST_MESSAGE); the
+        message itself is the answer, so the COMMAND_ACK is not waited for."""
+        msg_id = (
+            message if isinstance(message, int) else getattr(mavlink, f"MAVLINK_MSG_ID_{message}")
+        )
+        request = mavlink.MAV_CMD_REQUEST_MESSAGE
+        self.send(
+            mavlink.MAVLink_command_long_message(
+                self.sysid, self.compid, request, 0, msg_id, 0, 0, 0, 0, 0, 0
+            )
+        )
+
     def set_mode(self, mode: str, **kw) -> None:
         """Switch flight mode by name (ArduCopter: ``GUIDED``, ``AUTO``...; PX4:
         ``MISSION``, ``LOITER``, ``RTL``... as pymavlink names them)."""

@@ -1,0 +1,77 @@
+"""The start item of a lead-point mission, when the old mission's release report is lost.
+
+End to end over MAVLink on a stub vehicle (UDP loopback). What the vehicle did
+is read from the stub itself (every kit it released, and where).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from mission.geodesy import LocalFrame
+from mission.scenario import load_scenario
+from sim_stub import Swarm, VehicleConfig
+from uav_bridge.connection import Connection
+from uav_bridge.live import LiveOptions, run_live
+
+DEPOT = (47.3977, 8.5456)
+LATENCY_MS = 600.0
+
+
+def test_a_lost_release_report_does_not_start_the_next_mission_back_at_a(tmp_path):
+    # Once the vehicle is on its way to A, the link turns slow (600 ms each way)
+    # and loses every MISSION_ITEM_REACHED and STATUSTEXT, as a lossy link may
+    # lose the one report of A's release. The agent sees the vehicle 600 ms late,
+    # so its lead point (a few tens of ms of mission time before A) comes when
+    # the vehicle is already over A, and the divert arrives 600 ms later still:
+    # the old mission has released A and flies on. Chosen from the reports it
+    # has, the start item would be A's waypoint, and the vehicle would fly back
+    # and drop a second kit there. A fresh MISSION_CURRENT read after the divert
+    # shows the old mission past A's release: the new one starts at B. (The
+    # latency ends once the divert is there, to keep the test short.)
+    frame = LocalFrame(*DEPOT)
+    a, b = (1.5, 0.0), (1.5, 1.5)
+    lines = ["id,lat,lon,deadline_min"]
+    for tid, (x, y) in ((1, a), (2, b)):
+        lat, lon = frame.to_wgs84(x, y)
+        lines.append(f"{tid},{float(lat):.7f},{float(lon):.7f},200")
+    path = tmp_path / "two.csv"
+    path.write_text("\n".join(lines) + "\n")
+    sc = load_scenario(tasks_file=path, depot_latlon=DEPOT)
+    config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
+    lost = frozenset(
+        {mavlink.MAVLINK_MSG_ID_MISSION_ITEM_REACHED, mavlink.MAVLINK_MSG_ID_STATUSTEXT}
+    )
+    with Swarm(1, speedup=60, home=DEPOT, config=config, seed=3) as swarm:
+
+        def lossy_once_airborne():
+            if swarm.wait_until(lambda s: s.states()[0].alt_m > 5.0, timeout=60):
+                mode = swarm.states()[0].mode  # the mission's
+                swarm.set_link(latency_ms=LATENCY_MS, drop_out=lost)
+                # Fast again once the divert is there, so the rest takes seconds.
+                if swarm.wait_until(lambda s: s.states()[0].mode != mode, timeout=60):
+                    swarm.set_link(latency_ms=0.0)
+
+        lossy = threading.Thread(target=lossy_once_airborne, daemon=True)
+        lossy.start()
+        with Connection([url for _, url in swarm.endpoints], lost_timeout=5.0) as conn:
+            vehicles = conn.wait_vehicles(1, timeout=10)
+            r = run_live(vehicles, sc, LiveOptions(speedup=60, timeout_s=90, lead_min=0.05))
+        lossy.join(timeout=1)
+        st = swarm.states()[0]
+    lv = r.live
+    events = " | ".join(lv["vehicles"][0]["events"])
+    assert lv["lead_decisions"] == 1, events
+    spots = [(rel.seq, *map(float, frame.to_local(rel.lat, rel.lon))) for rel in st.releases]
+    over_a = [s for s in spots if math.dist(s[1:], a) < 0.02]
+    over_b = [s for s in spots if math.dist(s[1:], b) < 0.02]
+    assert len(over_a) == 1 and len(over_b) == 1 and len(spots) == 2, (spots, events)
+    # The old mission released A (seq 2 of [takeoff, A, release, depot, land]),
+    # the new one B (seq 3 of [A, release, B, release, depot, land]).
+    assert over_a[0][0] == 2 and over_b[0][0] == 3
+    assert lv["lead_races"] == 1 and lv["double_releases"] == 0
+    assert "released during the upload of the next mission; started at the next task" in events
+    assert r.result.tasks_done == 2 and lv["ended"] == "complete", events
