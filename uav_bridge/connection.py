@@ -356,6 +356,24 @@ def _open_transport(endpoint: Endpoint):
 # ----------------------------------------------------------------------------- link
 
 
+def decode(parser: mavlink.MAVLink, data: bytes, *, datagram: bool) -> list:
+    """The messages in `data` (BAD_DATA left out); raises nothing.
+
+    With `datagram` (UDP) a frame left incomplete at the end is dropped: a
+    datagram holds whole frames, and the rest of a truncated one is not in the
+    next datagram, whose frames it would swallow instead (seen fuzzing: one
+    stray byte cost the next 12 heartbeats). A stream (TCP, serial) keeps it.
+    """
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except mavlink.MAVError:
+        msgs = []
+    if datagram and parser.buf_len():
+        parser.buf, parser.buf_index = bytearray(), 0
+        parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    return [m for m in msgs if m.get_type() != "BAD_DATA"]
+
+
 class Link:
     """One transport with a MAVLink 2 codec and a reader thread.
 
@@ -375,6 +393,7 @@ class Link:
         self.endpoint = parse_url(url)
         self.url = url
         self._transport = _open_transport(self.endpoint)
+        self._datagrams = isinstance(self._transport, _UdpTransport)
         self._on_message = on_message
         self._source = (source_system, source_component)
         self._encoder = mavlink.MAVLink(None, source_system, source_component)
@@ -413,13 +432,7 @@ class Link:
                 time.sleep(0.05)
                 continue
             for data, peer in chunks:
-                try:
-                    msgs = self._parser(peer).parse_buffer(data) or []
-                except mavlink.MAVError:
-                    continue
-                for msg in msgs:
-                    if msg.get_type() == "BAD_DATA":
-                        continue
+                for msg in decode(self._parser(peer), data, datagram=self._datagrams):
                     try:
                         self._on_message(self, msg, peer)
                     except Exception:

@@ -18,6 +18,8 @@ import math
 import threading
 from dataclasses import dataclass, replace
 
+import numpy as np
+
 from mission.domain import Fleet
 from mission.generator import generate
 from uav_bridge.live import LiveOptions, LiveResult, run_live
@@ -134,7 +136,7 @@ def run_demo(
                 )
                 if ready or deadline.wait(0.05):
                     break
-            return run_live(
+            result = run_live(
                 vehicles,
                 scenario,
                 LiveOptions(
@@ -152,3 +154,27 @@ def run_demo(
                 ),
                 stop_event=stop_event,
             )
+        result.live["stub_kits"] = stub_kits(swarm.states(), frame, result.task_xy)
+    return result
+
+
+def stub_kits(states, frame, task_xy, radius_km: float = 0.05) -> dict:
+    """What the stubs did, not what the agents booked: kits released, and kits
+    released over a victim that had had one already (``wasted``: double releases
+    whose report was lost are counted too)."""
+    released, wasted = 0, 0
+    served: set[int] = set()
+    for st in states:
+        for rel in st.releases:
+            released += 1
+            if len(task_xy) == 0:
+                continue
+            x, y = frame.to_local(rel.lat, rel.lon)
+            d = np.hypot(task_xy[:, 0] - float(x), task_xy[:, 1] - float(y))
+            k = int(np.argmin(d))
+            if d[k] > radius_km:
+                continue  # not over a victim
+            if k in served:
+                wasted += 1
+            served.add(k)
+    return {"released": released, "wasted": wasted}
