@@ -7,17 +7,26 @@ Follows https://mavlink.io/en/services/mission.html as an autopilot does:
   the client answered with a legacy MISSION_ITEM), re-requests after
   ``item_timeout_s`` (the spec's 250 ms for items) and gives up after
   ``retries`` (5) re-requests without any answer, sending
-  MAV_MISSION_OPERATION_CANCELLED. Duplicates and items out of order are
-  stored; the lowest missing item is requested next. PX4 (an atomic upload):
+  MAV_MISSION_OPERATION_CANCELLED. Items are taken in order only, as both
+  autopilots do (ArduPilot MissionItemProtocol.cpp, PX4 mavlink_mission.cpp):
+  a duplicate or an item out of order (beyond the count too) gets MISSION_ACK
+  MAV_MISSION_INVALID_SEQUENCE from ArduPilot, which goes on with the upload,
+  and is ignored by PX4. PX4 (an atomic upload):
   the new mission replaces the old one only when the last item has arrived and
   every item was accepted, so a failed or abandoned upload leaves the old
   mission as it was. ArduPilot: MISSION_COUNT truncates the mission to the new
   length and each item is written in place as it arrives (in order), so the
   vehicle flies a mix of old and new items until the upload is over, and a
   failed upload leaves what was written (home at seq 0 is never overwritten).
+- Repeats: a MISSION_COUNT again from the uploader restarts the upload on
+  ArduPilot; PX4 asks for item 0 again if it has none yet, else answers
+  MAV_MISSION_ERROR (busy) and goes on. A MISSION_COUNT from another client
+  during an upload gets DENIED (ArduPilot) or ERROR (PX4). An item when no
+  upload runs: PX4 answers the last item of the upload just finished with
+  ACCEPTED again (its final ACK was lost), anything else with ERROR; ArduPilot
+  always with ERROR ("not receiving").
 - Errors end the transfer with one MISSION_ACK: NO_SPACE for a count above the
-  vehicle's capacity, INVALID_SEQUENCE for an item beyond the count,
-  UNSUPPORTED_FRAME / UNSUPPORTED / INVALID_PARAMx from
+  vehicle's capacity, UNSUPPORTED_FRAME / UNSUPPORTED / INVALID_PARAMx from
   :func:`sim_stub.mission_store.check_item`, UNSUPPORTED for fence and rally
   transfers (only missions are supported), DENIED while uploads are refused
   (fault injection).
@@ -25,8 +34,10 @@ Follows https://mavlink.io/en/services/mission.html as an autopilot does:
   with the item in the form asked for (MISSION_ITEM_INT or MISSION_ITEM); a
   request beyond the count gets INVALID_SEQUENCE. Serving a download needs no
   state, so a client may re-request any item at any time.
-- A MISSION_REQUEST_LIST or MISSION_CLEAR_ALL during an upload abandons the
-  upload (old mission kept) and is then served.
+- During an upload the vehicle serves no download and no clear: ArduPilot
+  answers MISSION_REQUEST_LIST and MISSION_REQUEST_INT with DENIED and
+  MISSION_CLEAR_ALL with ERROR, PX4 ignores them; the upload goes on. A
+  MISSION_ACK with MAV_MISSION_OPERATION_CANCELLED from the client ends it.
 """
 
 from __future__ import annotations
@@ -44,6 +55,9 @@ __all__ = ["MissionServer"]
 MISSION = mavlink.MAV_MISSION_TYPE_MISSION
 _MISSION_ONLY = frozenset({MISSION})
 _CLEARABLE = frozenset({MISSION, mavlink.MAV_MISSION_TYPE_ALL})
+
+ERROR = mavlink.MAV_MISSION_ERROR
+DENIED = mavlink.MAV_MISSION_DENIED
 
 _HANDLED = frozenset(
     {
@@ -182,8 +196,18 @@ class MissionServer:
     def _on_count(self, msg, client, now: float) -> None:
         if self._mission_type(msg, client, _MISSION_ONLY) is None:
             return
-        if self._upload is not None:
-            self._fail()  # a new count restarts the transfer
+        up = self._upload
+        if up is not None:
+            if client != up.client:  # someone else is uploading
+                self._ack(client, DENIED if self._ardupilot else ERROR)
+                return
+            if not self._ardupilot:
+                if not up.items:
+                    self._request(up, now)  # PX4: its first request was lost; again
+                else:
+                    self._ack(client, ERROR)  # PX4: busy, already receiving
+                return
+            self._fail()  # ArduPilot: the uploader restarts
         if self.refuse_uploads:
             self._ack(client, mavlink.MAV_MISSION_DENIED)
             self.uploads_failed += 1
@@ -210,15 +234,23 @@ class MissionServer:
         seq = int(msg.seq)
         if up is None:
             done = self._last_done
-            # The client missed our final ACK and sent the last item again.
-            if done and done[0] == client and done[1] == seq and now - done[2] < 5.0:
+            if not self._ardupilot and done and done[0] == client and done[1] == seq:
+                # PX4: the client missed our final ACK and sent the last item again.
                 self._ack(client, mavlink.MAV_MISSION_ACCEPTED)
+            else:
+                self._ack(client, ERROR)  # no upload running ("not receiving")
+            return
+        if client != up.client:
+            if self._ardupilot:
+                self._ack(client, DENIED)
             return
         if msg.get_type() == "MISSION_ITEM":
             up.legacy = True  # PX4 answers a legacy client in kind
-        if seq >= up.count:
-            self._ack(up.client, mavlink.MAV_MISSION_INVALID_SEQUENCE)
-            self._fail()
+        if seq != up.lowest_missing():
+            # Items are taken in order only. A duplicate or one out of order:
+            # ArduPilot says so and goes on; PX4 ignores it (its timer asks again).
+            if self._ardupilot:
+                self._ack(up.client, mavlink.MAV_MISSION_INVALID_SEQUENCE)
             return
         item = MissionItem.from_message(msg)
         skip_check = self.flavour.home_in_mission and seq == 0  # replaced by home
@@ -290,12 +322,14 @@ class MissionServer:
     def _on_request_list(self, msg, client) -> None:
         if self._mission_type(msg, client, _MISSION_ONLY) is None:
             return
-        if self._upload is not None:
-            self._fail()
+        if self._busy(client):
+            return
         self.send(self.mav.mission_count_encode(*client, self.count, MISSION))
 
     def _on_request(self, msg, client) -> None:
         if self._mission_type(msg, client, _MISSION_ONLY) is None:
+            return
+        if self._busy(client):
             return
         items = self.wire_items()
         seq = int(msg.seq)
@@ -330,13 +364,29 @@ class MissionServer:
         if mission_type is None:
             return
         if self._upload is not None:
-            self._fail()
+            # Not while receiving: ArduPilot answers MAV_MISSION_ERROR, PX4 nothing.
+            if self._ardupilot:
+                self._ack(client, ERROR, mission_type)
+            return
         if self.refuse_uploads:
             self._ack(client, mavlink.MAV_MISSION_DENIED, mission_type)
             return
         self.items = []
         self._ack(client, mavlink.MAV_MISSION_ACCEPTED, mission_type)
         self.on_mission([])
+
+    @property
+    def _ardupilot(self) -> bool:
+        return self.flavour.name == "ardupilot"
+
+    def _busy(self, client) -> bool:
+        """A download asked for during an upload: ArduPilot refuses it (DENIED),
+        PX4 ignores it ("already active"); the upload goes on."""
+        if self._upload is None:
+            return False
+        if self._ardupilot:
+            self._ack(client, DENIED)
+        return True
 
     def _mission_type(self, msg, client, allowed: frozenset[int]) -> int | None:
         """The message's mission type, or None once one outside `allowed` is refused."""

@@ -129,15 +129,21 @@ def test_too_many_items_is_no_space(px4):
     assert ack.type == mavlink.MAV_MISSION_NO_SPACE
 
 
-def test_item_beyond_the_count_is_invalid_sequence(px4):
-    _swarm, c = px4
-    assert c.upload(_mission(3))[0] == ACCEPTED
-    c.mav.mission_count_send(1, 1, 2, 0)
-    assert c.recv("MISSION_REQUEST_INT").seq == 0
-    c.send_item(5, waypoint(*HOME))
-    ack = c.recv("MISSION_ACK")
-    assert ack.type == mavlink.MAV_MISSION_INVALID_SEQUENCE
-    assert len(c.download()) == 3
+def test_item_beyond_the_count_is_not_taken_and_the_upload_goes_on(px4, ardupilot):
+    # As ArduPilot and PX4 do (MissionItemProtocol.cpp, mavlink_mission.cpp): an
+    # item other than the one expected is dropped; ArduPilot says
+    # INVALID_SEQUENCE, PX4 nothing; the upload goes on.
+    for (_swarm, c), nack in ((px4, None), (ardupilot, mavlink.MAV_MISSION_INVALID_SEQUENCE)):
+        c.mav.mission_count_send(1, 1, 2, 0)
+        first = c.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST"])
+        assert first.seq == 0
+        c.send_item(5, waypoint(*HOME))
+        ack = c.recv("MISSION_ACK", 0.5)
+        assert (ack.type if ack else None) == nack
+        c.send_item(0, takeoff())  # (PX4's timer has asked for 0 again meanwhile)
+        assert c.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST"], cond=lambda m: m.seq == 1)
+        c.send_item(1, waypoint(*HOME))
+        assert c.recv("MISSION_ACK").type == ACCEPTED
 
 
 def test_fence_and_rally_are_refused_with_their_mission_type(px4):
@@ -186,21 +192,40 @@ def test_abandoned_upload_is_re_requested_then_cancelled_and_old_mission_kept(px
     _same(c.download(), old)
 
 
-def test_duplicates_and_out_of_order_items_are_tolerated(px4):
-    _swarm, c = px4
-    items = _mission(4)
-    c.mav.mission_count_send(1, 1, 4, 0)
-    assert c.recv("MISSION_REQUEST_INT").seq == 0
-    for seq in (2, 0, 0, 3, 2):
-        c.send_item(seq, items[seq])
-    req = c.recv("MISSION_REQUEST_INT", cond=lambda m: m.seq == 1)
-    assert req is not None  # the lowest missing item
-    c.send_item(1, items[1])
-    assert c.recv("MISSION_ACK").type == ACCEPTED
-    # A repeated last item (our ACK lost) is answered with the ACK again.
-    c.send_item(3, items[3])
-    assert c.recv("MISSION_ACK").type == ACCEPTED
-    _same(c.download(), items)
+def test_duplicates_and_out_of_order_items_are_dropped_the_upload_goes_on(px4, ardupilot):
+    for (_swarm, c), nack in ((px4, None), (ardupilot, mavlink.MAV_MISSION_INVALID_SEQUENCE)):
+        items = _mission(4)
+        request = ["MISSION_REQUEST_INT", "MISSION_REQUEST"]
+        c.mav.mission_count_send(1, 1, 4, 0)
+        assert c.recv(request).seq == 0
+        c.send_item(0, items[0])
+        assert c.recv(request, cond=lambda m: m.seq == 1) is not None
+        for seq in (2, 0, 3):  # out of order, a duplicate, out of order
+            c.send_item(seq, items[seq])
+            ack = c.recv("MISSION_ACK", 0.3)
+            assert (ack.type if ack else None) == nack
+        for seq in (1, 2, 3):
+            c.send_item(seq, items[seq])
+            if seq < 3:
+                assert c.recv(request, cond=lambda m, s=seq: m.seq == s + 1) is not None
+        assert c.recv("MISSION_ACK").type == ACCEPTED
+        # The last item again (our ACK lost): PX4 ACKs it again, ArduPilot says
+        # ERROR as it does for any item when no upload runs.
+        c.send_item(3, items[3])
+        again = mavlink.MAV_MISSION_ERROR if nack else ACCEPTED
+        assert c.recv("MISSION_ACK").type == again
+        # A COUNT from the uploader again after item 0: ArduPilot restarts at
+        # item 0, PX4 says it is busy and goes on with item 1.
+        c.mav.mission_count_send(1, 1, 2, 0)
+        assert c.recv(request).seq == 0
+        c.send_item(0, items[0])
+        assert c.recv(request, cond=lambda m: m.seq == 1) is not None
+        c.mav.mission_count_send(1, 1, 2, 0)
+        if nack:
+            assert c.recv(request, cond=lambda m: m.seq == 0) is not None
+        else:
+            assert c.recv("MISSION_ACK").type == mavlink.MAV_MISSION_ERROR
+        c.mav.mission_ack_send(1, 1, mavlink.MAV_MISSION_OPERATION_CANCELLED, 0)
 
 
 def test_download_beyond_count_is_invalid_sequence(px4):
