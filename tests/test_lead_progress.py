@@ -75,3 +75,64 @@ def test_a_lost_release_report_does_not_start_the_next_mission_back_at_a(tmp_pat
     assert lv["lead_races"] == 1 and lv["double_releases"] == 0
     assert "released during the upload of the next mission; started at the next task" in events
     assert r.result.tasks_done == 2 and lv["ended"] == "complete", events
+
+
+class _LandedVehicle:
+    """Telemetry a moment old says airborne; the vehicle has landed and refuses
+    the divert as PX4 does ("Reposition denied: disarmed")."""
+
+    sysid = 1
+
+    def __init__(self, armed: bool) -> None:
+        from types import SimpleNamespace
+
+        self.telemetry = SimpleNamespace(
+            airborne=True,
+            armed=armed,
+            last_statustext="Reposition denied: disarmed" if not armed else None,
+            lat=47.3977,
+            lon=8.5456,
+            relative_alt_m=20.0,
+        )
+        self.tracker = SimpleNamespace(current_reports=0)
+        self.calls: list = []
+
+    def reposition(self, *a):
+        from uav_bridge.vehicle import CommandError
+
+        self.calls.append("reposition")
+        raise CommandError("vehicle 1: MAV_CMD_DO_REPOSITION refused: MAV_RESULT_DENIED", 2)
+
+    def upload_mission(self, mission, **kw):
+        from uav_bridge.vehicle import UploadReport
+
+        self.calls.append("upload")
+        return UploadReport(len(mission), 0, 0.0, True)
+
+    def start_mission(self, *, first=0, arm=True, **kw):
+        self.calls.append(("start", first, arm))
+
+    def wait_mission_current(self, seq, timeout, since=None):
+        return True
+
+
+def test_a_divert_refused_on_the_ground_takes_the_ground_path():
+    from uav_bridge.mission_items import build_mission
+    from uav_bridge.takeover import take_over
+    from uav_bridge.vehicle import CommandError
+
+    mission = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=False)
+    landed = _LandedVehicle(armed=False)
+    report = take_over(landed, mission, start_seq=0)
+    assert landed.calls == ["reposition", "upload", ("start", 0, True)]  # armed, started
+    assert report.old_stopped == report.acked  # nothing ran: it was on the ground
+    # Still armed (in the air): the refusal is the vehicle's answer, not stale telemetry.
+    flying = _LandedVehicle(armed=True)
+    flying.telemetry.last_statustext = None
+    try:
+        take_over(flying, mission, start_seq=0)
+    except CommandError:
+        pass
+    else:
+        raise AssertionError("a divert refused in flight must not be ignored")
+    assert flying.calls == ["reposition"]

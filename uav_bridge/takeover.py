@@ -42,7 +42,7 @@ from dataclasses import dataclass
 
 from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, Mission
 from uav_bridge.old_progress import read_old_current
-from uav_bridge.vehicle import UploadReport
+from uav_bridge.vehicle import CommandError, UploadReport
 
 __all__ = ["TakeoverReport", "take_over"]
 
@@ -104,6 +104,16 @@ def _check_current(vehicle, seq: int, after: str, since: int) -> None:
         )
 
 
+def _landed_meanwhile(vehicle) -> bool:
+    """A divert refused because the vehicle is on the ground after all: on a
+    lossy link "airborne" can be a few seconds old (seen in ``mrta demo`` at 20 %
+    loss: landed at the depot, PX4 refused DO_REPOSITION, "Reposition denied:
+    disarmed", and the vehicle was retired for the rest of the run)."""
+    t = vehicle.telemetry
+    text = (t.last_statustext or "").lower()
+    return not t.armed or not t.airborne or ("denied" in text and "disarmed" in text)
+
+
 def take_over(
     vehicle,
     mission: Mission,
@@ -151,11 +161,17 @@ def take_over(
     if flying:
         lat, lon, alt = _divert_target(vehicle, mission, start_seq)
         t0 = time.perf_counter()
-        vehicle.reposition(lat, lon, alt if ardupilot else None)
-        old_stopped = time.perf_counter()
-        if choose is not None:
-            # Where the old mission stopped, for choose() (a release's report may be lost).
-            read_old_current(vehicle, old_stopped - t0)
+        try:
+            vehicle.reposition(lat, lon, alt if ardupilot else None)
+        except CommandError:
+            if not _landed_meanwhile(vehicle):
+                raise
+            flying = False
+        else:
+            old_stopped = time.perf_counter()
+            if choose is not None:
+                # Where the old mission stopped, for choose() (a release's report may be lost).
+                read_old_current(vehicle, old_stopped - t0)
     upload = vehicle.upload_mission(mission, verify=verify, **upload_options)
     acked = time.perf_counter()
     if old_stopped is None:
