@@ -9,6 +9,7 @@ vehicles at once, each from its own thread, as the live loop uploads.
 from __future__ import annotations
 
 import threading
+import time
 
 import pytest
 
@@ -67,3 +68,26 @@ def test_every_upload_succeeds_and_verifies_at_30_percent_loss_each_way(autopilo
             home = 1 if autopilot == "ardupilot" else 0
             assert len(swarm.state(sysid).mission) == home  # cleared
         assert len(out) == VEHICLES
+
+
+def test_mission_start_whose_ack_is_lost_is_not_sent_again_once_the_mission_runs():
+    # A MISSION_START re-sent after a lost ACK would send a vehicle that has
+    # flown on back to the first item (a kit released twice). Every COMMAND_ACK
+    # is lost here once the vehicle is armed: the start is seen to work from
+    # MISSION_CURRENT and the mode instead, without the 10 re-sends and the
+    # timeout error there would be otherwise.
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    with (
+        Swarm(n=1, autopilot="px4", speedup=20, seed=2) as swarm,
+        Connection([url for _, url in swarm.endpoints]) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        mission = build_mission(_targets(2, 0), autopilot="px4", depot=DEFAULT_HOME)
+        vehicle.upload_mission(mission)
+        vehicle.arm(timeout=20)
+        swarm.set_link(drop_out=frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_ACK}))
+        t0 = time.monotonic()
+        vehicle.start_mission(first=0, arm=False)
+        assert time.monotonic() - t0 < 5.0  # one or two copies, not 11 and a timeout
+        assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.MISSION", timeout=5)

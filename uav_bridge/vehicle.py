@@ -605,7 +605,35 @@ class Vehicle:
                     "switch to GUIDED", lambda: self.set_mode("GUIDED"), arm_timeout, 0.5
                 )
             self.arm(timeout=max(0.0, deadline - time.monotonic()), retry_interval=0.5)
-        self.command(mavlink.MAV_CMD_MISSION_START, first, last)
+        self._start_once(first, last)
+
+    def _start_once(self, first: int, last: int) -> None:
+        # MISSION_START is not idempotent: a copy re-sent because its ACK was
+        # lost sends a vehicle that has flown on back to `first`, where it runs
+        # the items again (seen in ``mrta demo`` at 20 % loss and speedup 200,
+        # where the 1 s wait is over 3 mission minutes: a kit released twice
+        # over the same victim). So it is re-sent only while the vehicle shows
+        # no sign of flying the mission: no MISSION_CURRENT at `first` or later,
+        # in the mission mode, since the first copy went out.
+        heard = self.tracker.current_reports
+        error: TimeoutError | None = None
+        for _ in range(RETRIES + 1):
+            try:
+                self.command(mavlink.MAV_CMD_MISSION_START, first, last, retries=0)
+                return
+            except TimeoutError as exc:
+                error = exc
+            t = self.telemetry
+            current = t.mission_current
+            if (
+                t.mode in ("MISSION", "AUTO")
+                and self.tracker.current_reports > heard
+                and current is not None
+                and current >= first
+            ):
+                return  # started: only the ACK was lost
+        assert error is not None
+        raise error
 
     def set_current_item(self, seq: int) -> None:
         """Make mission item `seq` the one flown now (MAV_CMD_DO_SET_MISSION_CURRENT).
