@@ -78,13 +78,18 @@ __all__ = [
 # The spec's recommended defaults.
 TIMEOUT_S = 1.5
 ITEM_TIMEOUT_S = 0.25
-# The spec recommends 5; a download has only our side to retry, and at 30% loss
-# each way 5 retries lose about one item in 60.
+# The spec recommends 5. Here the least number of re-sends, and with the timeouts
+# above the time budget ((RETRIES + 1) * timeout without progress) within which
+# the adaptive wait fits many more: at 30 % loss each way 100 of 100 uploads
+# verify (benchmarks/loss.py).
 RETRIES = 10
 MIN_ITEM_TIMEOUT_S = 0.03
 #: How soon a vehicle asks again for an item it did not get (PX4: 250 ms, the
 #: spec's item timeout; ArduPilot: 1 s).
 VEHICLE_RETRY_S = ITEM_TIMEOUT_S
+# A vehicle answers MISSION_COUNT / REQUEST_LIST / CLEAR_ALL within a few ms on
+# loopback and SITL; a copy too many is harmless (ArduPilot restarts, PX4
+# re-requests item 0 before any item came; a second clear clears again).
 MIN_HANDSHAKE_TIMEOUT_S = 0.05
 
 
