@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import statistics
 import sys
 import time
@@ -41,8 +42,8 @@ def _mission(n_items: int, k: int, autopilot: str):
 
 
 def _p95(values: list[float]) -> float:
-    ordered = sorted(values)
-    return ordered[int(0.95 * (len(ordered) - 1))]
+    ordered = sorted(values)  # nearest rank
+    return ordered[max(0, math.ceil(0.95 * len(ordered)) - 1)]
 
 
 def bench_uploads(loss: float, uploads: int, n_items: int, autopilot: str, seed: int) -> dict:
