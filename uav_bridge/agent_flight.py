@@ -44,6 +44,7 @@ from uav_bridge.agent_config import ARM_RETRY_S
 from uav_bridge.delivery import ReleaseWatch
 from uav_bridge.mission_items import Mission, build_mission
 from uav_bridge.naming import about_vehicle, without_vehicle
+from uav_bridge.old_progress import old_current
 from uav_bridge.peers import RETIRED
 from uav_bridge.takeover import take_over
 
@@ -254,6 +255,9 @@ class FlightMixin:
             hit = probe.reached(value, at) if kind == "reached" else probe.text(value, at)
             if hit:
                 return probe.how, at
+        # Its report lost: MISSION_CURRENT read after the divert, past the release.
+        if probe.current(old_current(self.vehicle), now := time.perf_counter()):
+            return probe.how, now
         return None
 
     def _fly(

@@ -40,7 +40,7 @@ from uav_bridge.transports import open_transport
 from uav_bridge.urls import Endpoint, parse_url
 from uav_bridge.vehicle import Vehicle
 
-__all__ = ["Connection", "DuplicateSystemIdError", "Endpoint", "Link", "parse_url"]
+__all__ = ["Connection", "DuplicateSystemIdError", "Endpoint", "Link", "decode", "parse_url"]
 
 log = logging.getLogger(__name__)
 
@@ -49,6 +49,33 @@ GCS_SYSTEM_ID = 255
 GCS_COMPONENT_ID = mavlink.MAV_COMP_ID_MISSIONPLANNER
 
 # ----------------------------------------------------------------------------- link
+
+
+def decode(
+    parser: mavlink.MAVLink, data: bytes, *, datagram: bool, rejected: list | None = None
+) -> list:
+    """The messages in `data` (BAD_DATA left out); raises nothing.
+
+    With `datagram` (UDP) a frame left incomplete at the end is dropped: a
+    datagram holds whole frames, and the rest of a truncated one is not in the
+    next datagram, whose frames it would swallow instead (seen fuzzing: one
+    stray byte cost the next 12 heartbeats). A stream (TCP, serial) keeps it.
+    Frames refused for their signature are appended to `rejected`, if given.
+    """
+    try:
+        msgs = parser.parse_buffer(data) or []
+    except mavlink.MAVError:
+        msgs = []
+    if datagram and parser.buf_len():
+        parser.buf, parser.buf_index = bytearray(), 0
+        parser.expected_length = mavlink.HEADER_LEN_V1 + 2
+    out = []
+    for m in msgs:
+        if m.get_type() != "BAD_DATA":
+            out.append(m)
+        elif rejected is not None and m.reason == "Invalid signature":
+            rejected.append(bytes(m.data))
+    return out
 
 
 class Link:
@@ -82,6 +109,7 @@ class Link:
             if isinstance(exc, socket.gaierror):
                 why = f"cannot resolve host {self.endpoint.host!r} ({why})"
             raise OSError(f"connection {url!r}: {why}") from None
+        self._datagrams = self.endpoint.kind in ("udpin", "udpout")
         self._on_message = on_message
         self._on_rejected = on_rejected
         self._source = (source_system, source_component)
@@ -135,15 +163,11 @@ class Link:
                 time.sleep(0.05)
                 continue
             for data, peer in chunks:
-                try:
-                    msgs = self._parser(peer).parse_buffer(data) or []
-                except mavlink.MAVError:
-                    continue
+                rejected = [] if self._on_rejected is not None else None
+                msgs = decode(self._parser(peer), data, datagram=self._datagrams, rejected=rejected)
+                for frame in rejected or ():
+                    self._on_rejected(self, frame, peer)
                 for msg in msgs:
-                    if msg.get_type() == "BAD_DATA":
-                        if msg.reason == "Invalid signature" and self._on_rejected:
-                            self._on_rejected(self, bytes(msg.data), peer)
-                        continue
                     try:
                         self._on_message(self, msg, peer)
                     except Exception:

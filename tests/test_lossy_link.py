@@ -1,0 +1,93 @@
+"""Mission transfers over a lossy link: the spec's retry budget spent in time.
+
+At 30 % loss each way (seeded, so the run is repeatable) every upload with the
+default retries and timeouts must succeed and read back as sent, on both wire
+flavours of the stub, and a clear must too. Real UDP sockets on loopback; two
+vehicles at once, each from its own thread, as the live loop uploads.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from sim_stub import DEFAULT_HOME, Swarm
+from uav_bridge.connection import Connection
+from uav_bridge.mission_items import build_mission, same_mission
+
+VEHICLES = 2
+UPLOADS = 5  # per vehicle: 10 per flavour, 20 in all
+
+
+def _targets(n: int, k: int):
+    lat, lon = DEFAULT_HOME
+    return [(lat + 0.0004 * (j + k), lon + 0.0003 * ((j + k) % 3)) for j in range(1, n + 1)]
+
+
+def _uploads(vehicle, swarm, autopilot: str, out: dict) -> None:
+    try:
+        resends = 0
+        for k in range(UPLOADS):
+            targets = _targets(1 + k % 3, k + vehicle.sysid)
+            mission = build_mission(targets, autopilot=autopilot, depot=DEFAULT_HOME)
+            report = vehicle.upload_mission(mission)  # the defaults, verified by a read-back
+            assert report.verified
+            assert len(swarm.state(vehicle.sysid).mission) == len(mission.items)
+            resends += report.resends
+        got = vehicle.download_mission()
+        assert same_mission(mission.items, got, autopilot=autopilot) is None
+        vehicle.clear_mission()
+        out[vehicle.sysid] = resends
+    except BaseException as exc:  # re-raised on the test's thread
+        out[vehicle.sysid] = exc
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_every_upload_succeeds_and_verifies_at_30_percent_loss_each_way(autopilot):
+    with (
+        Swarm(n=VEHICLES, autopilot=autopilot, speedup=20, loss=0.3, seed=13) as swarm,
+        Connection([url for _, url in swarm.endpoints], stream_rates={}) as conn,
+    ):
+        vehicles = conn.wait_vehicles(VEHICLES, timeout=20)
+        out: dict = {}
+        threads = [
+            threading.Thread(target=_uploads, args=(v, swarm, autopilot, out)) for v in vehicles
+        ]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        for sysid, result in out.items():
+            if isinstance(result, BaseException):
+                raise result
+            stats = swarm.vehicle(sysid).link_stats()
+            # The loss was real, in both directions, and re-sends made up for it.
+            assert stats["lost_in"] > 0 and stats["lost_out"] > 0 and result > UPLOADS
+            home = 1 if autopilot == "ardupilot" else 0
+            assert len(swarm.state(sysid).mission) == home  # cleared
+        assert len(out) == VEHICLES
+
+
+def test_mission_start_whose_ack_is_lost_is_not_sent_again_once_the_mission_runs():
+    # A MISSION_START re-sent after a lost ACK would send a vehicle that has
+    # flown on back to the first item (a kit released twice). Every COMMAND_ACK
+    # is lost here once the vehicle is armed: the start is seen to work from
+    # MISSION_CURRENT and the mode instead, without the 10 re-sends and the
+    # timeout error there would be otherwise.
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    with (
+        Swarm(n=1, autopilot="px4", speedup=20, seed=2) as swarm,
+        Connection([url for _, url in swarm.endpoints]) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        mission = build_mission(_targets(2, 0), autopilot="px4", depot=DEFAULT_HOME)
+        vehicle.upload_mission(mission)
+        vehicle.arm(timeout=20)
+        swarm.set_link(drop_out=frozenset({mavlink.MAVLINK_MSG_ID_COMMAND_ACK}))
+        t0 = time.monotonic()
+        vehicle.start_mission(first=0, arm=False)
+        assert time.monotonic() - t0 < 5.0  # one or two copies, not 11 and a timeout
+        assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.MISSION", timeout=5)
