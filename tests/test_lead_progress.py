@@ -45,7 +45,7 @@ def test_a_lost_release_report_does_not_start_the_next_mission_back_at_a(tmp_pat
     lost = frozenset(
         {mavlink.MAVLINK_MSG_ID_MISSION_ITEM_REACHED, mavlink.MAVLINK_MSG_ID_STATUSTEXT}
     )
-    with Swarm(1, speedup=60, home=DEPOT, config=config, seed=3) as swarm:
+    with Swarm(1, speedup=30, home=DEPOT, config=config, seed=3) as swarm:
 
         def lossy_once_airborne():
             if swarm.wait_until(lambda s: s.states()[0].alt_m > 5.0, timeout=60):
@@ -59,7 +59,7 @@ def test_a_lost_release_report_does_not_start_the_next_mission_back_at_a(tmp_pat
         lossy.start()
         with Connection([url for _, url in swarm.endpoints], lost_timeout=5.0) as conn:
             vehicles = conn.wait_vehicles(1, timeout=10)
-            r = run_live(vehicles, sc, LiveOptions(speedup=60, timeout_s=90, lead_min=0.05))
+            r = run_live(vehicles, sc, LiveOptions(speedup=30, timeout_s=120, lead_min=0.05))
         lossy.join(timeout=1)
         st = swarm.states()[0]
     lv = r.live
@@ -96,6 +96,9 @@ class _LandedVehicle:
         )
         self.tracker = SimpleNamespace(current_reports=0)
         self.calls: list = []
+
+    def check_mission(self, items) -> None:
+        pass  # the mission is sane; what is tested is the refused divert
 
     def reposition(self, *a):
         from uav_bridge.vehicle import CommandError

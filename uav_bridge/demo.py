@@ -157,7 +157,7 @@ def run_demo(
                 )
                 if ready or deadline.wait(0.05):
                     break
-            result = run_live(
+            return run_live(
                 vehicles,
                 scenario,
                 LiveOptions(
@@ -175,11 +175,13 @@ def run_demo(
                     journal=o.journal,
                     silent_margin_min=o.silent_margin_min,
                     warn=o.warn,
+                    # The stubs' own count of kits, in the summary and so in the journal.
+                    before_end=lambda r: r.live.__setitem__(
+                        "stub_kits", stub_kits(swarm.states(), frame, r.task_xy)
+                    ),
                 ),
                 stop_event=stop_event,
             )
-        result.live["stub_kits"] = stub_kits(swarm.states(), frame, result.task_xy)
-    return result
 
 
 def stub_kits(states, frame, task_xy, radius_km: float = 0.05) -> dict:

@@ -110,6 +110,8 @@ class LiveOptions:
     journal: Journal | None = None
     task_source: str | None = None
     resume: ResumePlan | None = None
+    #: ``before_end(result)``: the caller adds to the result before it is journalled
+    before_end: Callable[[LiveResult], None] | None = None
     silent_margin_min: float = SILENT_MARGIN_MIN
     warn: Callable[[str], None] | None = None
 
@@ -480,6 +482,8 @@ def run_live(
     result = _result(agents, feed, ground, scenario, opts, now, time.perf_counter() - t0, ended)
     result.live["warnings"] = warnings
     result.live["clock_rates"] = {str(k): v for k, v in clocks.rates.items()}
+    if opts.before_end is not None:
+        opts.before_end(result)
     if journal is not None:
         journal.record(
             "run_ended",
