@@ -137,6 +137,11 @@ class Flavour:
         Command -> name in ArduPilot's "Mission: 3 Gripper" STATUSTEXT, sent as
         each item starts (with "Reached command #N" for waypoints reached).
         Empty: no such texts (PX4).
+    mission_retry_s, mission_give_up_s : float
+        An upload's re-request period, and the silence after which the vehicle
+        abandons it (PX4 mavlink_mission.h: MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT
+        250 ms, MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT 5 s). None: after five
+        re-requests (the ArduPilot flavour, for now).
     atomic_upload : bool
         PX4 replaces the mission when an upload is complete and starts it from
         the first item. ArduPilot writes each item as it arrives and keeps the
@@ -201,6 +206,8 @@ class Flavour:
     reports_do_reached: bool = True
     item_names: dict[int, str] = field(default_factory=dict)
     atomic_upload: bool = True
+    mission_retry_s: float = 0.25
+    mission_give_up_s: float | None = 5.0
     copter_reposition: bool = False
     takeoff_item_required: bool = False
     disarm_resets_mission: bool = False
@@ -298,6 +305,10 @@ ARDUPILOT = Flavour(
     reports_do_reached=False,
     item_names=_COPTER_ITEM_NAMES,
     atomic_upload=False,
+    # ArduPilot re-requests after 1 s and gives up after 8 s; the stub keeps 250 ms x 5
+    # re-requests for now: at 1 s, 30 % loss draws INVALID_SEQUENCE answers that the
+    # bridge does not take yet (to do).
+    mission_give_up_s=None,
     copter_reposition=True,
     takeoff_item_required=True,
     disarm_resets_mission=True,

@@ -5,8 +5,9 @@ Follows https://mavlink.io/en/services/mission.html as an autopilot does:
 - Upload: MISSION_COUNT starts a transfer; the vehicle requests every item with
   MISSION_REQUEST_INT (the legacy MISSION_REQUEST for ArduPilot, or for PX4 once
   the client answered with a legacy MISSION_ITEM), re-requests after
-  ``item_timeout_s`` (the spec's 250 ms for items) and gives up after
-  ``retries`` (5) re-requests without any answer, sending
+  ``item_timeout_s`` and gives up after ``give_up_s`` without an item (PX4:
+  250 ms and 5 s; ArduPilot: 1 s and 8 s) or, without it, ``retries``
+  re-requests, sending
   MAV_MISSION_OPERATION_CANCELLED. Items are taken in order only, as both
   autopilots do (ArduPilot MissionItemProtocol.cpp, PX4 mavlink_mission.cpp):
   a duplicate or an item out of order (beyond the count too) gets MISSION_ACK
@@ -80,6 +81,7 @@ class _Upload:
     legacy: bool
     items: dict[int, MissionItem] = field(default_factory=dict)
     last_request: float = 0.0
+    last_heard: float = 0.0
     retries: int = 0
     written: int = 0  # items before this seq are in the mission (non-atomic uploads)
 
@@ -114,6 +116,9 @@ class MissionServer:
     item_timeout_s, retries : float, int
         Re-request period and how many re-requests without an answer end the
         upload (wall-clock: they face a real client on a real link).
+    give_up_s : float, optional
+        Instead of `retries`: the upload ends after this long without an item
+        (as PX4 and ArduPilot do; see ``Flavour.mission_give_up_s``).
     """
 
     def __init__(
@@ -128,6 +133,7 @@ class MissionServer:
         max_items: int = 500,
         item_timeout_s: float = 0.25,
         retries: int = 5,
+        give_up_s: float | None = None,
     ) -> None:
         self.flavour = flavour
         self.mav = mav
@@ -138,6 +144,7 @@ class MissionServer:
         self.max_items = max_items
         self.item_timeout_s = item_timeout_s
         self.retries = retries
+        self.give_up_s = give_up_s
         self.items: list[MissionItem] = []  # the committed mission (no home item)
         self.refuse_uploads = False
         self.uploads_completed = 0
@@ -184,7 +191,12 @@ class MissionServer:
         up = self._upload
         if up is None or now - up.last_request < self.item_timeout_s:
             return
-        if up.retries >= self.retries:
+        silent_too_long = (
+            up.retries >= self.retries
+            if self.give_up_s is None
+            else now - up.last_heard >= self.give_up_s
+        )
+        if silent_too_long:
             self._ack(up.client, mavlink.MAV_MISSION_OPERATION_CANCELLED)
             self._fail()
             return
@@ -220,7 +232,9 @@ class MissionServer:
         if count == 0:
             self._commit([], client)
             return
-        up = _Upload(client=client, count=count, legacy=self.flavour.legacy_item_request)
+        up = _Upload(
+            client=client, count=count, legacy=self.flavour.legacy_item_request, last_heard=now
+        )
         self._upload = up
         if not self.flavour.atomic_upload:
             del self.items[max(0, count - self.flavour.first_item) :]
@@ -261,6 +275,7 @@ class MissionServer:
             return
         up.items[seq] = item
         up.retries = 0
+        up.last_heard = now
         if len(up.items) == up.count:
             first = self.flavour.first_item
             self._last_done = (up.client, up.count - 1, now)

@@ -161,6 +161,8 @@ class Vehicle:
             self._load_mission,
             on_write=self.flight.edit_mission,
             max_items=config.max_items,
+            item_timeout_s=flavour.mission_retry_s,
+            give_up_s=flavour.mission_give_up_s,
         )
         self.dropout_at_sim: float | None = None
         self.resume_at_sim: float | None = None

@@ -186,8 +186,11 @@ def test_abandoned_upload_is_re_requested_then_cancelled_and_old_mission_kept(px
             break
         requests.append(msg.seq)
     assert first.seq == 0
-    # The spec: re-request the missing item on timeout, 5 retries, then give up.
-    assert requests == [1] * 6
+    # As PX4 (mavlink_mission.h): re-request the missing item every 250 ms, give up
+    # after 5 s without an item.
+    waited = time.monotonic() - t0
+    assert set(requests) == {1} and 15 <= len(requests) <= 21, requests
+    assert 4.5 <= waited <= 6.5, waited
     assert ack is not None and ack.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
     _same(c.download(), old)
 

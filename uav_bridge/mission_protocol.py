@@ -451,6 +451,7 @@ class Upload(Transfer):
         self._encoded: dict[int, object] = {}
         self.highest = -1
         self.all_sent = False
+        self._sent_seqs: set[int] = set()
         self._resent_last = False
         self._nack: MissionAckError | None = None
         #: The MISSION_ACK error that ended an upload whose final ACK was lost:
@@ -492,7 +493,10 @@ class Upload(Transfer):
         # Legacy MISSION_REQUEST gets MISSION_ITEM_INT too: ArduPilot and PX4
         # take it, and the float MISSION_ITEM would round positions to ~1 m.
         self.send(self._item_message(seq), self.item_timeout, adaptive=True)
-        if seq == len(self.items) - 1:
+        # Every item out at least once, not just the last (fuzzing: a vehicle asking
+        # for the last item only, then ACCEPTED, passed for a whole upload).
+        self._sent_seqs.add(seq)
+        if len(self._sent_seqs) == len(self.items):
             self.all_sent = True
         if seq > self.highest:
             self.highest = seq
