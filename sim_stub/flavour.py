@@ -140,8 +140,8 @@ class Flavour:
     mission_retry_s, mission_give_up_s : float
         An upload's re-request period, and the silence after which the vehicle
         abandons it (PX4 mavlink_mission.h: MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT
-        250 ms, MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT 5 s). None: after five
-        re-requests (the ArduPilot flavour, for now).
+        250 ms, MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT 5 s; ArduPilot: 8 s).
+        None: after five re-requests.
     atomic_upload : bool
         PX4 replaces the mission when an upload is complete and starts it from
         the first item. ArduPilot writes each item as it arrives and keeps the
@@ -305,10 +305,10 @@ ARDUPILOT = Flavour(
     reports_do_reached=False,
     item_names=_COPTER_ITEM_NAMES,
     atomic_upload=False,
-    # ArduPilot re-requests after 1 s and gives up after 8 s; the stub keeps 250 ms x 5
-    # re-requests for now: at 1 s, 30 % loss draws INVALID_SEQUENCE answers that the
-    # bridge does not take yet (to do).
-    mission_give_up_s=None,
+    # ArduPilot gives up after 8 s without an item (MissionItemProtocol.cpp); it
+    # re-requests after 1 s, the stub still every 250 ms: at 1 s, 30 % loss draws
+    # INVALID_SEQUENCE answers that the bridge does not take yet (to do).
+    mission_give_up_s=8.0,
     copter_reposition=True,
     takeoff_item_required=True,
     disarm_resets_mission=True,
