@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 import threading
 
+import pytest
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from mission.geodesy import LocalFrame
@@ -21,17 +22,22 @@ DEPOT = (47.3977, 8.5456)
 LATENCY_MS = 600.0
 
 
-def test_a_lost_release_report_does_not_start_the_next_mission_back_at_a(tmp_path):
+@pytest.mark.parametrize("current_lost", [False, True], ids=["current-streamed", "current-lost"])
+def test_a_lost_release_report_does_not_start_the_next_mission_back_at_a(tmp_path, current_lost):
     # Once the vehicle is on its way to A, the link turns slow (600 ms each way)
     # and loses every MISSION_ITEM_REACHED and STATUSTEXT, as a lossy link may
     # lose the one report of A's release. The agent sees the vehicle 600 ms late,
-    # so its lead point (a few tens of ms of mission time before A) comes when
+    # so its lead point (0.4 s before A at this speedup, wide enough for a loaded
+    # machine to see; with 0.05 min it was missed on loaded CI runs) comes when
     # the vehicle is already over A, and the divert arrives 600 ms later still:
     # the old mission has released A and flies on. Chosen from the reports it
     # has, the start item would be A's waypoint, and the vehicle would fly back
     # and drop a second kit there. A fresh MISSION_CURRENT read after the divert
     # shows the old mission past A's release: the new one starts at B. (The
-    # latency ends once the divert is there, to keep the test short.)
+    # latency ends once the divert is there, to keep the test short.) With
+    # `current_lost` every MISSION_CURRENT is lost too until the divert, so
+    # the agent never saw the old mission at or before A's release: the fresh
+    # report alone must count (it once did not, and a second kit dropped at A).
     frame = LocalFrame(*DEPOT)
     a, b = (1.5, 0.0), (1.5, 1.5)
     lines = ["id,lat,lon,deadline_min"]
@@ -45,21 +51,23 @@ def test_a_lost_release_report_does_not_start_the_next_mission_back_at_a(tmp_pat
     lost = frozenset(
         {mavlink.MAVLINK_MSG_ID_MISSION_ITEM_REACHED, mavlink.MAVLINK_MSG_ID_STATUSTEXT}
     )
+    current = {mavlink.MAVLINK_MSG_ID_MISSION_CURRENT} if current_lost else set()
     with Swarm(1, speedup=30, home=DEPOT, config=config, seed=3) as swarm:
+        swarm.set_link(drop_out=frozenset(current))
 
         def lossy_once_airborne():
             if swarm.wait_until(lambda s: s.states()[0].alt_m > 5.0, timeout=60):
                 mode = swarm.states()[0].mode  # the mission's
-                swarm.set_link(latency_ms=LATENCY_MS, drop_out=lost)
+                swarm.set_link(latency_ms=LATENCY_MS, drop_out=lost | current)
                 # Fast again once the divert is there, so the rest takes seconds.
                 if swarm.wait_until(lambda s: s.states()[0].mode != mode, timeout=60):
-                    swarm.set_link(latency_ms=0.0)
+                    swarm.set_link(latency_ms=0.0, drop_out=lost)
 
         lossy = threading.Thread(target=lossy_once_airborne, daemon=True)
         lossy.start()
         with Connection([url for _, url in swarm.endpoints], lost_timeout=5.0) as conn:
             vehicles = conn.wait_vehicles(1, timeout=10)
-            r = run_live(vehicles, sc, LiveOptions(speedup=30, timeout_s=120, lead_min=0.05))
+            r = run_live(vehicles, sc, LiveOptions(speedup=30, timeout_s=120, lead_min=0.2))
         lossy.join(timeout=1)
         st = swarm.states()[0]
     lv = r.live

@@ -91,3 +91,40 @@ def test_mission_start_whose_ack_is_lost_is_not_sent_again_once_the_mission_runs
         vehicle.start_mission(first=0, arm=False)
         assert time.monotonic() - t0 < 5.0  # one or two copies, not 11 and a timeout
         assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.MISSION", timeout=5)
+
+
+def test_mission_start_is_not_sent_again_once_the_vehicle_is_past_its_first_item():
+    # The heartbeat that would show the mission mode can be lost as well as the
+    # ACK. A vehicle diverted next to its first item (a victim) is past it within
+    # a second; a second MISSION_START sends it back there and a second kit drops
+    # over the same victim (seen in `mrta demo` at 20 % loss).
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    lat, lon = DEFAULT_HOME
+    victim, other = (lat + 0.0003, lon), (lat + 0.0009, lon + 0.0006)
+    with (
+        Swarm(n=1, autopilot="px4", speedup=20, seed=3) as swarm,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        vehicle.upload_mission(build_mission([other], autopilot="px4", depot=DEFAULT_HOME))
+        vehicle.start_mission(arm_timeout=20)
+        assert swarm.wait_until(lambda s: s.states()[0].alt_m > 5, timeout=20)
+        # Diverted onto the victim, as a take-over does, and held there.
+        vehicle.reposition(*victim, None)
+        assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.LOITER", timeout=5)
+        time.sleep(1.0)
+        mission = build_mission(
+            [victim, other], autopilot="px4", depot=DEFAULT_HOME, on_ground=False
+        )
+        vehicle.upload_mission(mission)
+        drop = {mavlink.MAVLINK_MSG_ID_COMMAND_ACK, mavlink.MAVLINK_MSG_ID_HEARTBEAT}
+        swarm.set_link(drop_out=frozenset(drop))
+        vehicle.start_mission(first=0, arm=False)
+        assert vehicle.telemetry.mode != "MISSION"  # the bridge never saw the mode change
+        release = mission.release_of(0)
+        assert swarm.wait_until(
+            lambda s: any(r.seq == release + 2 for r in s.states()[0].releases), timeout=20
+        )
+        kits = [r.seq for r in swarm.state(1).releases]
+        assert kits.count(release) == 1, kits

@@ -256,7 +256,7 @@ class FlightMixin:
             if hit:
                 return probe.how, at
         # Its report lost: MISSION_CURRENT read after the divert, past the release.
-        if probe.current(old_current(self.vehicle), now := time.perf_counter()):
+        if probe.current(old_current(self.vehicle), now := time.perf_counter(), fresh=True):
             return probe.how, now
         return None
 

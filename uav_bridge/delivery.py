@@ -104,8 +104,17 @@ class ReleaseWatch:
             return self._confirm("gripper", at)
         return False
 
-    def current(self, seq: int | None, at: float) -> bool:
-        """MISSION_CURRENT is `seq` as of `at`; True if it moved past the release item."""
+    def current(self, seq: int | None, at: float, *, fresh: bool = False) -> bool:
+        """MISSION_CURRENT is `seq` as of `at`; True if it moved past the release item.
+
+        A streamed report past the release counts only after one at or before it
+        was seen (it may be a late report of the mission before). A `fresh` one,
+        asked for after the mission stopped and known to be of this mission
+        (:func:`uav_bridge.old_progress.read_old_current`), counts by itself: the
+        earlier low reports may all have been lost on a lossy link (seen in
+        ``mrta demo`` at 20 % loss: the vehicle was sent back to a victim it had
+        served, and a second kit dropped there).
+        """
         if self.how is not None or seq is None or at < self.since or not self.by_progress:
             return False
         if not self._in_mission(seq):
@@ -113,4 +122,4 @@ class ReleaseWatch:
         if seq <= self.release:
             self.low_seen = True
             return False
-        return self.low_seen and self._confirm("progress", at)
+        return (self.low_seen or fresh) and self._confirm("progress", at)

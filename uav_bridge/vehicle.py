@@ -627,8 +627,11 @@ class Vehicle:
         # the items again (seen in ``mrta demo`` at 20 % loss and speedup 200,
         # where the 1 s wait is over 3 mission minutes: a kit released twice
         # over the same victim). So it is re-sent only while the vehicle shows
-        # no sign of flying the mission: no MISSION_CURRENT at `first` or later,
-        # in the mission mode, since the first copy went out.
+        # no sign of flying the mission since the first copy went out: no
+        # MISSION_CURRENT past `first`, nor at `first` in the mission mode. The
+        # mode alone is not enough: the heartbeat that shows it may be lost too,
+        # and a vehicle diverted next to `first` is past it within a second (seen
+        # at 20 % loss: back to the victim it had just served, a second kit).
         heard = self.tracker.current_reports
         error: TimeoutError | None = None
         for _ in range(RETRIES + 1):
@@ -640,10 +643,9 @@ class Vehicle:
             t = self.telemetry
             current = t.mission_current
             if (
-                t.mode in ("MISSION", "AUTO")
-                and self.tracker.current_reports > heard
+                self.tracker.current_reports > heard
                 and current is not None
-                and current >= first
+                and (current > first or (current == first and t.mode in ("MISSION", "AUTO")))
             ):
                 return  # started: only the ACK was lost
         assert error is not None
