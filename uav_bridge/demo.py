@@ -90,6 +90,7 @@ class DemoOptions:
     signing_key: bytes | None = None
     silent_margin_min: float = SILENT_MARGIN_MIN
     warn: object = None  # callable(line), as LiveOptions.warn
+    on_state: object = None  # callable(source), as LiveOptions.on_state (the live map)
 
 
 def run_demo(
@@ -175,6 +176,7 @@ def run_demo(
                     journal=o.journal,
                     silent_margin_min=o.silent_margin_min,
                     warn=o.warn,
+                    on_state=o.on_state,
                     # The stubs' own count of kits, in the summary and so in the journal.
                     before_end=lambda r: r.live.__setitem__(
                         "stub_kits", stub_kits(swarm.states(), frame, r.task_xy)

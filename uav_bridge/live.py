@@ -44,6 +44,7 @@ from uav_bridge.preflight import ClockWatch, depot_warnings
 from uav_bridge.report_filter import DropCounts
 from uav_bridge.resume import ResumePlan
 from uav_bridge.silent import SILENT_MARGIN_MIN
+from uav_bridge.web_state import LiveSource
 
 __all__ = ["LiveOptions", "LiveResult", "TaskFeed", "run_live"]
 
@@ -91,6 +92,10 @@ class LiveOptions:
         ``warn(line)`` at once for each warning (:mod:`uav_bridge.preflight`: a
         far depot, a vehicle clock that does not match `speedup`); they are in
         the result's ``live["warnings"]`` too.
+    on_state : callable, optional
+        ``on_state(source)`` once, before the agents start: ``source()`` is the
+        run's live state at any moment, from any thread
+        (:class:`~uav_bridge.web_state.LiveSource`; the live map of ``--web``).
     """
 
     speedup: float = 1.0
@@ -114,6 +119,7 @@ class LiveOptions:
     before_end: Callable[[LiveResult], None] | None = None
     silent_margin_min: float = SILENT_MARGIN_MIN
     warn: Callable[[str], None] | None = None
+    on_state: Callable[[LiveSource], None] | None = None
 
 
 @dataclass
@@ -408,6 +414,11 @@ def run_live(
         agents.append(Agent(v, bus, scenario.frame, clock, cfg))
     if plan is not None:
         _resume_books(plan, agents, bus, feed, fleet.capacity)
+    web = None
+    if opts.on_state is not None:
+        web = LiveSource(agents, feed.notices, ground, scenario.frame, scenario.horizon,
+                         clock.now_min)  # fmt: skip
+        opts.on_state(web)
     t0 = time.perf_counter()
     announced: set[int] = set()
     ended = "complete"
@@ -479,6 +490,8 @@ def run_live(
     for a in agents:
         a.stop(send_home=send_home)
     now = clock.now_min()
+    if web is not None:
+        web.finish(ended, now)
     result = _result(agents, feed, ground, scenario, opts, now, time.perf_counter() - t0, ended)
     result.live["warnings"] = warnings
     result.live["clock_rates"] = {str(k): v for k, v in clocks.rates.items()}

@@ -14,6 +14,7 @@ from mission.size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 from uav_bridge.journal_cli import add_journal_options, open_journal
 from uav_bridge.signing import add_key_option, key_from_args, start_signing
 from uav_bridge.silent import SILENT_MARGIN_MIN
+from uav_bridge.web_cli import add_web_options, open_web, web_hook
 
 __all__ = ["DEMO_LEAD_MIN", "add_parser"]
 
@@ -186,6 +187,13 @@ def _finish(args, result) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
+    _check_outputs(args)
+    key = key_from_args(args)  # a bad key file fails before any vehicle is touched
+    with open_web(args) as web:
+        return _run(args, key, web)
+
+
+def _run(args: argparse.Namespace, key, web) -> int:
     from pathlib import Path
 
     from mission.domain import Scenario, TaskSet
@@ -196,12 +204,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from uav_bridge.live import LiveOptions, run_live
     from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
 
-    _check_outputs(args)
-    key = key_from_args(args)  # a bad key file fails before any vehicle is touched
     if args.resume is not None:
         from uav_bridge.resume_cli import run_resumed
 
-        return run_resumed(args)
+        return run_resumed(args, on_state=web_hook(web, args))
     if args.tasks is None:
         raise ValueError("--tasks is required (or --resume JOURNAL to go on from a journal)")
     tasks_path = Path(args.tasks)
@@ -268,6 +274,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                 task_source=str(tasks_path),
                 silent_margin_min=args.silent_margin,
                 warn=_warn,
+                on_state=web_hook(web, args),
             ),
         )
     return _finish(args, result)
@@ -412,6 +419,7 @@ def _add_run(sub) -> None:
     _add_fleet(p)
     _add_output(p, None)
     add_journal_options(p, "run")
+    add_web_options(p)
     p.add_argument(
         "--resume",
         metavar="JOURNAL",
@@ -429,19 +437,20 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     _check_outputs(args)
     check_scenario_size(args.tasks, args.vehicles, max_tasks=args.max_tasks, option="--tasks")
     table, every = _progress(args)
-    journal = open_journal(args, "demo")
-    if not args.quiet:
-        print(
-            f"mrta demo: {args.vehicles} stub vehicles, {args.tasks} generated tasks "
-            f"(seed {args.seed}), speedup {args.speedup:g}",
-            file=sys.stderr,
-        )
-    with _closing(journal):
-        result = _demo(args, journal, table, every)
+    with open_web(args) as web:  # a port taken fails before a journal is made
+        journal = open_journal(args, "demo")
+        if not args.quiet:
+            print(
+                f"mrta demo: {args.vehicles} stub vehicles, {args.tasks} generated tasks "
+                f"(seed {args.seed}), speedup {args.speedup:g}",
+                file=sys.stderr,
+            )
+        with _closing(journal):
+            result = _demo(args, journal, table, every, web_hook(web, args))
     return _finish(args, result)
 
 
-def _demo(args, journal, table, every):
+def _demo(args, journal, table, every, on_state=None):
     from uav_bridge.demo import DemoOptions, run_demo
 
     return run_demo(
@@ -467,6 +476,7 @@ def _demo(args, journal, table, every):
             signing_key=key_from_args(args),
             silent_margin_min=args.silent_margin,
             warn=_warn,
+            on_state=on_state,
         ),
         progress=table,
         progress_s=every,
@@ -557,6 +567,7 @@ def _add_demo(sub) -> None:
     _add_fleet(p)
     _add_output(p, "mrta-demo-routes.png")
     add_journal_options(p, "demo")
+    add_web_options(p)
     p.set_defaults(func=_cmd_demo)
 
 

@@ -9,12 +9,13 @@ import sys
 __all__ = ["run_resumed"]
 
 
-def run_resumed(args: argparse.Namespace) -> int:
+def run_resumed(args: argparse.Namespace, on_state=None) -> int:
     """Reconnect to the vehicles, reconcile them with the journal and fly on.
 
     The journal's tasks, depot, fleet, speedup, method and lead time are the
     run's; the options name the links and everything about this session
-    (timeouts, output). Events are appended to the same journal.
+    (timeouts, output). Events are appended to the same journal. `on_state`
+    is ``LiveOptions.on_state`` (the live map).
     """
     from mission.domain import Fleet
     from uav_bridge.commands import SETTLE_S
@@ -81,6 +82,7 @@ def run_resumed(args: argparse.Namespace) -> int:
                 resume=plan,
                 silent_margin_min=args.silent_margin,
                 warn=_warn,
+                on_state=on_state,
             ),
         )
     result.live["notes"] = plan.notes + result.live.get("notes", [])
