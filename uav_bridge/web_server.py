@@ -178,6 +178,9 @@ class WebServer:
         return self._files[name]
 
     def start(self) -> WebServer:
+        """Serve, on daemon threads (once: a started server is returned as it is)."""
+        if self._threads:
+            return self
         for target, name in ((self._httpd.serve_forever, "web server"), (self._push, "web push")):
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()

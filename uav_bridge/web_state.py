@@ -25,6 +25,9 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND
 from uav_bridge.peers import ACTIVE, LOST, PeerView, TaskNotice
 
 __all__ = [
@@ -41,9 +44,8 @@ __all__ = [
 #: An open victim whose deadline comes within this many mission minutes is ``expiring``.
 EXPIRING_MIN = 10.0
 VICTIM_STATUSES = ("served", "open", "expiring", "lost")
-# MAV_CMD_NAV_* commands (16..95) carry a position; DO_* (176+) do not. A takeoff's
-# position is where the mission began (the depot), not where the vehicle goes.
-_NAV_COMMANDS = frozenset(range(16, 96)) - {22}
+# A take-off's position is where the mission began (the depot), not where the vehicle goes.
+_NAV_COMMANDS = frozenset(range(FIRST_NON_NAV_COMMAND)) - {mavlink.MAV_CMD_NAV_TAKEOFF}
 
 
 @dataclass(frozen=True)
