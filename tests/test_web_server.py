@@ -171,7 +171,7 @@ def test_stop_ends_the_stream_with_the_last_state():
     threading.Timer(0.2, server.stop).start()
     rest = r.read().decode()  # until the server closes the stream
     assert "event: end" in rest
-    data, end = rest.split("event: end")
+    data, _ = rest.split("event: end")
     last = [json.loads(x[6:]) for x in data.splitlines() if x.startswith("data: ")]
     assert last and last[-1]["n"] == source.calls  # the state as the run ended
 
