@@ -181,6 +181,7 @@ function drawTimeline(state) {
   el("text", { x: 4, y: 42 }, svg).textContent = "0";
   el("text", { x: w - 4, y: 42, "text-anchor": "end" }, svg).textContent = `${H} min`;
   const ol = $("deliveries"); clear(ol);
+  ol.setAttribute("start", state.deliveries.length); // numbered as delivered, newest first
   for (const d of state.deliveries.slice(-30).reverse()) {
     const li = document.createElement("li");
     li.innerHTML = `${d.min.toFixed(1)} min: <b>victim ${d.victim}</b> by vehicle ${d.vehicle}`;
