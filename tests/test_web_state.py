@@ -146,6 +146,8 @@ def test_state_from_a_peer_view_alone():
 def _agent(vid, state, pos_km, track, mission=None, current=None, delivered=()):
     lat, lon = FRAME.to_wgs84(*pos_km)
     telemetry = SimpleNamespace(
+        lat=float(lat),
+        lon=float(lon),
         battery_fraction=0.5,
         remaining_range_km=40.0,
         mission_current=current,

@@ -138,7 +138,9 @@ class WebServer:
     host, port : str, int
         Where to listen (port 0: a free one, see :attr:`port`).
     tick_s : float
-        Seconds between two states pushed when nothing wakes the broadcaster.
+        Seconds between two states pushed when nothing wakes the broadcaster;
+        a wake pushes at once, but never sooner than 0.1 s (or `tick_s`) after
+        the last state.
     idle_state : dict, optional
         What ``/api/state`` says before a source is attached.
     """
@@ -160,6 +162,8 @@ class WebServer:
         self._version = 0
         self._body = json.dumps(idle_state or {"waiting": True}).encode()
         self._wake = threading.Event()
+        self._halt = threading.Event()
+        self.min_gap_s = min(0.1, self.tick_s)
         self.stopping = False
         self.pushes = 0
         self.clients = 0
@@ -231,8 +235,11 @@ class WebServer:
         while not self.stopping:
             self._wake.wait(self.tick_s)
             self._wake.clear()
-            if not self.stopping:
-                self.push_now()
+            if self.stopping:
+                return
+            self.push_now()
+            # Wakes come in bursts (claims, beats): at most one state per gap.
+            self._halt.wait(self.min_gap_s)
 
     def stop(self) -> None:
         """Push the last state, tell the pages the stream ends, and close."""
@@ -243,6 +250,7 @@ class WebServer:
             self.stopping = True
             self._cond.notify_all()
         self._wake.set()
+        self._halt.set()
         self._httpd.shutdown()
         self._httpd.server_close()
         for t in self._threads:

@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from typing import Any
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
@@ -72,6 +72,8 @@ class VehicleView:
         Kits it delivered.
     route_km : list of (x, y)
         What is left of its mission, from where it is.
+    lat, lon : float or None
+        Its WGS84 position when known as such (else from `x_km`, `y_km`).
     """
 
     id: int
@@ -86,6 +88,8 @@ class VehicleView:
     next_task: int | None = None
     delivered: int = 0
     route_km: list[tuple[float, float]] = field(default_factory=list)
+    lat: float | None = None
+    lon: float | None = None
 
     @property
     def lost(self) -> bool:
@@ -131,6 +135,7 @@ def build_state(
     ended: str | None = None,
     source: str = "run",
     tiles: str | None = None,
+    cache: dict[int, dict] | None = None,
 ) -> dict[str, Any]:
     """The page's state, as ``/api/state`` serves it.
 
@@ -153,6 +158,9 @@ def build_state(
         ``"run"`` (this process flies the swarm) or ``"peers"`` (a peer view).
     tiles : str or None
         A ``{z}/{x}/{y}`` tile URL template for the page's background.
+    cache : dict, optional
+        Each victim's fixed part (position, deadline) by task id, kept across
+        calls by the caller (filled here): a task's WGS84 position is computed once.
 
     Returns
     -------
@@ -162,19 +170,26 @@ def build_state(
         per status, vehicles lost) and ``map`` (``tiles``, ``expiring_min``).
     """
     known = [t for t in tasks if t.release_min <= mission_min]
-    v_ll = _lat_lon(frame, [t.x_km for t in known], [t.y_km for t in known])
+    cache = {} if cache is None else cache
+    fresh = [t for t in known if t.id not in cache]
+    for t, (lat, lon) in zip(
+        fresh, _lat_lon(frame, [t.x_km for t in fresh], [t.y_km for t in fresh]), strict=True
+    ):
+        cache[t.id] = {
+            "id": t.id,
+            "x_km": _r(t.x_km),
+            "y_km": _r(t.y_km),
+            "lat": round(lat, 7),
+            "lon": round(lon, 7),
+            "deadline_min": _r(t.deadline_min, 2),
+            "release_min": _r(t.release_min, 2),
+        }
     victims = []
-    for t, (lat, lon) in zip(known, v_ll, strict=True):
+    for t in known:
         got = delivered.get(t.id)
         victims.append(
             {
-                "id": t.id,
-                "x_km": _r(t.x_km),
-                "y_km": _r(t.y_km),
-                "lat": round(lat, 7),
-                "lon": round(lon, 7),
-                "deadline_min": _r(t.deadline_min, 2),
-                "release_min": _r(t.release_min, 2),
+                **cache[t.id],
                 "status": victim_status(
                     t.deadline_min, got is not None, mission_min, horizon_min, expiring_min
                 ),
@@ -182,30 +197,37 @@ def build_state(
                 "served_min": None if got is None else _r(got[1], 2),
             }
         )
-    placed = [v for v in vehicles if v.x_km is not None and v.y_km is not None]
+    missing = [v for v in vehicles if v.lat is None and v.x_km is not None and v.y_km is not None]
     p_ll = dict(
         zip(
-            (v.id for v in placed),
-            _lat_lon(frame, [v.x_km for v in placed], [v.y_km for v in placed]),
+            (v.id for v in missing),
+            _lat_lon(frame, [v.x_km for v in missing], [v.y_km for v in missing]),
             strict=True,
         )
     )
     rows = []
     for v in sorted(vehicles, key=lambda v: v.id):
-        lat, lon = p_ll.get(v.id, (None, None))
-        row = asdict(v)
-        row.update(
-            x_km=_r(v.x_km),
-            y_km=_r(v.y_km),
-            lat=None if lat is None else round(lat, 7),
-            lon=None if lon is None else round(lon, 7),
-            heading_deg=_r(v.heading_deg, 1),
-            battery=_r(v.battery, 3),
-            range_km=_r(v.range_km, 2),
-            route_km=[[_r(x), _r(y)] for x, y in v.route_km],
-            lost=v.lost,
+        lat, lon = p_ll.get(v.id, (v.lat, v.lon))
+        rows.append(
+            {
+                "id": v.id,
+                "status": v.status,
+                "lost": v.lost,
+                "x_km": _r(v.x_km),
+                "y_km": _r(v.y_km),
+                "lat": None if lat is None else round(lat, 7),
+                "lon": None if lon is None else round(lon, 7),
+                "heading_deg": _r(v.heading_deg, 1),
+                "battery": _r(v.battery, 3),
+                "range_km": _r(v.range_km, 2),
+                "payload": v.payload,
+                "task": v.task,
+                "next_task": v.next_task,
+                "delivered": v.delivered,
+                # metres are enough for a line on a map
+                "route_km": [[round(x, 3), round(y, 3)] for x, y in v.route_km],
+            }
         )
-        rows.append(row)
     deliveries = sorted(
         ({"victim": tid, "vehicle": who, "min": _r(at, 2)} for tid, (who, at) in delivered.items()),
         key=lambda d: (d["min"], d["victim"]),
@@ -326,6 +348,7 @@ class LiveSource:
         self.ended: str | None = None
         self._end_min: float | None = None
         self._routes: dict[int, tuple[object, list[tuple[float, float]]]] = {}
+        self._victims: dict[int, dict] = {}
 
     def finish(self, ended: str, mission_min: float) -> None:
         """The run is over: the state keeps that minute and says how it ended."""
@@ -377,6 +400,8 @@ class LiveSource:
             next_task=agent.next_task,
             delivered=len(agent.delivered),
             route_km=route,
+            lat=None if pos is None else t.lat,
+            lon=None if pos is None else t.lon,
         )
 
     def delivered(self) -> dict[int, tuple[int, float]]:
@@ -399,4 +424,5 @@ class LiveSource:
             vehicles=[self._vehicle(a) for a in self.agents],
             ended=self.ended,
             tiles=self.tiles,
+            cache=self._victims,
         )
