@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import http.client
 import json
 import socket
@@ -215,3 +216,44 @@ def test_cli_warns_about_a_host_beyond_this_machine(monkeypatch, capsys):
         assert ("warning" in err) is warned
         assert f"live map: http://{host}:8765/" in err
     assert made == [("0.0.0.0", 8765), ("127.0.0.1", 8765)]
+
+
+def test_mrta_run_serves_its_map(tmp_path, monkeypatch, capsys):
+    """``mrta run --web``: the state of the vehicles it flies, served while it flies."""
+    from mission.geodesy import LocalFrame
+    from sim_stub import Swarm, VehicleConfig
+    from uav_bridge import live_cli
+
+    depot = (47.3977, 8.5456)
+    frame = LocalFrame(*depot)
+    rows = ["id,lat,lon,deadline_min"]
+    for tid, (x, y) in enumerate([(1.0, 0.5), (-0.8, 1.0)], start=1):
+        lat, lon = frame.to_wgs84(x, y)
+        rows.append(f"{tid},{float(lat):.7f},{float(lon):.7f},90")
+    (tmp_path / "v.csv").write_text("\n".join(rows) + "\n")
+    servers = []
+    real = live_cli.web_hook
+    monkeypatch.setattr(live_cli, "web_hook", lambda s, a: servers.append(s) or real(s, a))
+    states = []
+    fast = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
+    with Swarm(2, speedup=300, home=depot, config=fast) as swarm:
+        argv = ["run", "--tasks", str(tmp_path / "v.csv"), "--depot", f"{depot[0]},{depot[1]}"]
+        for _, url in swarm.endpoints:
+            argv += ["--connect", url]
+        argv += ["--speedup", "300", "--quiet", "--timeout", "60", "--no-journal"]
+        argv += ["--web", "127.0.0.1:0"]
+        out: dict = {}
+        runner = threading.Thread(target=lambda: out.setdefault("code", main(argv)))
+        runner.start()
+        while runner.is_alive():
+            if servers:
+                with contextlib.suppress(OSError):
+                    states.append(json.loads(_get(servers[0], "/api/state")[2]))
+            time.sleep(0.1)
+    assert out["code"] == 0
+    assert "live map: http://127.0.0.1:" in capsys.readouterr().err
+    flying = [s for s in states if s.get("vehicles")]
+    assert flying and {v["id"] for v in flying[-1]["vehicles"]} == {1, 2}
+    assert any(v["route_km"] for s in flying for v in s["vehicles"])  # seen on its way
+    served = [s for s in flying if s["counts"]["served"]]
+    assert served and served[0]["ended"] is None  # a delivery shown while it flew
