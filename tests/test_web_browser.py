@@ -9,11 +9,15 @@ mark the lost vehicle, and leave the flight alone when it is closed.
 
 from __future__ import annotations
 
+import base64
 import importlib.util
+import math
 import os
 import threading
 import time
+from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from types import SimpleNamespace
+from typing import ClassVar
 
 import pytest
 
@@ -35,6 +39,10 @@ DEMO = [
     "--drop", f"{LOST_VEHICLE}:12", "--lost-timeout", "1.5", "--timeout", "120",
     "--web", "127.0.0.1:0", "--quiet", "--no-journal", "--no-map",
 ]  # fmt: skip
+# A 1x1 PNG, what the fixture's tile server answers for every tile.
+TILE = base64.b64decode(
+    "iVBORw0KGgoAAAANSUhEUgAAAAEAAAABCAYAAAAfFcSJAAAADUlEQVR42mNk+M9QDwADhgGAWjR9awAAAABJRU5ErkJggg=="
+)
 ARGS = [
     "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking",
     "--disable-component-update", "--disable-sync", "--no-first-run",
@@ -59,6 +67,24 @@ def _open(ctx, url: str):
     return page
 
 
+class _Tiles(BaseHTTPRequestHandler):
+    """A tile server on loopback: records each z/x/y asked for."""
+
+    asked: ClassVar[list[tuple[int, int, int]]] = []
+
+    def do_GET(self) -> None:
+        z, x, y = (int(p) for p in self.path.strip("/").removesuffix(".png").split("/"))
+        self.asked.append((z, x, y))
+        self.send_response(200)
+        self.send_header("Content-Type", "image/png")
+        self.send_header("Content-Length", str(len(TILE)))
+        self.end_headers()
+        self.wfile.write(TILE)
+
+    def log_message(self, *args) -> None:
+        pass
+
+
 @pytest.fixture(scope="module")
 def live(tmp_path_factory):
     """The demo flying, its server and state source, and a browser page on it."""
@@ -79,9 +105,13 @@ def live(tmp_path_factory):
 
     done = threading.Event()
 
+    tiles = ThreadingHTTPServer(("127.0.0.1", 0), _Tiles)
+    threading.Thread(target=tiles.serve_forever, daemon=True).start()
+    template = f"http://127.0.0.1:{tiles.server_address[1]}/{{z}}/{{x}}/{{y}}.png"
+
     def fly():
         try:
-            got["rc"] = main(DEMO)
+            got["rc"] = main([*DEMO, "--tiles", template])
         finally:
             done.set()
 
@@ -114,6 +144,8 @@ def live(tmp_path_factory):
         )
         done.wait(120)
         ctx.close()
+    tiles.shutdown()
+    tiles.server_close()
 
 
 def test_page_loads_clean_and_shows_every_vehicle(live):
@@ -130,6 +162,23 @@ def test_page_loads_clean_and_shows_every_vehicle(live):
     n0 = int(page.get_attribute("body", "data-updates"))
     time.sleep(1.0)
     assert int(page.get_attribute("body", "data-updates")) - n0 >= 2
+    assert page.errors == []
+
+
+def test_tiles_behind_the_map_cover_the_depot(live):
+    page = live.page
+    page.wait_for_function("document.querySelectorAll('#tiles image').length > 0")
+    asked = set(_Tiles.asked)
+    assert asked and len({z for z, _, _ in asked}) == 1
+    z = next(iter(asked))[0]
+    assert 8 <= z <= 15  # a few tens of km across 700 pixels
+    state = live.source()
+    lat, lon = state["depot"]["lat"], state["depot"]["lon"]
+    n = 2**z
+    x = int((lon + 180) / 360 * n)
+    r = math.radians(lat)
+    y = int((1 - math.log(math.tan(r) + 1 / math.cos(r)) / math.pi) / 2 * n)
+    assert (z, x, y) in asked  # the depot's own tile
     assert page.errors == []
 
 
