@@ -13,6 +13,7 @@ __all__ = ["add_web_options", "open_web", "web_hook"]
 
 
 def add_web_options(p: argparse.ArgumentParser) -> None:
+    """Add ``--web`` and ``--tiles`` (a "live map" group) to a run's parser."""
     g = p.add_argument_group("live map")
     g.add_argument(
         "--web",

@@ -35,7 +35,6 @@ _FILES = {
     "/app.js": ("app.js", "text/javascript; charset=utf-8"),
     "/style.css": ("style.css", "text/css; charset=utf-8"),
 }
-_GONE = (BrokenPipeError, ConnectionResetError, ConnectionAbortedError, TimeoutError)
 
 
 def parse_web_address(text: str) -> tuple[str, int]:
@@ -85,10 +84,8 @@ class _Handler(BaseHTTPRequestHandler):
                 self._send(200, kind, web.page_file(name))
             else:
                 self._send(404, "text/plain; charset=utf-8", b"not found\n")
-        except _GONE:
-            pass  # the browser went away: nothing to tell anyone
         except OSError:
-            pass
+            pass  # the browser went away (broken pipe, reset, timeout): nothing to tell anyone
 
     def _send(self, code: int, kind: str, body: bytes) -> None:
         self.send_response(code)
