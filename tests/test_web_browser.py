@@ -191,9 +191,10 @@ def test_a_delivery_shows_within_a_second(live):
         if len(after) >= 3:
             break
         time.sleep(0.1)
-    time.sleep(1.0)  # the last one's second to show
+    # Judged: the deliveries counted by now, each given its second to show.
+    after = {t: at for t, at in dict(live.counted).items() if at > live.opened + 1.0}
+    time.sleep(1.0)
     served = {int(k): v / 1000.0 for k, v in page.evaluate("window.__served").items()}
-    after = {t: at for t, at in live.counted.items() if at > live.opened + 1.0}
     assert len(after) >= 3, f"too few deliveries while the page was open: {live.counted}"
     lags = {t: served.get(t, float("inf")) - at for t, at in after.items()}
     print(f"delivery -> page lags (s): {sorted(round(v, 3) for v in lags.values())}")
