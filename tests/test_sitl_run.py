@@ -74,6 +74,8 @@ def _check(out: dict, observers: list[Observer], vehicles, victims) -> None:
     live = out["live"]
     assert live["ended"] == "complete"
     assert out["tasks_done"] == len(victims), live
+    # A real autopilot's telemetry is never taken for impossible (uav_bridge.telemetry_check).
+    assert live["dropped"]["insane"] == 0, live["dropped"]
     where = {i: (lat, lon) for i, lat, lon in victims}
     by_sysid = {o.sysid: o for o in observers}
     kind = {v.sysid: v.autopilot for v in vehicles}

@@ -20,6 +20,9 @@ rule           a message is dropped (and counted under that name) when
 ``unsigned``   signing is on (:mod:`uav_bridge.signing`) and the vehicle signs,
                but the message carries no signature.
 ``bad_signature``  signing is on and the signature, or its timestamp, is wrong.
+``insane``     a field of a telemetry message is outside its valid range (a
+               latitude of 214 degrees, a battery at 250 %:
+               :mod:`uav_bridge.telemetry_check`).
 =============  ==================================================================
 
 The vehicle's address moves only with its autopilot HEARTBEAT, and only once the
@@ -58,10 +61,11 @@ class DropCounts:
     seq: int = 0
     unsigned: int = 0
     bad_signature: int = 0
+    insane: int = 0
 
     @property
     def total(self) -> int:
-        return self.component + self.address + self.seq + self.unsigned + self.bad_signature
+        return sum(asdict(self).values())
 
     def as_dict(self) -> dict[str, int]:
         return asdict(self)

@@ -49,6 +49,7 @@ from uav_bridge.mission_protocol import (
 from uav_bridge.report_filter import DropCounts, ReportFilter
 from uav_bridge.signing import key_vehicle
 from uav_bridge.telemetry import Telemetry, TelemetryTracker, autopilot_name
+from uav_bridge.telemetry_check import insane_field
 
 __all__ = ["DEFAULT_STREAMS", "ArmError", "CommandError", "UploadReport", "Vehicle"]
 
@@ -97,6 +98,9 @@ class Vehicle:
     drops : DropCounts
         Messages of its system id not believed, per reason
         (:mod:`uav_bridge.report_filter`).
+    last_insane : str or None
+        The last telemetry field dropped as impossible
+        (:mod:`uav_bridge.telemetry_check`), e.g. ``"GLOBAL_POSITION_INT.lat 214"``.
     """
 
     def __init__(self, connection, link, peer, heartbeat) -> None:
@@ -133,6 +137,7 @@ class Vehicle:
         self._command_lock = threading.Lock()
         self.rtt = RttEstimator()
         self._seen_types: set[str] = set()
+        self.last_insane: str | None = None
         #: What :meth:`upload_mission` lets go (see :mod:`uav_bridge.mission_check`);
         #: None sends anything (for tests of a vehicle's own refusals).
         self.mission_limits: MissionLimits | None = DEFAULT_LIMITS
@@ -153,6 +158,10 @@ class Vehicle:
         # Reader thread: keep short. Mission replies leave from here.
         f = self.filter
         if not (f.from_vehicle(link, msg, peer) and f.signed_enough(msg) and f.in_mission(msg)):
+            return
+        if (why := insane_field(msg)) is not None:
+            f.drops.insane += 1
+            self.last_insane = why
             return
         kind = msg.get_type()
         self._seen_types.add(kind)
