@@ -23,12 +23,10 @@ from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from pymavlink import mavutil
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-from uav_bridge.autopilot_habits import COMMAND_PROGRESS_TIMEOUT_S
 from uav_bridge.battery import RangeModel
-from uav_bridge.command_ack import AckWaiter, ArmError, CommandError, command_name, result_name
+from uav_bridge.command_ack import AckWaiter, ArmError, CommandError
 from uav_bridge.mission_check import DEFAULT_LIMITS, MissionCheckError, MissionLimits, check_mission
 from uav_bridge.mission_items import Mission, MissionItem, same_mission
 from uav_bridge.mission_protocol import (
@@ -50,6 +48,7 @@ from uav_bridge.report_filter import DropCounts, ReportFilter
 from uav_bridge.signing import key_vehicle
 from uav_bridge.telemetry import Telemetry, TelemetryTracker, autopilot_name
 from uav_bridge.telemetry_check import insane_field
+from uav_bridge.vehicle_commands import CommandsMixin
 
 __all__ = ["DEFAULT_STREAMS", "ArmError", "CommandError", "UploadReport", "Vehicle"]
 
@@ -64,7 +63,6 @@ DEFAULT_STREAMS: dict[str, float] = {
     "HOME_POSITION": 0.5,
 }
 
-COMMAND_TIMEOUT_S = 1.0
 #: Read-backs of a verify, and the pause between them: right after its upload ACK,
 #: PX4 SITL answered ~2 in 60 back-to-back uploads from the previous mission (or
 #: with MAV_MISSION_ERROR), and held the new one some 20 ms later.
@@ -83,7 +81,7 @@ class UploadReport:
     verified: bool
 
 
-class Vehicle:
+class Vehicle(CommandsMixin):
     """One vehicle on a :class:`~uav_bridge.connection.Connection`.
 
     Attributes
@@ -424,316 +422,6 @@ class Vehicle:
             self._last_reached = None
 
     # ------------------------------------------------------------------ commands
-    def command(
-        self,
-        command: int,
-        *params: float,
-        timeout: float = COMMAND_TIMEOUT_S,
-        retries: int = RETRIES,
-        check: bool = True,
-        progress_timeout: float = COMMAND_PROGRESS_TIMEOUT_S,
-    ) -> int:
-        """Send COMMAND_LONG and wait for its COMMAND_ACK; return the MAV_RESULT.
-
-        Re-sent with an increasing ``confirmation`` until answered (command
-        protocol). An IN_PROGRESS ACK (PX4's gripper) is an answer: no more
-        re-sends (they would start the action again), and the wait goes on
-        until `progress_timeout` seconds after the last IN_PROGRESS; the final
-        ACK that follows is the result. With `check`, a result other than
-        ACCEPTED raises :class:`CommandError` naming it.
-
-        Raises
-        ------
-        TimeoutError
-            No COMMAND_ACK after `retries` re-sends, or no final one within
-            `progress_timeout` of an IN_PROGRESS.
-        """
-        args = [float(p) for p in params] + [0.0] * (7 - len(params))
-        if len(args) != 7:
-            raise ValueError(f"COMMAND_LONG takes at most 7 params, got {len(params)}")
-        return self._exchange(
-            command,
-            lambda confirmation: mavlink.MAVLink_command_long_message(
-                self.sysid, self.compid, command, min(confirmation, 255), *args
-            ),
-            timeout,
-            retries,
-            check,
-            progress_timeout,
-        )
-
-    def command_int(
-        self,
-        command: int,
-        frame: int,
-        params: Sequence[float],
-        lat: float,
-        lon: float,
-        alt: float,
-        *,
-        timeout: float = COMMAND_TIMEOUT_S,
-        retries: int = RETRIES,
-        check: bool = True,
-        progress_timeout: float = COMMAND_PROGRESS_TIMEOUT_S,
-    ) -> int:
-        """Send COMMAND_INT (a position in degrees, sent as degrees x 10^7) and wait
-        for its COMMAND_ACK, as :meth:`command` does."""
-        p = [float(v) for v in params] + [0.0] * (4 - len(params))
-        if len(p) != 4:
-            raise ValueError(f"COMMAND_INT takes at most 4 params, got {len(params)}")
-        x, y = round(lat * 1e7), round(lon * 1e7)
-        return self._exchange(
-            command,
-            # COMMAND_INT has no confirmation field: a re-send is the same message.
-            lambda _confirmation: mavlink.MAVLink_command_int_message(
-                self.sysid, self.compid, frame, command, 0, 0, *p, x, y, float(alt)
-            ),
-            timeout,
-            retries,
-            check,
-            progress_timeout,
-        )
-
-    def _exchange(
-        self,
-        command: int,
-        make: Callable[[int], object],
-        timeout: float,
-        retries: int,
-        check: bool,
-        progress_timeout: float,
-    ) -> int:
-        with self._command_lock:  # COMMAND_ACK names only the command
-            waiter = AckWaiter()
-            with self._acks_lock:
-                self._acks[command] = waiter
-            try:
-                for confirmation in range(retries + 1):
-                    self.send(make(confirmation))
-                    if waiter.wait(timeout, progress_timeout):
-                        break
-                    if waiter.progress_at is not None:
-                        # Answered with IN_PROGRESS (maybe just now): a re-send would
-                        # start the action again, so only wait out the progress.
-                        if waiter.wait(0.0, progress_timeout):
-                            break
-                        raise TimeoutError(
-                            f"vehicle {self.sysid}: {command_name(command)} IN_PROGRESS, "
-                            f"but no final COMMAND_ACK within {progress_timeout:g} s"
-                        )
-                else:
-                    raise TimeoutError(
-                        f"vehicle {self.sysid}: no COMMAND_ACK for {command_name(command)} "
-                        f"after {retries} retries"
-                    )
-            finally:
-                with self._acks_lock:
-                    self._acks.pop(command, None)
-        result = int(waiter.result)  # type: ignore[arg-type]
-        if check and result != mavlink.MAV_RESULT_ACCEPTED:
-            raise CommandError(
-                f"vehicle {self.sysid}: {command_name(command)} refused: {result_name(result)}",
-                result,
-            )
-        return result
-
-    def set_message_interval(self, message: str | int, hz: float, **kw) -> None:
-        """Ask for `message` (name or id) at `hz` (MAV_CMD_SET_MESSAGE_INTERVAL)."""
-        msg_id = (
-            message if isinstance(message, int) else getattr(mavlink, f"MAVLINK_MSG_ID_{message}")
-        )
-        interval_us = -1.0 if hz <= 0 else 1e6 / hz
-        self.command(mavlink.MAV_CMD_SET_MESSAGE_INTERVAL, msg_id, interval_us, **kw)
-
-    def request_message(self, message: str | int) -> None:
-        """Ask for one `message` (name or id) now (MAV_CMD_REQUEST_MESSAGE); the
-        message itself is the answer, so the COMMAND_ACK is not waited for."""
-        msg_id = (
-            message if isinstance(message, int) else getattr(mavlink, f"MAVLINK_MSG_ID_{message}")
-        )
-        request = mavlink.MAV_CMD_REQUEST_MESSAGE
-        self.send(
-            mavlink.MAVLink_command_long_message(
-                self.sysid, self.compid, request, 0, msg_id, 0, 0, 0, 0, 0, 0
-            )
-        )
-
-    def set_mode(self, mode: str, **kw) -> None:
-        """Switch flight mode by name (ArduCopter: ``GUIDED``, ``AUTO``...; PX4:
-        ``MISSION``, ``LOITER``, ``RTL``... as pymavlink names them)."""
-        name = mode.upper()
-        if self.autopilot == "px4":
-            if name not in mavutil.px4_map:
-                raise ValueError(f"unknown PX4 mode {mode!r} (one of {sorted(mavutil.px4_map)})")
-            _, main, sub = mavutil.px4_map[name]
-            params = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main, sub)
-        else:
-            modes = mavutil.mode_mapping_byname(self.vehicle_type) or {
-                v: k for k, v in mavutil.mode_mapping_acm.items()
-            }
-            if name not in modes:
-                raise ValueError(f"unknown ArduPilot mode {mode!r} (one of {sorted(modes)})")
-            params = (mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, modes[name], 0)
-        self.command(mavlink.MAV_CMD_DO_SET_MODE, *params, **kw)
-
-    def _until_accepted(
-        self, what: str, send: Callable[[], None], timeout: float, retry_interval: float
-    ) -> None:
-        # Refusals that go away by themselves (no position estimate yet) are
-        # retried for a bounded time; the vehicle's STATUSTEXT says why.
-        deadline = time.monotonic() + timeout
-        seen = len(self._statustexts)
-        while True:
-            try:
-                send()
-                return
-            except CommandError as exc:
-                last = exc
-            if time.monotonic() + retry_interval > deadline:
-                texts = list(self._statustexts)[seen:] or list(self._statustexts)[-1:]
-                reason = f" ({texts[-1]})" if texts else ""
-                raise ArmError(
-                    f"vehicle {self.sysid} did not {what} within {timeout:.2g} s: "
-                    f"{result_name(last.result)}{reason}",
-                    last.result,
-                )
-            time.sleep(retry_interval)
-
-    def arm(self, *, timeout: float = 30.0, retry_interval: float = 1.0) -> None:
-        """Arm, retrying while the vehicle refuses for a bounded `timeout`.
-
-        ArduPilot refuses to arm until it has a position estimate; the refusal
-        comes with a STATUSTEXT ("PreArm: ..."), which :class:`ArmError` quotes.
-        """
-        self._until_accepted(
-            "arm",
-            lambda: self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1),
-            timeout,
-            retry_interval,
-        )
-
-    def start_mission(
-        self, *, first: int = 0, last: int = 0, arm: bool = True, arm_timeout: float = 30.0
-    ) -> None:
-        """Start the uploaded mission with MAV_CMD_MISSION_START and check its ACK.
-
-        With `arm`, a disarmed vehicle is armed first (ArduPilot in GUIDED,
-        as it will not arm in AUTO), retrying for up to `arm_timeout` seconds.
-        """
-        if arm and not self.telemetry.armed:
-            deadline = time.monotonic() + arm_timeout
-            if self.autopilot == "ardupilot" and self.telemetry.mode != "GUIDED":
-                # ArduPilot refuses GUIDED, too, until it has a position estimate.
-                self._until_accepted(
-                    "switch to GUIDED", lambda: self.set_mode("GUIDED"), arm_timeout, 0.5
-                )
-            self.arm(timeout=max(0.0, deadline - time.monotonic()), retry_interval=0.5)
-        self._start_once(first, last)
-
-    def _start_once(self, first: int, last: int) -> None:
-        # MISSION_START is not idempotent: a copy re-sent because its ACK was
-        # lost sends a vehicle that has flown on back to `first`, where it runs
-        # the items again (seen in ``mrta demo`` at 20 % loss and speedup 200,
-        # where the 1 s wait is over 3 mission minutes: a kit released twice
-        # over the same victim). So it is re-sent only while the vehicle shows
-        # no sign of flying the mission since the first copy went out: no
-        # MISSION_CURRENT past `first`, nor at `first` in the mission mode. The
-        # mode alone is not enough: the heartbeat that shows it may be lost too,
-        # and a vehicle diverted next to `first` is past it within a second (seen
-        # at 20 % loss: back to the victim it had just served, a second kit).
-        heard = self.tracker.current_reports
-        error: TimeoutError | None = None
-        for _ in range(RETRIES + 1):
-            try:
-                self.command(mavlink.MAV_CMD_MISSION_START, first, last, retries=0)
-                return
-            except TimeoutError as exc:
-                error = exc
-            t = self.telemetry
-            current = t.mission_current
-            if (
-                self.tracker.current_reports > heard
-                and current is not None
-                and (current > first or (current == first and t.mode in ("MISSION", "AUTO")))
-            ):
-                return  # started: only the ACK was lost
-        assert error is not None
-        raise error
-
-    def set_current_item(self, seq: int) -> None:
-        """Make mission item `seq` the one flown now (MAV_CMD_DO_SET_MISSION_CURRENT).
-
-        The vehicle goes straight there, skipping the items before it.
-        """
-        self.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, seq)
-
-    def wait_mission_current(self, seq: int, timeout: float, *, since: int | None = None) -> bool:
-        """Wait until MISSION_CURRENT reports item `seq`; False if it did not in `timeout`.
-
-        With `since` (a count of :attr:`TelemetryTracker.current_reports` taken
-        before a command), the first report after it that shows `seq` or a later
-        item counts: a fast vehicle may be past `seq` by the time it reports.
-        """
-        deadline = time.monotonic() + timeout
-        while True:
-            current = self.tracker.snapshot().mission_current
-            if current == seq:
-                return True
-            if (
-                since is not None
-                and current is not None
-                and current > seq
-                and self.tracker.current_reports > since
-            ):
-                return True
-            if time.monotonic() > deadline:
-                return False
-            time.sleep(0.02)
-
-    def reposition(self, lat: float, lon: float, relative_alt_m: float | None) -> None:
-        """Fly to a point now (COMMAND_INT MAV_CMD_DO_REPOSITION), switching to the
-        autopilot's guided mode (MAV_DO_REPOSITION_FLAGS_CHANGE_MODE: ArduPilot
-        GUIDED, PX4 AUTO.LOITER): a mission in progress stops, so that none of its
-        items runs from here on. `relative_alt_m` None keeps the altitude (PX4 reads
-        a DO_REPOSITION altitude as AMSL, so the bridge sends it none)."""
-        # PX4 SITL takes DO_REPOSITION only in MAV_FRAME_GLOBAL_INT (MAV_RESULT 9,
-        # COMMAND_UNSUPPORTED_MAV_FRAME, for frames 0, 3 and 6); with no altitude
-        # that frame says the same as the relative one.
-        frame = (
-            mavlink.MAV_FRAME_GLOBAL_INT
-            if relative_alt_m is None
-            else mavlink.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
-        )
-        self.command_int(
-            mavlink.MAV_CMD_DO_REPOSITION,
-            frame,
-            (-1.0, mavlink.MAV_DO_REPOSITION_FLAGS_CHANGE_MODE, 0.0, float("nan")),
-            lat,
-            lon,
-            float("nan") if relative_alt_m is None else relative_alt_m,
-        )
-
-    def reset_battery(self, percent: float = 100.0) -> None:
-        """Tell the autopilot its batteries are charged to `percent` (MAV_CMD_BATTERY_RESET,
-        all batteries): a battery swap, in simulation, or after a swap its monitor does not see."""
-        self.command(mavlink.MAV_CMD_BATTERY_RESET, 255, percent)
-
-    def gripper(self, action: int, instance: int = 1) -> None:
-        """MAV_CMD_DO_GRIPPER now: ``GRIPPER_ACTION_RELEASE`` or ``GRIPPER_ACTION_GRAB``."""
-        self.command(mavlink.MAV_CMD_DO_GRIPPER, instance, action)
-
-    def return_to_launch(self) -> None:
-        """Fly home and land (MAV_CMD_NAV_RETURN_TO_LAUNCH)."""
-        self.command(mavlink.MAV_CMD_NAV_RETURN_TO_LAUNCH)
-
-    def wait_reached(self, seq: int, timeout: float) -> None:
-        """Block until MISSION_ITEM_REACHED for `seq` (already reported counts)."""
-        deadline = time.monotonic() + timeout
-        while seq not in self.tracker.snapshot().items_reached:
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"vehicle {self.sysid}: item {seq} not reached in {timeout:g} s")
-            time.sleep(0.02)
-
 
 # Re-exported for callers that catch everything a mission operation can raise.
 VehicleError = (MissionError, CommandError, TimeoutError)
