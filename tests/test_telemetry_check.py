@@ -1,5 +1,6 @@
 """Impossible telemetry is dropped and counted, never folded into a vehicle's state
-(uav_bridge.telemetry_check); real vehicles' values all pass."""
+(uav_bridge.telemetry_check); real vehicles' values all pass. And a stale report
+does not outvote a fresh one (airborne)."""
 
 from __future__ import annotations
 
@@ -113,3 +114,31 @@ def test_an_impossible_report_over_udp_is_dropped_and_the_last_good_state_kept()
                 "GPS_RAW_INT", "HOME_POSITION", "GLOBAL_POSITION_INT", "BATTERY_STATUS"
             }
             assert vehicle.drops.as_dict()["insane"] == vehicle.drops.insane
+
+
+@pytest.mark.parametrize(
+    ("armed", "rel_m", "landed", "airborne"),
+    [
+        (True, 25.0, mavlink.MAV_LANDED_STATE_ON_GROUND, True),  # the landed state is stale
+        (True, 2.0, mavlink.MAV_LANDED_STATE_ON_GROUND, False),  # a barometer's drift
+        (False, 25.0, mavlink.MAV_LANDED_STATE_ON_GROUND, False),  # disarmed: on the ground
+        (True, 0.0, mavlink.MAV_LANDED_STATE_IN_AIR, True),
+        (True, 3.0, mavlink.MAV_LANDED_STATE_UNDEFINED, True),
+    ],
+)
+def test_airborne_trusts_a_climb_over_an_old_landed_state(armed, rel_m, landed, airborne):
+    # EXTENDED_SYS_STATE comes at 1 Hz, the position at 5 Hz: on a lossy link an
+    # armed vehicle at cruise height can still be "on_ground" by the former (a
+    # vehicle so taken got the ground take-over and dropped a second kit).
+    from uav_bridge.telemetry import TelemetryTracker
+
+    t = TelemetryTracker(1, 1, "px4", mavlink.MAV_TYPE_QUADROTOR)
+    base = mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    base |= mavlink.MAV_MODE_FLAG_SAFETY_ARMED if armed else 0
+    t.update(mavlink.MAVLink_heartbeat_message(2, 12, base, 0, 4, 3))
+    t.update(_gps(mavlink.GPS_FIX_TYPE_3D_FIX))
+    home = [473977000, 85456000, 0, 0, 0, 0, [1, 0, 0, 0], 0, 0, 0]
+    t.update(mavlink.MAVLink_home_position_message(*home))
+    t.update(_position(rel_m=rel_m))
+    t.update(mavlink.MAVLink_extended_sys_state_message(0, landed))
+    assert t.snapshot().airborne is airborne

@@ -42,6 +42,10 @@ __all__ = [
 #: GPS_RAW_INT.fix_type from which a position is real (GPS_FIX_TYPE_3D_FIX).
 MIN_FIX_TYPE = mavlink.GPS_FIX_TYPE_3D_FIX
 
+#: Metres over home from which an armed vehicle is in the air, whatever its last
+#: EXTENDED_SYS_STATE said (well above a barometer's drift on the ground).
+CLIMBED_M = 5.0
+
 #: Why a vehicle has no position yet (:attr:`Telemetry.position_note`).
 NO_FIX = "no GPS fix yet"
 NO_ORIGIN = "no EKF origin yet"
@@ -153,8 +157,18 @@ class Telemetry:
 
     @property
     def airborne(self) -> bool:
-        """In the air, by EXTENDED_SYS_STATE; without it, armed and above 1 m over home."""
+        """In the air, by EXTENDED_SYS_STATE; without it, armed and above 1 m over home.
+
+        Armed and more than :data:`CLIMBED_M` over home is in the air whatever
+        EXTENDED_SYS_STATE said last: it comes at 1 Hz, the position at 5 Hz, and
+        on a lossy link "on_ground" can be seconds old (seen in ``mrta demo`` at
+        20 % loss and speedup 200: a vehicle at its cruise height taken for one on
+        the ground got the ground take-over, flew its new mission from the first
+        item at once and dropped a second kit over a victim it had served).
+        """
         if self.landed_state in ("in_air", "takeoff", "landing"):
+            return True
+        if self.armed and (self.relative_alt_m or 0.0) > CLIMBED_M:
             return True
         if self.landed_state == "on_ground":
             return False
