@@ -140,7 +140,7 @@ class Flavour:
     mission_retry_s, mission_give_up_s : float
         An upload's re-request period, and the silence after which the vehicle
         abandons it (PX4 mavlink_mission.h: MAVLINK_MISSION_RETRY_TIMEOUT_DEFAULT
-        250 ms, MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT 5 s; ArduPilot: 8 s).
+        250 ms, MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT 5 s; ArduPilot 1 s and 8 s).
         None: after five re-requests.
     atomic_upload : bool
         PX4 replaces the mission when an upload is complete and starts it from
@@ -305,9 +305,9 @@ ARDUPILOT = Flavour(
     reports_do_reached=False,
     item_names=_COPTER_ITEM_NAMES,
     atomic_upload=False,
-    # ArduPilot gives up after 8 s without an item (MissionItemProtocol.cpp); it
-    # re-requests after 1 s, the stub still every 250 ms: at 1 s, 30 % loss draws
-    # INVALID_SEQUENCE answers that the bridge does not take yet (to do).
+    # ArduPilot re-requests an item after 1 s without it and gives up after 8 s
+    # (MissionItemProtocol.cpp: wp_recv_timeout_ms, upload_timeout_ms).
+    mission_retry_s=1.0,
     mission_give_up_s=8.0,
     copter_reposition=True,
     takeoff_item_required=True,

@@ -357,6 +357,7 @@ class Upload(Transfer):
         self._sent_seqs: set[int] = set()
         self._resent_last = False
         self._nack: MissionAckError | None = None
+        self._guess: int | None = None  # item sent unasked after INVALID_SEQUENCE
         #: The MISSION_ACK error that ended an upload whose final ACK was lost:
         #: the vehicle may hold the mission or not (read it back to know).
         self.unconfirmed: MissionAckError | None = None
@@ -393,20 +394,42 @@ class Upload(Transfer):
             # every later sample is one too: seen at 30 % loss, 250 ms round trips
             # on loopback. A sample that long is no sample.
             self.answered(below=VEHICLE_RETRY_S / 2)
+        self._guess = None
         # Legacy MISSION_REQUEST gets MISSION_ITEM_INT too: ArduPilot and PX4
         # take it, and the float MISSION_ITEM would round positions to ~1 m.
-        self.send(self._item_message(seq), self.item_timeout, adaptive=True)
-        # Every item out at least once, not just the last (fuzzing: a vehicle asking
-        # for the last item only, then ACCEPTED, passed for a whole upload).
-        self._sent_seqs.add(seq)
-        if len(self._sent_seqs) == len(self.items):
-            self.all_sent = True
+        self._send_item(seq)
         if seq > self.highest:
             self.highest = seq
             self._nack = None
             self.progressed()
             if self.progress is not None:
                 self.progress(seq + 1, len(self.items))
+
+    def _send_item(self, seq: int) -> None:
+        self.send(self._item_message(seq), self.item_timeout, adaptive=True)
+        # Every item out at least once, not just the last (fuzzing: a vehicle asking
+        # for the last item only, then ACCEPTED, passed for a whole upload).
+        self._sent_seqs.add(seq)
+        if len(self._sent_seqs) == len(self.items):
+            self.all_sent = True
+
+    def _guess_next(self) -> None:
+        """Send the item after the one ArduPilot just called a duplicate.
+
+        ArduPilot (MissionItemProtocol.cpp) takes only the item it waits for and
+        answers any other with INVALID_SEQUENCE; it asks again for a lost one
+        only after 1 s. An item re-sent on our timeout that draws that answer
+        was taken already: its request for the next one was lost. Sending that
+        one now saves the second; a wrong guess is refused the same way, and
+        the vehicle's own request puts things right. At most two items beyond
+        the one last asked for (a guess taken whose next request was lost is
+        one more), so that a late answer cannot run the guesses ahead.
+        """
+        nxt = (self.highest if self._guess is None else self._guess) + 1
+        if nxt >= len(self.items) or nxt > self.highest + 2:
+            return
+        self._guess = nxt
+        self._send_item(nxt)
 
     def _on_ack(self, result: int) -> None:
         if result == mavlink.MAV_MISSION_ACCEPTED:
@@ -419,6 +442,8 @@ class Upload(Transfer):
             # request repeated); it goes on asking for the one it needs. If it
             # stops instead, this is the error to report.
             self._nack = ack_error(result, self.operation, self.peer.sysid)
+            if self.highest >= 0:
+                self._guess_next()
         elif result == mavlink.MAV_MISSION_ERROR and self.all_sent and self._resent_last:
             # ArduPilot's answer to an item when no upload runs: the last item
             # re-sent after the vehicle had finished and its final ACK was lost.
