@@ -118,6 +118,9 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.method.start(None, 0, config.seed * 1000 + self.id)  # type: ignore[arg-type]
         self.view = PeerView(self.id, peer_timeout_s=config.peer_timeout_s)
         bus.subscribe(self.view.receive)
+        # A peer's process gone (a network carrier sees it): its vehicle flies on,
+        # so its claims are held as a silent vehicle's are.
+        bus.on_peer_lost(lambda agent: self.view.lose(agent, config.silent_margin_min))
         self._wake = threading.Event()
         self.view.on_change(self._wake.set)
         # (kind, value, perf time): "reached" seq, "text" STATUSTEXT

@@ -20,7 +20,8 @@ in the same mission (``next_claim``). Peers plan without both.
 
 Conflicts. Two agents that decide at the same moment may claim the same task.
 A new claim is stamped by the carrier when it is published (:meth:`PeerBus.publish`
-returns the stamp: the in-process bus's order of publication; on a network, a
+returns the stamp: the in-process bus's order of publication, which is a
+Lamport clock of one process; over a network, :mod:`uav_bridge.zenoh_bus`'s
 Lamport clock); an agent that sees a peer's claim (either of its two) with a
 smaller key ``(stamp, agent)`` on a task it holds (either of its two) yields it
 and decides again. Every agent
@@ -248,6 +249,27 @@ class PeerView:
                 (active if s.status == ACTIVE and not silent else gone).append(s)
             return active, gone, dict(self.tasks)
 
+    def lose(self, agent: int, margin_min: float) -> None:
+        """`agent`'s process is gone (the carrier saw it leave, e.g. a Zenoh liveliness token).
+
+        Its vehicle is not: it flies on with the mission on board, as a vehicle
+        gone silent (:mod:`uav_bridge.silent`). So its last state becomes
+        ``lost`` with its claims held until it would be free there
+        (``free_min``) plus `margin_min`; then peers may take them. Its next
+        state (a restart, with a larger seq) replaces this one.
+        """
+        with self._lock:
+            old = self.states.get(agent)
+            if agent == self.owner or old is None or old.status != ACTIVE:
+                return
+            held = old.claim is not None or old.next_claim is not None
+            self.states[agent] = replace(
+                old, status=LOST, hold_until_min=old.free_min + margin_min if held else None
+            )
+            self.version += 1
+        for callback in list(self._listeners):
+            callback()
+
     def delivered(self) -> dict[int, tuple[int, float]]:
         """Task id -> (agent, mission minute) for every delivery heard of (lost peers too)."""
         with self._lock:
@@ -268,6 +290,13 @@ class PeerBus:
 
     def subscribe(self, receive: Callable[[bytes], None]) -> None:
         raise NotImplementedError
+
+    def on_peer_lost(self, callback: Callable[[int], None]) -> None:
+        """Call ``callback(agent)`` when the carrier sees a peer's process leave.
+
+        A network carrier knows (:class:`~uav_bridge.zenoh_bus.ZenohBus`:
+        liveliness tokens); within one process nobody leaves: nothing happens.
+        """
 
     def publish(self, message: PeerState | Sequence[TaskNotice]) -> int:
         """Send `message` to every subscriber; return its stamp (increasing).

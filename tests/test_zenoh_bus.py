@@ -1,0 +1,343 @@
+"""The Zenoh peer bus: sessions on loopback TCP exchanging what agents share.
+
+Every session listens or connects on ``tcp/127.0.0.1:<free port>`` only
+(multicast scouting off, gossip off). The in-process bus's contract is run on
+both carriers where it applies; the network's own behaviours (Lamport stamps,
+liveliness, catch-up, injected loss and partitions) on Zenoh alone.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from uav_bridge.peers import ACTIVE, LOST, InProcessBus, PeerState, PeerView, TaskNotice, beaten
+
+zenoh_bus = pytest.importorskip("uav_bridge.zenoh_bus")
+ZenohBus = zenoh_bus.ZenohBus
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def until(cond, timeout: float = 5.0) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.005)
+    return cond()
+
+
+def _state(agent, seq, claim=None, stamp=0, status=ACTIVE, delivered=(), nxt=None, nstamp=0):
+    return PeerState(
+        agent, seq, status, 1.0, 2.0, 3.0, 100.0, 4, claim, stamp, delivered, nxt, nstamp
+    )
+
+
+@contextlib.contextmanager
+def mesh(n: int, **kw):
+    """`n` Zenoh sessions (agents 1..n), each connected to every earlier one."""
+    ports = [free_port() for _ in range(n)]
+    buses = []
+    try:
+        for k in range(n):
+            buses.append(
+                ZenohBus(
+                    listen=[f"tcp/127.0.0.1:{ports[k]}"],
+                    connect=[f"tcp/127.0.0.1:{p}" for p in ports[:k]],
+                    agent=k + 1,
+                    swarm="test",
+                    seed=k,
+                    **kw,
+                )
+            )
+        assert until(lambda: all(b.alive() == set(range(1, n + 1)) for b in buses))
+        yield buses
+    finally:
+        for b in buses:
+            b.close()
+
+
+@pytest.fixture(params=["inprocess", "zenoh"])
+def pair(request):
+    """(publisher's bus, subscriber's bus, wait): one bus twice, or two Zenoh sessions."""
+    if request.param == "inprocess":
+        bus = InProcessBus()
+        yield bus, bus, lambda cond: cond()
+        return
+    with mesh(2) as (a, b):
+        yield a, b, until
+
+
+def test_view_keeps_newest_state_and_wakes_only_on_news(pair):
+    pub, sub, wait = pair
+    view = PeerView(owner=1)
+    sub.subscribe(view.receive)
+    woken = []
+    view.on_change(lambda: woken.append(1))
+    pub.publish(_state(2, 2, claim=5))
+    pub.publish(_state(2, 1, claim=6))  # older: ignored
+    pub.publish(_state(2, 3, claim=5))  # a beat: same content, no wake-up
+    pub.publish(_state(1, 9, claim=8))  # its own state is not a peer
+    pub.publish([TaskNotice(1, 0, 0, 10)])
+    pub.publish([TaskNotice(1, 5, 5, 10)])  # already known
+    assert wait(lambda: 1 in view.snapshot()[2] and view.states[2].seq == 3)
+    time.sleep(0.05 if pub is not sub else 0)  # anything late would show now
+    assert view.snapshot()[0][0].claim == 5
+    assert [p.agent for p in view.snapshot()[0]] == [2]
+    assert view.snapshot()[2][1].x_km == 0 and len(woken) == 2
+
+
+def test_new_claims_are_stamped_after_those_heard_of(pair):
+    pub, sub, wait = pair
+    view = PeerView(owner=99)
+    sub.subscribe(view.receive)
+    s1 = pub.publish(_state(1, 1, claim=4))
+    assert wait(lambda: 1 in view.states)
+    s2 = sub.publish(_state(2, 1, claim=4))  # made after hearing of the first
+    assert s2 > s1
+    assert wait(lambda: 2 in view.states)
+    states = {p.agent: p for p in view.snapshot()[0]}
+    assert states[1].claim_stamp == s1 and states[2].claim_stamp == s2
+    pub.publish(_state(1, 2, claim=4, stamp=s1))  # a beat keeps its stamp
+    assert wait(lambda: view.states[1].seq == 2)
+    assert view.states[1].claim_stamp == s1
+    # The rule settles it the same way everywhere: the earlier claim wins.
+    assert beaten(4, (s2, 2), view.snapshot()[0]).agent == 1
+    assert beaten(4, (s1, 1), view.snapshot()[0]) is None
+
+
+def test_next_claim_is_stamped_and_wakes_peers(pair):
+    pub, sub, wait = pair
+    view = PeerView(owner=1)
+    sub.subscribe(view.receive)
+    woken = []
+    view.on_change(lambda: woken.append(1))
+    s1 = pub.publish(_state(2, 1, claim=5))
+    s2 = pub.publish(_state(2, 2, claim=5, stamp=s1, nxt=6))  # the next claim is news
+    assert wait(lambda: 2 in view.states and view.states[2].seq == 2)
+    peer = view.snapshot()[0][0]
+    assert (peer.claim_stamp, peer.next_claim_stamp) == (s1, s2) and len(woken) == 2
+    pub.publish(_state(2, 3, claim=5, stamp=s1, nxt=6, nstamp=s2))  # a beat
+    assert wait(lambda: view.states[2].seq == 3)
+    assert len(woken) == 2
+
+
+def test_latency_delays_news_on_both_carriers(pair):
+    pub, sub, _ = pair
+    delayed = InProcessBus(latency_s=0.2) if pub is sub else None
+    if delayed is None:
+        sub.latency_s = 0.2
+    else:
+        pub = sub = delayed
+    view = PeerView(owner=1)
+    sub.subscribe(view.receive)
+    pub.publish(_state(2, 1, claim=3))
+    time.sleep(0.1)
+    assert view.snapshot()[0] == []
+    assert until(lambda: view.snapshot()[0] != [], 1.0)
+    assert view.snapshot()[0][0].claim == 3
+
+
+def test_three_sessions_exchange_states_and_tasks():
+    with mesh(3) as buses:
+        views = [PeerView(owner=k + 1) for k in range(3)]
+        for b, v in zip(buses, views, strict=True):
+            b.subscribe(v.receive)
+        for k, b in enumerate(buses):
+            b.publish(_state(k + 1, 1, claim=10 + k))
+        buses[2].publish([TaskNotice(10, 1.0, 1.0, 60.0), TaskNotice(11, 2.0, 0.0, 90.0, 5.0)])
+        assert until(lambda: all(len(v.states) == 2 and len(v.tasks) == 2 for v in views))
+        for k, v in enumerate(views):
+            assert {a: s.claim for a, s in v.states.items()} == {
+                a: 9 + a for a in (1, 2, 3) if a != k + 1
+            }
+            assert v.tasks[11] == TaskNotice(11, 2.0, 0.0, 90.0, 5.0)
+        assert [b.messages for b in buses] == [1, 1, 2]
+
+
+def test_racing_claims_across_sessions_settle_on_one_holder():
+    # Four agents claim tasks at once on separate sessions: none hears the others
+    # before claiming. Once the claims have crossed, the (Lamport stamp, agent)
+    # rule leaves every task with exactly one holder, the same in every view.
+    with mesh(4) as buses:
+        views = [PeerView(owner=k + 1) for k in range(4)]
+        for b, v in zip(buses, views, strict=True):
+            b.subscribe(v.receive)
+        wanted = {1: 7, 2: 7, 3: 8, 4: 7}
+        stamps: dict[int, int] = {}
+        barrier = threading.Barrier(4)
+
+        def claim(a: int) -> None:
+            barrier.wait()
+            stamps[a] = buses[a - 1].publish(_state(a, 1, claim=wanted[a]))
+
+        threads = [threading.Thread(target=claim, args=(a,)) for a in wanted]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert until(lambda: all(len(v.states) == 3 for v in views))
+        kept = {
+            a: wanted[a]
+            for a in wanted
+            if beaten(wanted[a], (stamps[a], a), views[a - 1].snapshot()[0]) is None
+        }
+        assert sorted(kept.values()) == [7, 8]  # one holder per task, every task held
+        first = min((stamps[a], a) for a in wanted if wanted[a] == 7)
+        assert kept[first[1]] == 7  # the smallest key on task 7 kept it
+
+
+def test_peer_loss_is_seen_through_liveliness_and_its_claims_are_held():
+    with mesh(2) as (a, b):
+        view = PeerView(owner=2)
+        b.subscribe(view.receive)
+        b.on_peer_lost(lambda agent: view.lose(agent, 5.0))
+        gone = []
+        b.on_peer_lost(gone.append)
+        a.publish(_state(1, 4, claim=9))  # free at minute 3.0
+        assert until(lambda: 1 in view.states)
+        a.close()
+        t0 = time.monotonic()
+        assert until(lambda: gone == [1], 3.0)
+        assert time.monotonic() - t0 < 1.0  # not the 5 s peer timeout, nor the lease
+        s = view.states[1]
+        assert s.status == LOST and s.hold_until_min == pytest.approx(8.0)
+        assert s.holds_at(7.9) and not s.holds_at(8.1)
+        assert 1 not in b.alive()
+
+
+def _peer_process(port: int, agent: int, task: int) -> subprocess.Popen:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.Popen(
+        [sys.executable, "-m", "tests.zenoh_peer", str(port), str(agent), str(task)],
+        cwd=ROOT,
+        env=env,
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+
+
+def test_a_killed_process_is_seen_lost_and_its_earlier_claim_wins_across_processes():
+    port = free_port()
+    with ZenohBus(listen=[f"tcp/127.0.0.1:{port}"], agent=1, swarm="test") as bus:
+        view = PeerView(owner=1)
+        bus.subscribe(view.receive)
+        lost = []
+        bus.on_peer_lost(lost.append)
+        bus.on_peer_lost(lambda agent: view.lose(agent, 5.0))
+        proc = _peer_process(port, 2, task=7)
+        try:
+            line = proc.stdout.readline()
+            assert line.startswith("claimed "), line
+            theirs = int(line.split()[1])
+            assert until(lambda: 2 in view.states and 2 in bus.alive(), 5.0)
+            # Claiming task 7 now, after hearing theirs: stamped later, so it yields.
+            mine = bus.publish(_state(1, 1, claim=7))
+            assert mine > theirs
+            assert beaten(7, (mine, 1), view.snapshot()[0]).agent == 2
+            assert view.states[2].claim_stamp == theirs
+            proc.send_signal(signal.SIGKILL)
+            t0 = time.monotonic()
+            assert until(lambda: lost == [2], 5.0)
+            seen_after = time.monotonic() - t0
+        finally:
+            proc.kill()
+            proc.wait()
+        assert seen_after < 2.0  # the TCP link dropped: no lease wait
+        assert view.states[2].status == LOST and view.states[2].holds_at(30.0 + 4.9)
+
+
+def test_a_restarted_agent_catches_up_from_its_peers():
+    with mesh(2) as (a, b):
+        b.publish(_state(2, 17, claim=3, delivered=((1, 4.0), (2, 9.5))))
+        a.publish(_state(1, 5, claim=4, stamp=0))
+        b.publish([TaskNotice(3, 1.0, 1.0, 50.0), TaskNotice(4, 0.0, 1.0, 50.0)])
+        assert until(lambda: a.latest(2) is not None and len(a._tasks) == 2)
+        clock = b.clock.value
+        b.close()
+        # Agent 2 again, a new session (new process in real life), nothing in memory.
+        with ZenohBus(connect=list(a.listen), agent=2, swarm="test") as b2:
+            view = PeerView(owner=2)
+            b2.subscribe(view.receive)
+            assert until(lambda: b2.catch_up(1.0) > 0, 5.0)
+            own = b2.latest(2)
+            assert own.seq == 17 and own.delivered == ((1, 4.0), (2, 9.5))
+            assert view.states[1].claim == 4 and set(view.tasks) == {3, 4}
+            assert view.delivered() == {}  # its own deliveries are in `latest`, not peers'
+            assert b2.publish(_state(2, 18)) > clock  # its clock is past everything it did
+
+
+def test_injected_loss_is_seeded_and_partitions_heal():
+    counts = []
+    for _ in range(2):
+        with mesh(2) as (a, b):
+            b.loss = 0.3
+            got = []
+            b.subscribe(got.append)
+            for k in range(200):
+                a.publish(_state(1, k + 1))
+            assert until(lambda: b.received + b.dropped >= 200, 5.0)
+            counts.append(len(got))
+    assert counts[0] == counts[1] and 100 < counts[0] < 180
+    with mesh(3) as (a, b, c):
+        views = [PeerView(owner=k) for k in (1, 2, 3)]
+        for bus, v in zip((a, b, c), views, strict=True):
+            bus.subscribe(v.receive)
+        # {1, 2} and {3} cannot hear each other; both sides claim task 5.
+        a.block([3])
+        b.block([3])
+        c.block([1, 2])
+        s3 = c.publish(_state(3, 1, claim=5))
+        assert until(lambda: 3 in c.alive())
+        time.sleep(0.1)
+        s1 = a.publish(_state(1, 1, claim=5))
+        assert until(lambda: 1 in views[1].states)
+        assert 3 not in views[0].states and 1 not in views[2].states
+        assert beaten(5, (s3, 3), views[2].snapshot()[0]) is None  # both keep it: a conflict
+        assert beaten(5, (s1, 1), views[0].snapshot()[0]) is None
+        for bus in (a, b, c):
+            bus.unblock()
+        a.publish(_state(1, 2, claim=5, stamp=s1))  # the next beats cross
+        c.publish(_state(3, 2, claim=5, stamp=s3))
+        assert until(lambda: 3 in views[0].states and 1 in views[2].states)
+        winner = min((s1, 1), (s3, 3))[1]
+        loser = 4 - winner  # 1 or 3
+        assert beaten(5, ({1: s1, 3: s3}[loser], loser), views[loser - 1].snapshot()[0])
+        assert beaten(5, ({1: s1, 3: s3}[winner], winner), views[winner - 1].snapshot()[0]) is None
+
+
+def test_bad_endpoints_and_config_files_are_one_line_errors(tmp_path):
+    with pytest.raises(ValueError, match=r"'127\.0\.0\.1:7447' is not proto/host:port"):
+        ZenohBus(connect=["127.0.0.1:7447"])
+    with pytest.raises(ValueError, match="swarm name"):
+        ZenohBus(swarm="a/b")
+    with pytest.raises(ValueError, match="no such file"):
+        ZenohBus(config_file=tmp_path / "none.json5")
+    bad = tmp_path / "bad.json5"
+    bad.write_text("{ transport: { nonsense ")
+    with pytest.raises(ValueError, match=r"peer config .*bad\.json5"):
+        ZenohBus(config_file=bad)
+    good = tmp_path / "good.json5"
+    port = free_port()
+    good.write_text(f'{{ listen: {{ endpoints: ["tcp/127.0.0.1:{port}"] }} }}')
+    with (
+        ZenohBus(config_file=good, agent=1) as a,
+        ZenohBus(connect=[f"tcp/127.0.0.1:{port}"], agent=2) as b,
+    ):
+        assert until(lambda: a.alive() == {1, 2} == b.alive())
