@@ -43,7 +43,18 @@ OPTIONS = list(_options(build_parser()))
 
 def test_the_walk_sees_every_subcommand():
     names = {name for name, _ in OPTIONS}
-    for sub in ("simulate", "allocate", "experiment", "stub", "run", "demo", "upload", "status"):
+    for sub in (
+        "simulate",
+        "allocate",
+        "experiment",
+        "stub",
+        "run",
+        "demo",
+        "upload",
+        "status",
+        "agent",
+        "watch",
+    ):
         assert f"mrta {sub}" in names
 
 
@@ -72,6 +83,7 @@ _REQUIRED = {
     "simulate": ["--generate", "3", "--robots", "1"],
     "allocate": [],
     "run": ["--connect", "udpin:127.0.0.1:14550", "--tasks", "t.csv"],
+    "agent": ["--connect", "udpin:127.0.0.1:14550"],
     "demo": [],
     "stub": ["--duration", "0"],
 }

@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES: tuple[str, ...] = (
     "sim_stub.cli",
     "uav_bridge.commands",
     "uav_bridge.live_cli",
+    "uav_bridge.agent_cli",
     "uav_bridge.journal_cli",
 )
 

@@ -114,6 +114,15 @@ class LiveOptions:
     before_end: Callable[[LiveResult], None] | None = None
     silent_margin_min: float = SILENT_MARGIN_MIN
     warn: Callable[[str], None] | None = None
+    #: ``time.monotonic()`` at mission minute 0 (None: now), so that agents in
+    #: separate processes (``mrta agent``) share one mission clock
+    clock_start: float | None = None
+    #: take tasks announced by peers on the bus too (``mrta agent`` with no task
+    #: file); the run then lasts until the horizon, as with `watch`
+    tasks_from_peers: bool = False
+    #: ``before_start(agents)``: called once the agents exist, before any decides
+    #: (``mrta agent`` restores what its previous process did)
+    before_start: Callable[[list], None] | None = None
 
 
 @dataclass
@@ -279,6 +288,14 @@ class TaskFeed:
         self.notices += new
         return new
 
+    def adopt(self, notices) -> None:
+        """Tasks heard of from peers (announced by another ground station or agent)."""
+        for n in notices:
+            if n.id not in self.ids:
+                self.ids.add(n.id)
+                self.sources[n.id] = ("peers", len(self.notices))
+                self.notices.append(n)
+
 
 def _percentile(values: Sequence[float], q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else 0.0
@@ -323,7 +340,7 @@ def run_live(
     bus.subscribe(ground.receive)
     plan = opts.resume
     if plan is None:
-        clock = MissionClock(opts.speedup)
+        clock = MissionClock(opts.speedup, opts.clock_start)
     else:  # mission time went on while the ground station was away
         clock = MissionClock(opts.speedup, time.monotonic() - plan.start_min * 60 / opts.speedup)
     journal = opts.journal
@@ -408,6 +425,11 @@ def run_live(
         agents.append(Agent(v, bus, scenario.frame, clock, cfg))
     if plan is not None:
         _resume_books(plan, agents, bus, feed, fleet.capacity)
+    # A peer's process gone (a network carrier): its claims are held as a silent
+    # vehicle's, in the books too; said in the summary.
+    bus.on_peer_lost(lambda agent: _peer_gone(agent, ground, feed, clock, opts))
+    if opts.before_start is not None:
+        opts.before_start(agents)
     t0 = time.perf_counter()
     announced: set[int] = set()
     ended = "complete"
@@ -443,6 +465,8 @@ def run_live(
             if not clocks.done:
                 warn(clocks.poll())
             feed.poll(now)
+            if opts.tasks_from_peers:
+                feed.adopt(ground.snapshot()[2].values())
             announce(now)
             status = _task_status(feed.notices, ground, now, scenario.horizon)
             if opts.progress is not None and time.perf_counter() >= next_progress:
@@ -462,7 +486,7 @@ def run_live(
             if (
                 unresolved == 0
                 and everyone_home
-                and (opts.watch is None or now >= scenario.horizon)
+                and ((opts.watch is None and not opts.tasks_from_peers) or now >= scenario.horizon)
             ):
                 break
             if opts.timeout_s is not None and time.perf_counter() - t0 > opts.timeout_s:
@@ -519,6 +543,17 @@ def _resume_books(plan: ResumePlan, agents, bus: PeerBus, feed: TaskFeed, capaci
                 PeerState(b.vehicle, 1, RETIRED, x, y, plan.start_min, 0.0, 0,
                           delivered=tuple(b.delivered))
             )  # fmt: skip
+
+
+def _peer_gone(agent: int, ground: PeerView, feed: TaskFeed, clock, opts) -> None:
+    ground.lose(agent, opts.silent_margin_min)
+    s = ground.states.get(agent)
+    held = (
+        ""
+        if s is None or s.hold_until_min is None
+        else (f"; its claims {sorted(s.claims())} held until {s.hold_until_min:.1f} min")
+    )
+    feed.notes.append(f"agent {agent}'s process left the swarm at {clock.now_min():.1f} min{held}")
 
 
 def _grounded(agent: Agent) -> bool:

@@ -36,6 +36,7 @@ or user/password authentication; the endpoints given here override its own.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import random
 import re
@@ -203,6 +204,9 @@ class ZenohBus(PeerBus):
         self._blocked: set[str] = set()
         self._latest: dict[int, PeerState] = {}
         self._tasks: dict[int, TaskNotice] = {}
+        #: wall-clock time (``time.time()``) of mission minute 0, shared by catch-up
+        self.mission_start: float | None = None
+        self.speedup: float | None = None  # of that mission clock, shared with it
         self.messages = 0
         self.bytes = 0
         self.received = 0
@@ -284,6 +288,7 @@ class ZenohBus(PeerBus):
     def catch_up(self, timeout_s: float = 2.0) -> int:
         """Ask every peer for its latest states and tasks; fold them in as received.
 
+        The swarm's :attr:`mission_start` is taken from them if not known.
         Returns the number of replies (0: no peer answered, a first start).
         """
         replies = self.session.get(
@@ -296,7 +301,15 @@ class ZenohBus(PeerBus):
             if r.ok is None or str(r.ok.key_expr).startswith(f"{self.prefix}/latest/{self.zid}/"):
                 continue
             n += 1
-            self._deliver(r.ok.payload.to_bytes(), r.ok.attachment, inject=False)
+            data = r.ok.payload.to_bytes()
+            if str(r.ok.key_expr).endswith("/clock"):
+                with contextlib.suppress(ValueError, KeyError, TypeError):
+                    doc = json.loads(data)
+                    if self.mission_start is None:
+                        self.mission_start = float(doc["mission_start"])
+                        self.speedup = float(doc["speedup"])
+                continue
+            self._deliver(data, r.ok.attachment)
         return n
 
     def close(self) -> None:
@@ -332,7 +345,7 @@ class ZenohBus(PeerBus):
             return
         self._deliver(data, sample.attachment)
 
-    def _deliver(self, data: bytes, stamp, *, inject: bool = True) -> None:
+    def _deliver(self, data: bytes, stamp) -> None:
         if stamp is not None:
             raw = stamp if isinstance(stamp, bytes) else stamp.to_bytes()
             try:
@@ -371,6 +384,10 @@ class ZenohBus(PeerBus):
             query.reply(f"{base}/state/{s.agent}", encode(s), attachment=stamp)
         if tasks:
             query.reply(f"{base}/tasks", encode(tasks), attachment=stamp)
+        if self.mission_start is not None:
+            clock = json.dumps({"mission_start": self.mission_start, "speedup": self.speedup})
+            clock = clock.encode()
+            query.reply(f"{base}/clock", clock)
 
     def _on_liveliness(self, sample) -> None:
         try:
