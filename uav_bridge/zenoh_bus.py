@@ -252,8 +252,13 @@ class ZenohBus(PeerBus):
             if self._closed:
                 return stamp
         # Zenoh delivers to this session's own subscribers too (on its own thread).
+        # BLOCK, not Zenoh's default DROP under congestion: a task notice is sent once.
         self.session.put(
-            f"{self.prefix}/msg/{self._origin}", data, attachment=str(stamp).encode(), express=True
+            f"{self.prefix}/msg/{self._origin}",
+            data,
+            attachment=str(stamp).encode(),
+            express=True,
+            congestion_control=self._zenoh.CongestionControl.BLOCK,
         )
         return stamp
 
