@@ -99,11 +99,15 @@ def open_bus(args, agent: int | None):
     return bus
 
 
-def _restorer(bus):
-    """``before_start``: the agent goes on from its previous process's last state."""
+def _restorer(bus, kept: list):
+    """``before_start``: the agent goes on from its previous process's last state.
+
+    The agent is put in `kept` (for :func:`_samples`).
+    """
 
     def before_start(agents) -> None:
         a = agents[0]
+        kept.append(a)
         own = bus.latest(a.id)
         # Larger than any seq an earlier process of this agent published, even if
         # no peer answered: peers keep only a newer state.
@@ -118,6 +122,23 @@ def _restorer(bus):
             a._log("rejoins the swarm")
 
     return before_start
+
+
+def _samples(kept: list):
+    """``before_end``: the agent's raw timings and track in the summary, so that a
+    ground station running agents as processes (``mrta run --agents process``)
+    can merge them as a run with threads would."""
+
+    def before_end(result) -> None:
+        for a in kept:
+            result.live["samples"] = {
+                "vehicle": a.id,
+                "decision_ms": list(a.decision_ms),
+                "point_to_ack_ms": list(a.point_to_ack_ms),
+                "track": list(a.track),
+            }
+
+    return before_end
 
 
 def _stop_on_term(stop: threading.Event) -> None:
@@ -179,6 +200,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 )
             bus.mission_start, bus.speedup = start, args.speedup
             table, every = _progress(args)
+            kept: list = []
             result = run_live(
                 vehicles,
                 sc,
@@ -197,7 +219,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                     silent_margin_min=args.silent_margin,
                     clock_start=time.monotonic() - (time.time() - start),
                     tasks_from_peers=args.tasks is None,
-                    before_start=_restorer(bus),
+                    before_start=_restorer(bus, kept),
+                    before_end=_samples(kept),
                 ),
                 bus=bus,
                 stop_event=stop,

@@ -548,12 +548,11 @@ def _resume_books(plan: ResumePlan, agents, bus: PeerBus, feed: TaskFeed, capaci
 def _peer_gone(agent: int, ground: PeerView, feed: TaskFeed, clock, opts) -> None:
     ground.lose(agent, opts.silent_margin_min)
     s = ground.states.get(agent)
-    held = (
-        ""
-        if s is None or s.hold_until_min is None
-        else (f"; its claims {sorted(s.claims())} held until {s.hold_until_min:.1f} min")
-    )
-    feed.notes.append(f"agent {agent}'s process left the swarm at {clock.now_min():.1f} min{held}")
+    if s is not None and s.hold_until_min is not None:  # one that finished is no news
+        feed.notes.append(
+            f"agent {agent}'s process left the swarm at {clock.now_min():.1f} min; its "
+            f"claims {sorted(s.claims())} held until {s.hold_until_min:.1f} min"
+        )
 
 
 def _grounded(agent: Agent) -> bool:

@@ -207,6 +207,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     tasks_path = Path(args.tasks)
     if not tasks_path.exists():
         raise FileNotFoundError(f"{tasks_path}: no such task file or folder")
+    if args.agents == "process":
+        from uav_bridge.live_process import run_processes_cli
+
+        return run_processes_cli(args, _finish, _progress)
     want = args.vehicles or len(args.connect)
     extra = {} if args.horizon is None else {"horizon": args.horizon}
     depot = args.depot
@@ -411,6 +415,20 @@ def _add_run(sub) -> None:
     _add_confirm(p)
     _add_fleet(p)
     _add_output(p, None)
+    p.add_argument(
+        "--agents",
+        choices=("thread", "process"),
+        default="thread",
+        help="'thread': every agent in this process, peers on an in-process bus; 'process': "
+        "one 'mrta agent' process per vehicle, peers over Zenoh on loopback TCP (needs a task "
+        "file and --depot; no --watch, --resume or journal) (default: thread)",
+    )
+    p.add_argument(
+        "--peer-config",
+        metavar="FILE",
+        help="with --agents process: a Zenoh JSON5 configuration for every agent's session "
+        "(see 'mrta agent --help') (default: none)",
+    )
     add_journal_options(p, "run")
     p.add_argument(
         "--resume",

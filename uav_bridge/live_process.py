@@ -1,0 +1,363 @@
+"""``mrta run --agents process``: one ``mrta agent`` process per vehicle, peers over Zenoh.
+
+The ground station starts one :mod:`uav_bridge.agent_cli` process per vehicle
+link, all on loopback Zenoh endpoints of free ports (each agent listens on its
+own and connects to the ground station's and to every earlier agent's: a full
+mesh, nothing else), with the same task file, depot, fleet and mission clock.
+It connects to no vehicle itself: each agent process does, as it would on a
+companion computer. It only listens (a ground :class:`~uav_bridge.peers.PeerView`
+for the live table and the books) and, at the end, merges the agents' JSON
+summaries into one, as ``mrta run`` with threads gives: the same keys, plus
+``live["processes"]`` (each agent's exit) and notes on agents whose process left
+(their claims held, then re-served by a peer).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+from mission.metrics import Result, Stop
+from uav_bridge.live import LiveResult
+from uav_bridge.peers import PeerView
+
+__all__ = ["agent_argv", "merge_summaries", "run_agent_processes", "run_processes_cli"]
+
+#: Options of ``mrta run`` passed on to every ``mrta agent`` as they are.
+_PASSED = (
+    ("speedup", "--speedup"),
+    ("method", "--method"),
+    ("seed", "--seed"),
+    ("lead_time", "--lead-time"),
+    ("confirm", "--confirm"),
+    ("speed", "--speed"),
+    ("range", "--range"),
+    ("payload", "--payload"),
+    ("turnaround", "--turnaround"),
+    ("reserve", "--reserve"),
+    ("lost_timeout", "--lost-timeout"),
+    ("silent_margin", "--silent-margin"),
+    ("battery_swap", "--battery-swap"),
+    ("signing_key", "--signing-key"),
+    ("horizon", "--horizon"),
+    ("wait", "--wait"),
+    ("fix_timeout", "--fix-timeout"),
+    ("timeout", "--timeout"),
+)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def agent_argv(args, url: str, listen: str, peers: list[str], swarm: str, start: float) -> list:
+    """The command line of the ``mrta agent`` of vehicle link `url`."""
+    argv = [sys.executable, "-m", "uav_bridge.cli", "agent", "--connect", url]
+    argv += ["--tasks", str(args.tasks), "--depot", f"{args.depot[0]!r},{args.depot[1]!r}"]
+    for name, flag in _PASSED:
+        value = getattr(args, name, None)
+        if value is not None:
+            argv += [flag, str(value)]
+    argv += ["--json", "--quiet", "--listen", listen, "--swarm", swarm]
+    argv += ["--mission-start", repr(start)]
+    for p in peers:
+        argv += ["--peer", p]
+    if getattr(args, "peer_config", None):
+        argv += ["--peer-config", str(args.peer_config)]
+    return argv
+
+
+def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) -> LiveResult:
+    """Fly `scenario` (loaded from ``args.tasks``, depot ``args.depot``) with one agent
+    process per ``args.connect`` link; the merged :class:`LiveResult`."""
+    from uav_bridge.zenoh_bus import ZenohBus
+
+    if args.depot is None:
+        raise ValueError("--agents process needs --depot (the agents must share one frame)")
+    urls = list(args.connect)
+    ground_ep = f"tcp/127.0.0.1:{_free_port()}"
+    own = [f"tcp/127.0.0.1:{_free_port()}" for _ in urls]
+    swarm = f"run{os.getpid()}"
+    start = time.time()
+    notes: list[str] = []
+    procs: list[subprocess.Popen] = []
+    t0 = time.perf_counter()
+    with ZenohBus(listen=[ground_ep], swarm=swarm, config_file=args.peer_config) as bus:
+        bus.mission_start, bus.speedup = start, args.speedup
+        ground = PeerView(0, peer_timeout_s=math.inf)
+        bus.subscribe(ground.receive)
+        margin = args.silent_margin
+
+        def now_min() -> float:
+            return (time.time() - start) * args.speedup / 60.0
+
+        def gone(agent: int) -> None:
+            ground.lose(agent, margin)
+            s = ground.states.get(agent)
+            if s is not None and s.hold_until_min is not None:  # one that finished is no news
+                notes.append(
+                    f"agent {agent}'s process left the swarm at {now_min():.1f} min; its "
+                    f"claims {sorted(s.claims())} held until {s.hold_until_min:.1f} min"
+                )
+                lost_claims[agent] = set(s.claims())
+
+        lost_claims: dict[int, set[int]] = {}
+        bus.on_peer_lost(gone)
+        env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [_root(), _pp()])))
+        for k, url in enumerate(urls):
+            argv = agent_argv(args, url, own[k], [ground_ep, *own[:k]], swarm, start)
+            procs.append(
+                subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+            )
+        outs: list[tuple[bytes, bytes]] = [(b"", b"")] * len(procs)
+        interrupted = False
+        try:
+            next_progress = 0.0
+            while any(p.poll() is None for p in procs):
+                time.sleep(0.05)
+                if progress is not None and time.perf_counter() >= next_progress:
+                    progress(_snapshot(ground, scenario, now_min()))
+                    next_progress = time.perf_counter() + progress_s
+        except KeyboardInterrupt:
+            interrupted = True
+            for p in procs:  # each agent sends its vehicle home and prints its summary
+                if p.poll() is None:
+                    p.send_signal(signal.SIGTERM)
+        for k, p in enumerate(procs):
+            outs[k] = p.communicate()
+        books = ground.delivered()
+    docs, processes = [], []
+    for url, p, (out, err) in zip(urls, procs, outs, strict=True):
+        doc = None
+        try:
+            doc = json.loads(out) if out.strip() else None
+        except json.JSONDecodeError:
+            doc = None
+        last = err.decode(errors="replace").strip().splitlines()[-1:] if err else []
+        processes.append({"connect": url, "exit": p.returncode, "stderr": last})
+        if doc is not None:
+            docs.append(doc)
+    result = merge_summaries(
+        docs, scenario, books, wall_s=time.perf_counter() - t0, interrupted=interrupted
+    )
+    for agent, claims in lost_claims.items():
+        for tid in sorted(claims):
+            by = books.get(tid)
+            if by is not None and by[0] != agent:
+                notes.append(
+                    f"task {tid}, held by agent {agent} when its process left, re-served by "
+                    f"vehicle {by[0]} (delivered at {by[1]:.1f} min)"
+                )
+    result.live["notes"] = notes + result.live["notes"]
+    result.live["processes"] = processes
+    result.live["agents"] = "process"
+    return result
+
+
+def run_processes_cli(args, finish, progress_of) -> int:
+    """``mrta run --agents process`` from its parsed `args` (`finish`, `progress_of`:
+    ``mrta run``'s summary printer and live table)."""
+    from mission.cli import fleet_from_args
+    from mission.geoinput import load_tasks
+
+    if Path(args.tasks).is_dir() or args.watch:
+        raise ValueError("--agents process flies a task file: no folder, no --watch")
+    if args.depot is None:
+        raise ValueError("--agents process needs --depot (the agents must share one frame)")
+    if args.battery_swap == "confirm":
+        raise ValueError("--agents process: --battery-swap confirm needs this process's stdin")
+    extra = {} if args.horizon is None else {"horizon": args.horizon}
+    fleet = fleet_from_args(args, len(args.connect))
+    sc = load_tasks(args.tasks, depot_latlon=args.depot, fleet=fleet, **extra)
+    table, every = progress_of(args)
+    if not args.quiet:
+        print(
+            f"mrta run: {len(args.connect)} agent processes, peers over Zenoh on loopback",
+            file=sys.stderr,
+        )
+    return finish(args, run_agent_processes(args, sc, table, every))
+
+
+def _root() -> str:
+    return str(Path(__file__).resolve().parents[1])
+
+
+def _pp() -> str:
+    return os.environ.get("PYTHONPATH", "")
+
+
+def _snapshot(ground: PeerView, scenario, now: float) -> dict:
+    delivered = ground.delivered()
+    t = scenario.tasks
+    done = sum(1 for i in t.ids.tolist() if i in delivered)
+    expired = sum(
+        1
+        for i, d in zip(t.ids.tolist(), t.deadline.tolist(), strict=True)
+        if i not in delivered and min(d, scenario.horizon) < now
+    )
+    rows = [
+        {
+            "vehicle": a,
+            "state": s.status,
+            "battery": None,
+            "range_km": s.range_km,
+            "payload": s.payload,
+            "task": s.claim,
+            "next_task": s.next_claim,
+            "delivered": len(s.delivered),
+        }
+        for a, s in sorted(ground.states.items())
+    ]
+    counts = {"done": done, "open": len(t.ids) - done - expired, "expired": expired}
+    return {"mission_min": now, "tasks": counts, "vehicles": rows, "news": []}
+
+
+def _pct(values, q: float) -> float:
+    return float(np.percentile(values, q)) if len(values) else 0.0
+
+
+def merge_summaries(
+    docs: list[dict], scenario, books: dict, *, wall_s: float, interrupted: bool = False
+) -> LiveResult:
+    """One :class:`LiveResult` from the agents' ``mrta agent --json`` summaries.
+
+    `books` (task -> (vehicle, minute)) are the deliveries the ground station
+    heard; each agent's own are added (its last beat may have been missed).
+    """
+    delivered = dict(books)
+    vehicles, routes, ids, tracks = [], [], [], {}
+    samples: dict[str, list] = {"decision_ms": [], "point_to_ack_ms": []}
+    for d in docs:
+        lv = d["live"]
+        for v in lv["vehicles"]:
+            vehicles.append(v)
+        for rid, route in zip(d["robot_ids"], d.get("routes", []), strict=False):
+            stops = [Stop(**s) for s in route]
+            routes.append(stops)
+            ids.append(int(rid))
+            for s in stops:
+                if s.delivered and s.task is not None:
+                    at = delivered.get(s.task)
+                    if at is None or s.arrive_min < at[1]:
+                        delivered[s.task] = (int(rid), s.arrive_min)
+        sm = lv.get("samples", {})
+        for k in samples:
+            samples[k] += sm.get(k, [])
+        if "vehicle" in sm:
+            tracks[int(sm["vehicle"])] = [tuple(p) for p in sm.get("track", [])]
+    t = scenario.tasks
+    task_ids = [int(i) for i in t.ids.tolist()]
+    ended = [d["live"]["ended"] for d in docs]
+    worst = next((e for e in ended if e not in ("complete", "horizon")), None)
+    end = (
+        "interrupted"
+        if interrupted
+        else (worst or ("horizon" if "horizon" in ended else "complete"))
+    )
+    if not docs:
+        end = "no vehicles"
+    now = max((d["live"]["mission_min"] for d in docs), default=0.0)
+    done = np.array([i in delivered for i in task_ids], dtype=bool)
+    deadline = np.asarray(t.deadline, dtype=float)
+    cut = scenario.horizon if end in ("complete", "horizon") else min(now, scenario.horizon)
+    expired = ~done & (deadline < cut)
+    index = {rid: k for k, rid in enumerate(ids)}
+    dms = samples["decision_ms"]
+    result = Result(
+        method=docs[0]["method"] if docs else "dec",
+        robots=len(ids),
+        seed=docs[0]["seed"] if docs else 0,
+        scenario=scenario.name,
+        tasks_total=len(task_ids),
+        tasks_released=int(sum(1 for r in t.release if r < scenario.horizon)),
+        tasks_done=int(done.sum()),
+        tasks_open=int((~done & ~expired).sum()),
+        tasks_expired=int(expired.sum()),
+        completion_rate=float(done.mean()) if task_ids else 1.0,
+        total_distance_km=float(sum(d["total_distance_km"] for d in docs)),
+        decisions=int(sum(d["decisions"] for d in docs)),
+        decision_time_ms_median=float(np.median(dms)) if dms else 0.0,
+        compute_time_s_per_robot=float(np.mean([d["compute_time_s_total"] for d in docs]))
+        if docs
+        else 0.0,
+        compute_time_s_total=float(sum(d["compute_time_s_total"] for d in docs)),
+        conflicts=int(sum(d["conflicts"] for d in docs)),
+        wall_time_s=wall_s,
+        lead_time_min=docs[0]["lead_time_min"] if docs else 0.0,
+        horizon_min=scenario.horizon,
+        routes=routes,
+        robot_ids=ids,
+        stopped_min=None if end in ("complete", "horizon") else now,
+        done_by=np.array(
+            [index.get(delivered[i][0], -1) if i in delivered else -1 for i in task_ids]
+        ),
+        done_time=np.array([delivered[i][1] if i in delivered else np.nan for i in task_ids]),
+    )
+    gaps = [g for v in vehicles for g in v["release_to_next_start_s"]]
+    ack = samples["point_to_ack_ms"]
+
+    def total(key: str) -> int:
+        return int(sum(d["live"][key] for d in docs))
+
+    confirmed_keys = ("item_reached", "gripper", "later_item", "progress", "after_silence")
+    live = {
+        "ended": end,
+        "mission_min": now,
+        "speedup": docs[0]["live"]["speedup"] if docs else 1.0,
+        "vehicles": vehicles,
+        "lost": [a for d in docs for a in d["live"]["lost"]],
+        "returned": [a for d in docs for a in d["live"]["returned"]],
+        "silences": [s for d in docs for s in d["live"]["silences"]],
+        "silent_margin_min": docs[0]["live"]["silent_margin_min"] if docs else 0.0,
+        "duplicates": [x for d in docs for x in d["live"]["duplicates"]],
+        "rejected": [x for d in docs for x in d["live"]["rejected"]],
+        "confirmed": {k: sum(d["live"]["confirmed"][k] for d in docs) for k in confirmed_keys},
+        "dropped": _sum_dicts([d["live"]["dropped"] for d in docs]),
+        "yields": total("yields"),
+        "lead_min": docs[0]["live"]["lead_min"] if docs else 0.0,
+        "lead_decisions": total("lead_decisions"),
+        "lead_races": total("lead_races"),
+        "double_releases": total("double_releases"),
+        "release_to_next_start_s": {
+            "median": _pct(gaps, 50),
+            "max": float(max(gaps)) if gaps else 0.0,
+            "total": float(sum(gaps)),
+            "count": len(gaps),
+            "on_board": sum(1 for g in gaps if g == 0.0),
+        },
+        "point_to_ack_ms": {"median": _pct(ack, 50), "p95": _pct(ack, 95), "count": len(ack)},
+        "errors": [x for d in docs for x in d["live"]["errors"]],
+        "notes": sorted({n for d in docs for n in d["live"]["notes"]}),
+        "warnings": [w for d in docs for w in d["live"].get("warnings", [])],
+    }
+    status = [
+        "done" if dn else "expired" if e else "open" for dn, e in zip(done, expired, strict=True)
+    ]
+    frame = scenario.frame
+    return LiveResult(
+        result=result,
+        live=live,
+        tracks=tracks,
+        task_xy=np.asarray(t.position, dtype=float).reshape(-1, 2),
+        task_status=status,
+        depot_km=tuple(map(float, frame.origin_km)),
+    )
+
+
+def _sum_dicts(dicts: list[dict]) -> dict:
+    out: dict = {}
+    for d in dicts:
+        for k, v in d.items():
+            out[k] = out.get(k, 0) + v
+    return out
