@@ -350,9 +350,12 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             self._stop_here(t, now, None, delivered=False, conflict=False)
             self._log(f"refilled at the depot: {what}")
             self._idle_version = None
-        _, _, tasks = self.view.snapshot()
+        _, gone, tasks = self.view.snapshot()
         released = sum(1 for n in tasks.values() if n.release_min <= now)
-        version = (self.view.version, released, t.battery_fraction)
+        # A lost peer's hold running out is news too: a peer whose process is gone
+        # says nothing when it does.
+        held = tuple(sorted(k for p in gone if p.holds_at(now) for k in p.claims()))
+        version = (self.view.version, released, t.battery_fraction, held)
         if version == self._idle_version:
             return
         self._idle_version = version

@@ -320,7 +320,7 @@ def _add_agent(sub) -> None:
 
 def watch_lines(bus, view) -> list[str]:
     """The watch table: one line per agent heard of, from `view` (a PeerView) and `bus`."""
-    alive = bus.alive()
+    alive = bus.swarm_alive()
     now = None
     if bus.mission_start is not None and bus.speedup:
         now = (time.time() - bus.mission_start) * bus.speedup / 60.0
@@ -334,8 +334,10 @@ def watch_lines(bus, view) -> list[str]:
         task = "-" if s.claim is None else str(s.claim)
         if s.next_claim is not None:
             task += f">{s.next_claim}"
+        # Its process gone, not yet said by a state: its token is what tells.
+        status = "gone" if s.status == "active" and agent not in alive else s.status
         lines.append(
-            f"{agent:>5}  {s.status:<7} {'yes' if agent in alive else 'no':<5} {task:>9} "
+            f"{agent:>5}  {status:<7} {'yes' if agent in alive else 'no':<5} {task:>9} "
             f"{s.payload:>4} {len(s.delivered):>4}"
         )
     return lines

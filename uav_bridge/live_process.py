@@ -340,6 +340,7 @@ def merge_summaries(
         "errors": [x for d in docs for x in d["live"]["errors"]],
         "notes": sorted({n for d in docs for n in d["live"]["notes"]}),
         "warnings": [w for d in docs for w in d["live"].get("warnings", [])],
+        "clock_rates": {k: v for d in docs for k, v in d["live"].get("clock_rates", {}).items()},
     }
     status = [
         "done" if dn else "expired" if e else "open" for dn, e in zip(done, expired, strict=True)

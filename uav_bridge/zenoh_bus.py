@@ -159,6 +159,9 @@ class ZenohBus(PeerBus):
         Delay and (seeded) loss of every message received, as InProcessBus's.
     lease_ms : int
         Zenoh's link lease: a silent link is dropped after this.
+    answer_catch_up : bool
+        Answer peers' :meth:`catch_up` queries (False: an observer that must not
+        carry news between peers that cannot hear each other, as in a partition).
     """
 
     def __init__(
@@ -174,6 +177,7 @@ class ZenohBus(PeerBus):
         loss: float = 0.0,
         seed: int = 0,
         lease_ms: int = 2000,
+        answer_catch_up: bool = True,
     ) -> None:
         if not latency_s >= 0:
             raise ValueError(f"latency_s must be >= 0, got {latency_s}")
@@ -201,6 +205,7 @@ class ZenohBus(PeerBus):
         self._lost: list[Callable[[int], None]] = []
         self._back: list[Callable[[int], None]] = []
         self._alive: set[int] = set()
+        self._reported_alive: set[int] = set()
         self._blocked: set[str] = set()
         self._latest: dict[int, PeerState] = {}
         self._tasks: dict[int, TaskNotice] = {}
@@ -219,9 +224,11 @@ class ZenohBus(PeerBus):
         self.zid = str(self.session.info.zid())
         self._origin = str(agent) if agent is not None else f"g{self.zid}"
         self._sub = self.session.declare_subscriber(f"{self.prefix}/msg/*", self._on_sample)
-        self._queryable = self.session.declare_queryable(
-            f"{self.prefix}/latest/{self.zid}/**", self._on_query
-        )
+        self._queryable = None
+        if answer_catch_up:
+            self._queryable = self.session.declare_queryable(
+                f"{self.prefix}/latest/{self.zid}/**", self._on_query
+            )
         self._token = None
         if agent is not None:
             self._token = self.session.liveliness().declare_token(f"{self.prefix}/alive/{agent}")
@@ -231,8 +238,16 @@ class ZenohBus(PeerBus):
 
     # ------------------------------------------------------------------ PeerBus
     def subscribe(self, receive: Callable[[bytes], None]) -> None:
+        """As InProcessBus's; a late subscriber first gets what this session knows
+        (every agent's latest state and the tasks: a restarted agent's view starts
+        from its catch-up)."""
         with self._lock:
             self._subscribers.append(receive)
+            known = [encode(s) for s in self._latest.values()]
+            if self._tasks:
+                known.append(encode(list(self._tasks.values())))
+        for data in known:
+            receive(data)
 
     def publish(self, message: PeerState | Iterable[TaskNotice]) -> int:
         stamp = self.clock.tick()
@@ -276,6 +291,12 @@ class ZenohBus(PeerBus):
         with self._lock:
             return set(self._alive)
 
+    def swarm_alive(self) -> set[int]:
+        """:meth:`alive` and the agents alive for the peers that answered the last
+        :meth:`catch_up` (tokens reach only directly connected sessions)."""
+        with self._lock:
+            return set(self._alive) | self._reported_alive
+
     def block(self, agents: Iterable[int | str]) -> None:
         """Drop every message from these agents (ids, or origins) until :meth:`unblock`."""
         with self._lock:
@@ -302,11 +323,16 @@ class ZenohBus(PeerBus):
             consolidation=self._zenoh.ConsolidationMode.NONE,
         )
         n = 0
+        heard: dict[str, set[int]] = {}
         for r in replies:
             if r.ok is None or str(r.ok.key_expr).startswith(f"{self.prefix}/latest/{self.zid}/"):
                 continue
             n += 1
             data = r.ok.payload.to_bytes()
+            if str(r.ok.key_expr).endswith("/alive"):
+                with contextlib.suppress(ValueError, TypeError):
+                    heard[str(r.ok.key_expr)] = {int(a) for a in json.loads(data)}
+                continue
             if str(r.ok.key_expr).endswith("/clock"):
                 with contextlib.suppress(ValueError, KeyError, TypeError):
                     doc = json.loads(data)
@@ -315,6 +341,8 @@ class ZenohBus(PeerBus):
                         self.speedup = float(doc["speedup"])
                 continue
             self._deliver(data, r.ok.attachment)
+        with self._lock:
+            self._reported_alive = set().union(*heard.values()) if heard else set()
         return n
 
     def close(self) -> None:
@@ -384,7 +412,9 @@ class ZenohBus(PeerBus):
             states = list(self._latest.values())
             tasks = list(self._tasks.values())
             stamp = str(self.clock.value).encode()
+            alive = sorted(self._alive)
         base = f"{self.prefix}/latest/{self.zid}"
+        query.reply(f"{base}/alive", json.dumps(alive).encode())
         for s in states:
             query.reply(f"{base}/state/{s.agent}", encode(s), attachment=stamp)
         if tasks:

@@ -1,0 +1,276 @@
+"""Agents as separate processes over Zenoh, on stub vehicles: parity, kill -9, restart, partition.
+
+Every process talks on ``tcp/127.0.0.1:<free port>`` only. The test process
+runs the stub vehicles (sim_stub, fast speedup) and a ground session that
+only listens (its :class:`PeerView` is what the checks read); the agents are
+``mrta agent`` processes, killed, restarted and cut off from each other here.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from mission.geodesy import LocalFrame
+from sim_stub import Swarm, VehicleConfig
+from uav_bridge.cli import main
+from uav_bridge.peers import ACTIVE, LOST, PeerView
+
+zenoh_bus = pytest.importorskip("uav_bridge.zenoh_bus")
+
+ROOT = Path(__file__).resolve().parents[1]
+DEPOT = (47.3977, 8.5456)
+FAST = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def until(cond, timeout: float) -> bool:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if cond():
+            return True
+        time.sleep(0.01)
+    return cond()
+
+
+def _csv(path, rows) -> Path:
+    frame = LocalFrame(*DEPOT)
+    lines = ["id,lat,lon,deadline_min,release_min"]
+    for tid, x, y, deadline, *release in rows:
+        lat, lon = frame.to_wgs84(x, y)
+        lines.append(
+            f"{tid},{float(lat):.7f},{float(lon):.7f},{deadline},{release[0] if release else 0}"
+        )
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+class Ground:
+    """The test's listening session: agents connect to it; it never publishes."""
+
+    def __init__(self, swarm: str, speedup: float, *, answer: bool = True) -> None:
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.bus = zenoh_bus.ZenohBus(listen=[self.endpoint], swarm=swarm, answer_catch_up=answer)
+        self.start = time.time()
+        self.speedup = speedup
+        self.bus.mission_start, self.bus.speedup = self.start, speedup
+        self.view = PeerView(0, peer_timeout_s=1e9)
+        self.bus.subscribe(self.view.receive)
+        self.bus.on_peer_lost(lambda a: self.view.lose(a, 5.0))
+        self.claims: list[tuple[float, int, int]] = []  # (mission min, agent, task) first seen
+        self.bus.subscribe(self._log_claims)
+        self.swarm = swarm
+
+    def now_min(self) -> float:
+        return (time.time() - self.start) * self.speedup / 60.0
+
+    def _log_claims(self, data: bytes) -> None:
+        from uav_bridge.peers import PeerState, decode
+
+        s = decode(data)
+        if isinstance(s, PeerState) and s.status == ACTIVE:
+            for task in s.claims():
+                if not any(a == s.agent and t == task for _, a, t in self.claims):
+                    self.claims.append((self.now_min(), s.agent, task))
+
+    def claim_of(self, agent: int):
+        s = self.view.states.get(agent)
+        return None if s is None else s.claim
+
+    def agent(self, url, tasks, *, listen, peers, speedup, extra=()) -> subprocess.Popen:
+        argv = [sys.executable, "-m", "uav_bridge.cli", "agent", "--connect", url]
+        argv += ["--tasks", str(tasks), "--depot", f"{DEPOT[0]},{DEPOT[1]}"]
+        argv += ["--speedup", str(speedup), "--horizon", "90", "--json", "--quiet"]
+        argv += ["--timeout", "60", "--swarm", self.swarm, "--mission-start", repr(self.start)]
+        argv += ["--listen", listen, "--peer", self.endpoint, *extra]
+        for p in peers:
+            argv += ["--peer", p]
+        env = dict(os.environ, PYTHONPATH=str(ROOT))
+        return subprocess.Popen(
+            argv, cwd=ROOT, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        )
+
+
+def _summary(proc: subprocess.Popen) -> dict:
+    out, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err[-2000:]
+    return json.loads(out)
+
+
+def _delivered(doc: dict) -> list[int]:
+    return [s["task"] for r in doc["routes"] for s in r if s["delivered"]]
+
+
+def test_run_with_agent_processes_flies_as_with_threads(tmp_path):
+    tasks = _csv(tmp_path / "t.csv", [(1, 2.0, 1.0, 60), (2, -1.5, 2.0, 60), (3, 1.0, -2.0, 60),
+                                      (4, -2.0, -1.0, 60)])  # fmt: skip
+    docs = {}
+    for mode in ("thread", "process"):
+        with Swarm(2, speedup=300, home=DEPOT, config=FAST) as swarm:
+            argv = ["run", "--tasks", str(tasks), "--depot", f"{DEPOT[0]},{DEPOT[1]}"]
+            argv += ["--speedup", "300", "--horizon", "60", "--json", "--quiet", "--timeout"]
+            argv += ["60", "--agents", mode, "--no-journal"]
+            for _, url in swarm.endpoints:
+                argv += ["--connect", url]
+            buf = io.StringIO()
+            with contextlib.redirect_stdout(buf):
+                assert main(argv) == 0
+            docs[mode] = json.loads(buf.getvalue())
+    thread, process = docs["thread"], docs["process"]
+    assert set(thread) <= set(process) and set(thread["live"]) <= set(process["live"])
+    assert abs(thread["completion_rate"] - process["completion_rate"]) <= 0.05
+    assert process["live"]["ended"] == "complete" and process["tasks_total"] == 4
+    assert [p["exit"] for p in process["live"]["processes"]] == [0, 0]
+    assert sorted(_delivered(process)) == [1, 2, 3, 4]  # each once, nothing twice
+    assert process["live"]["duplicates"] == [] and process["robot_ids"] == [1, 2]
+
+
+def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_path):
+    # Task 1 is far (5 km), task 2 near: whoever flies to 1 is killed on the way.
+    # Task 3, known at minute 45, keeps the mission going until the restart is done.
+    tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80), (2, -1.0, 0.5, 80),
+                                      (3, 1.0, 1.0, 85, 45)])  # fmt: skip
+    speed = 300
+    ground = Ground("kill", speed)
+    with Swarm(2, speedup=speed, home=DEPOT, config=FAST) as swarm, ground.bus:
+        urls = dict(swarm.endpoints)
+        ports = {a: f"tcp/127.0.0.1:{free_port()}" for a in urls}
+        procs = {
+            1: ground.agent(urls[1], tasks, listen=ports[1], peers=[], speedup=speed),
+            2: ground.agent(urls[2], tasks, listen=ports[2], peers=[ports[1]], speedup=speed),
+        }
+        try:
+            assert until(lambda: 1 in (ground.claim_of(1), ground.claim_of(2)), 20), (
+                ground.claims,
+                ground.view.states,
+            )
+            victim = 1 if ground.claim_of(1) == 1 else 2
+            other = 3 - victim
+            time.sleep(0.3)  # in the air, on its way
+            procs[victim].send_signal(signal.SIGKILL)
+            procs[victim].wait()
+            assert until(lambda: ground.view.states[victim].status == LOST, 3)
+            hold = ground.view.states[victim].hold_until_min
+            assert hold is not None and hold > ground.now_min()
+            out = io.StringIO()  # a watcher sees it too, through the ground's answer
+            with contextlib.redirect_stdout(out):
+                assert main(["watch", "--peer", ground.endpoint, "--swarm", "kill",
+                             "--duration", "0"]) == 0  # fmt: skip
+            rows = [line.split()[:3] for line in out.getvalue().splitlines()]
+            assert [str(victim), "gone", "no"] in rows and [str(other), "active", "yes"] in rows
+            # The survivor re-serves task 1 only once the hold has run out.
+            assert until(lambda: ground.claim_of(other) == 1, 30)
+            taken = next(m for m, a, t in ground.claims if a == other and t == 1)
+            assert taken >= hold - 0.5  # the margin, less a beat's worth of lateness
+            # Restarted: it catches up and rejoins without claiming task 1 again.
+            restart_min = ground.now_min()
+            restarted = ground.agent(
+                urls[victim], tasks, listen=f"tcp/127.0.0.1:{free_port()}",
+                peers=[ports[other]], speedup=speed,
+            )  # fmt: skip
+            procs[victim] = restarted
+            assert until(lambda: ground.view.states[victim].status == ACTIVE, 20)
+            survivor, back = _summary(procs[other]), _summary(restarted)
+        finally:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.kill()
+                    p.communicate()
+    later = [(a, t) for m, a, t in ground.claims if m > taken and t == 1 and a != other]
+    assert later == []  # no double claim after the restart
+    assert _delivered(survivor).count(1) == 1 and 1 not in _delivered(back)
+    notes = " ".join(survivor["live"]["notes"])
+    assert f"agent {victim}'s process left the swarm" in notes and "claims [1] held" in notes
+    # Tasks 1 and 2 were someone else's by then: it claims neither; task 3 is flown once.
+    assert {t for m, a, t in ground.claims if a == victim and m > restart_min} <= {3}
+    assert (_delivered(survivor) + _delivered(back)).count(3) == 1
+    assert survivor["live"]["duplicates"] == back["live"]["duplicates"] == []
+    assert any("rejoins the swarm" in e for e in back["live"]["vehicles"][0]["events"])
+
+
+class Gate:
+    """A TCP relay 127.0.0.1:port -> target that refuses connections until opened."""
+
+    def __init__(self, target_port: int) -> None:
+        self.port = free_port()
+        self.target = target_port
+        self._sock: socket.socket | None = None
+        self._threads: list[threading.Thread] = []
+
+    def open(self) -> None:
+        s = socket.socket()
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind(("127.0.0.1", self.port))
+        s.listen()
+        self._sock = s
+        threading.Thread(target=self._accept, daemon=True).start()
+
+    def _accept(self) -> None:
+        while True:
+            try:
+                a, _ = self._sock.accept()
+            except OSError:
+                return
+            b = socket.create_connection(("127.0.0.1", self.target))
+            for x, y in ((a, b), (b, a)):
+                threading.Thread(target=self._pump, args=(x, y), daemon=True).start()
+
+    @staticmethod
+    def _pump(x: socket.socket, y: socket.socket) -> None:
+        with contextlib.suppress(OSError):
+            while data := x.recv(65536):
+                y.sendall(data)
+        with contextlib.suppress(OSError):
+            y.shutdown(socket.SHUT_WR)
+
+    def close(self) -> None:
+        if self._sock is not None:
+            self._sock.close()
+
+
+def test_a_partition_healed_in_flight_leaves_one_vehicle_on_the_task(tmp_path):
+    # Two agents that cannot hear each other both claim the one task; when the
+    # link comes up while they fly, the later claim yields: one kit, one conflict.
+    tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80)])
+    speed = 200
+    ground = Ground("split", speed, answer=False)  # no bridge between the two sides
+    p1 = free_port()
+    gate = Gate(p1)
+    with Swarm(2, speedup=speed, home=DEPOT, config=FAST) as swarm, ground.bus:
+        urls = dict(swarm.endpoints)
+        procs = [
+            ground.agent(urls[1], tasks, listen=f"tcp/127.0.0.1:{p1}", peers=[], speedup=speed),
+            ground.agent(urls[2], tasks, listen=f"tcp/127.0.0.1:{free_port()}",
+                         peers=[f"tcp/127.0.0.1:{gate.port}"], speedup=speed),
+        ]  # fmt: skip
+        try:
+            assert until(lambda: ground.claim_of(1) == 1 == ground.claim_of(2), 20)
+            gate.open()  # healed: they meet
+            docs = [_summary(p) for p in procs]
+        finally:
+            gate.close()
+            for p in procs:
+                if p.poll() is None:
+                    p.kill()
+                    p.communicate()
+    yields = sum(d["live"]["yields"] for d in docs)
+    delivered = [t for d in docs for t in _delivered(d)]
+    assert yields >= 1  # the conflict, counted
+    assert delivered == [1]  # resolved: one kit, not two
+    assert all(d["live"]["duplicates"] == [] for d in docs)
