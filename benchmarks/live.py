@@ -15,16 +15,38 @@ seconds from a release reached to the mission to the next task started
 (0 when it was on board; the time a vehicle is not yet heading to its next
 victim), as the ratio lead / no lead, and the tasks done in the same wall time.
 
+The ``peers`` section (issue 14) compares the carriers in the same run:
+
+- claim-to-peer latency: an agent publishes a new claim, a peer answers it with
+  its own claim at once (``benchmarks/peer_echo.py``); the time from the publish
+  to the answer received is a round trip, and half of it the one-way latency
+  (median and p95 over ``--claims`` claims), over Zenoh between two processes on
+  loopback TCP and over the in-process bus (threads);
+- CPU per agent: ``mrta run`` on ``--cpu-vehicles`` stub vehicles (``mrta stub``,
+  its own process, not counted) for ``--cpu-seconds``, with ``--agents thread``
+  and ``--agents process``: CPU seconds (user + system) of the run and all its
+  agent processes, per agent per wall second.
+
     python benchmarks/live.py [--vehicles 20] [--tasks 500] [--seconds 25] [--lead 1]
+        [--peers-only] [--claims 300] [--cpu-vehicles 5] [--cpu-seconds 15]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import queue
+import resource
+import signal
+import socket
+import subprocess
 import sys
+import tempfile
 import threading
+import time
 from pathlib import Path
+
+import numpy as np
 
 # The repository root, not benchmarks/ (whose allocator.py would shadow the package).
 sys.path[0] = str(Path(__file__).resolve().parents[1])
@@ -39,7 +61,15 @@ def main() -> None:
     p.add_argument("--speedup", type=float, default=100.0)
     p.add_argument("--seconds", type=float, default=25.0, help="wall seconds to fly")
     p.add_argument("--lead", type=float, default=1.0, help="lead time of the second run, min")
+    p.add_argument("--peers-only", action="store_true", help="only the peers section")
+    p.add_argument("--no-peers", action="store_true", help="leave the peers section out")
+    p.add_argument("--claims", type=int, default=300, help="claims timed per carrier")
+    p.add_argument("--cpu-vehicles", type=int, default=5, help="vehicles of the CPU runs")
+    p.add_argument("--cpu-seconds", type=float, default=15.0, help="wall seconds of each")
     args = p.parse_args()
+    if args.peers_only:
+        print(json.dumps({"peers": peers_section(args)}))
+        return
     r = _fly(args, 0.0)
     with_lead = _fly(args, args.lead)
     ack = r.live["point_to_ack_ms"]
@@ -64,7 +94,22 @@ def main() -> None:
         "per_vehicle_median_p95_ms": per_vehicle,
         "lead": _compare(r, with_lead, args.lead),
     }
+    if not args.no_peers:
+        out["peers"] = peers_section(args)
     print(json.dumps(out))
+
+
+def peers_section(args) -> dict:
+    return {
+        "claim_to_peer_ms": {
+            "zenoh": claim_latency("zenoh", args.claims),
+            "inprocess": claim_latency("inprocess", args.claims),
+        },
+        "cpu_s_per_agent_per_wall_s": {
+            mode: cpu_per_agent(mode, args.cpu_vehicles, args.cpu_seconds)
+            for mode in ("thread", "process")
+        },
+    }
 
 
 def _fly(args, lead_min: float):
@@ -98,6 +143,154 @@ def _compare(base, lead, lead_min: float) -> dict:
         "double_releases": lead.live["double_releases"],
         "conflicts": [base.result.conflicts, lead.result.conflicts],
     }
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def _stats(ms: list[float]) -> dict:
+    return {
+        "claims": len(ms),
+        "round_trip_median": round(float(np.median(ms)), 3),
+        "round_trip_p95": round(float(np.percentile(ms, 95)), 3),
+        "one_way_median": round(float(np.median(ms)) / 2, 3),
+        "one_way_p95": round(float(np.percentile(ms, 95)) / 2, 3),
+    }
+
+
+def claim_latency(carrier: str, claims: int) -> dict:
+    """Publish a claim, wait for the peer's answer; `claims` times (see the module docs)."""
+    from uav_bridge.peers import ACTIVE, InProcessBus, PeerState, decode
+
+    answered = threading.Event()
+    want = [0]
+
+    def receive(data: bytes) -> None:
+        s = decode(data)
+        if isinstance(s, PeerState) and s.agent == 2 and s.claim == want[0]:
+            answered.set()
+
+    echo = None
+    if carrier == "zenoh":
+        from uav_bridge.zenoh_bus import ZenohBus
+
+        endpoint = f"tcp/127.0.0.1:{_free_port()}"
+        bus = ZenohBus(listen=[endpoint], agent=1, swarm="bench")
+        echo = subprocess.Popen(
+            [sys.executable, str(Path(__file__).with_name("peer_echo.py")), endpoint, "bench"],
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        echo.stdout.readline()
+        deadline = time.monotonic() + 10
+        while 2 not in bus.alive() and time.monotonic() < deadline:
+            time.sleep(0.01)
+    else:
+        bus = InProcessBus()
+        seen: set[int] = set()
+        inbox: queue.Queue = queue.Queue()
+
+        def answer(data: bytes) -> None:  # heard on the publisher's thread, as an agent does
+            s = decode(data)
+            if isinstance(s, PeerState) and s.agent == 1 and s.claim not in seen:
+                seen.add(s.claim)
+                inbox.put(s.claim)
+
+        def peer() -> None:  # the peer agent's own thread answers (as Agent's loop wakes)
+            while (claim := inbox.get()) is not None:
+                bus.publish(PeerState(2, claim, ACTIVE, 0.0, 0.0, 0.0, 50.0, 3, claim=claim))
+
+        threading.Thread(target=peer, daemon=True).start()
+        bus.subscribe(answer)
+    bus.subscribe(receive)
+    ms = []
+    try:
+        for k in range(1, claims + 1):
+            want[0] = k
+            answered.clear()
+            t0 = time.perf_counter()
+            bus.publish(PeerState(1, k, ACTIVE, 0.0, 0.0, 0.0, 50.0, 3, claim=k))
+            if answered.wait(2.0):
+                ms.append((time.perf_counter() - t0) * 1e3)
+    finally:
+        if echo is None:
+            inbox.put(None)
+        else:
+            echo.stdin.close()
+            echo.wait(10)
+            bus.close()
+    out = _stats(ms)
+    out["unanswered"] = claims - len(ms)
+    return out
+
+
+def cpu_per_agent(mode: str, vehicles: int, seconds: float) -> dict:
+    """CPU of ``mrta run --agents MODE`` (and its agent processes) per agent per wall second."""
+    from mission.geodesy import LocalFrame
+
+    depot = (47.3977, 8.5456)
+    frame = LocalFrame(*depot)
+    rng = np.random.default_rng(0)
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "tasks.csv"
+        rows = ["id,lat,lon,deadline_min"]
+        for tid in range(1, 8 * vehicles + 1):
+            x, y = rng.uniform(-6, 6, 2)
+            lat, lon = frame.to_wgs84(x, y)
+            rows.append(f"{tid},{float(lat):.7f},{float(lon):.7f},300")
+        path.write_text("\n".join(rows) + "\n")
+        stub = subprocess.Popen(
+            [sys.executable, "-m", "uav_bridge.cli", "stub", "--vehicles", str(vehicles),
+             "--base-port", "0", "--speedup", "100", "--json", "--status-every", "0",
+             "--home", f"{depot[0]},{depot[1]}"],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        try:
+            urls = [v["pymavlink"] for v in json.loads(stub.stdout.readline())["vehicles"]]
+            argv = [sys.executable, "-m", "uav_bridge.cli", "run", "--tasks", str(path)]
+            argv += ["--depot", f"{depot[0]},{depot[1]}", "--speedup", "100", "--quiet"]
+            argv += ["--json", "--no-journal", "--agents", mode, "--timeout", str(seconds)]
+            for u in urls:
+                argv += ["--connect", u]
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
+            run = subprocess.run(argv, capture_output=True, text=True, timeout=seconds + 60)
+            wall = time.perf_counter() - t0
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        finally:
+            stub.send_signal(signal.SIGTERM)
+            stub.wait(10)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    done = json.loads(run.stdout)["tasks_done"] if run.stdout.strip() else None
+    # An interpreter and the imports of a run, paid once per process: by the run
+    # alone with threads, by every agent too with processes.
+    start = _startup_cpu_s()
+    starts = 1 + (vehicles if mode == "process" else 0)
+    flying = max(cpu - starts * start, 0.0)
+    return {
+        "vehicles": vehicles,
+        "wall_s": round(wall, 2),
+        "cpu_s": round(cpu, 2),
+        "cpu_s_per_agent_per_wall_s": round(cpu / vehicles / wall, 4),
+        "startup_cpu_s_per_process": round(start, 2),
+        "cpu_s_per_agent_per_wall_s_without_startup": round(flying / vehicles / wall, 4),
+        "tasks_done": done,
+    }
+
+
+def _startup_cpu_s() -> float:
+    code = (
+        "import uav_bridge.agent_cli, uav_bridge.live, uav_bridge.connection, "
+        "uav_bridge.zenoh_bus, mission.geoinput, allocator"
+    )
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    subprocess.run([sys.executable, "-c", code], check=True)
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
 
 
 if __name__ == "__main__":
