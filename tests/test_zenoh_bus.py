@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -341,3 +342,70 @@ def test_bad_endpoints_and_config_files_are_one_line_errors(tmp_path):
         ZenohBus(connect=[f"tcp/127.0.0.1:{port}"], agent=2) as b,
     ):
         assert until(lambda: a.alive() == {1, 2} == b.alive())
+
+
+def test_a_peer_config_with_user_and_password_keeps_others_out(tmp_path):
+    # --peer-config: Zenoh's own user/password authentication, on loopback.
+    users = tmp_path / "fleet-users.txt"
+    users.write_text("uav1:secret1\nuav2:secret2\n")
+
+    def config(name: str, user: str, password: str):
+        path = tmp_path / f"{name}.json5"
+        auth = f'usrpwd: {{ user: "{user}", password: "{password}", dictionary_file: "{users}" }}'
+        path.write_text(f"{{ transport: {{ auth: {{ {auth} }} }} }}")
+        return path
+
+    port = free_port()
+    endpoint = f"tcp/127.0.0.1:{port}"
+    with ZenohBus(listen=[endpoint], agent=1, config_file=config("a", "uav1", "secret1")) as a:
+        wrong = ZenohBus(connect=[endpoint], agent=3, config_file=config("c", "uav2", "nope"))
+        anyone = ZenohBus(connect=[endpoint], agent=4)
+        with ZenohBus(connect=[endpoint], agent=2, config_file=config("b", "uav2", "secret2")) as b:
+            assert until(lambda: a.alive() == {1, 2} == b.alive())
+        time.sleep(0.3)  # the two others had as long, and more
+        assert a.alive() == {1} and wrong.alive() == {3} and anyone.alive() == {4}
+        wrong.close()
+        anyone.close()
+
+
+def _fleet_certificates(folder: Path) -> None:
+    """A fleet CA and one certificate for localhost / 127.0.0.1 signed by it (openssl)."""
+    ec = ["-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes"]
+    (folder / "ext.cnf").write_text(
+        "subjectAltName=DNS:localhost,IP:127.0.0.1\nbasicConstraints=CA:FALSE\n"
+        "extendedKeyUsage=serverAuth,clientAuth\n"
+    )
+    for cmd in (
+        ["req", "-x509", *ec, "-keyout", "ca-key.pem", "-out", "ca.pem", "-days", "2",
+         "-subj", "/CN=fleet-ca"],
+        ["req", *ec, "-keyout", "agent-key.pem", "-out", "agent.csr", "-subj", "/CN=localhost"],
+        ["x509", "-req", "-in", "agent.csr", "-CA", "ca.pem", "-CAkey", "ca-key.pem",
+         "-CAcreateserial", "-out", "agent.pem", "-days", "2", "-extfile", "ext.cnf"],
+    ):  # fmt: skip
+        subprocess.run(["openssl", *cmd], cwd=folder, check=True, capture_output=True)
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs openssl for the certificates")
+def test_a_peer_config_with_mutual_tls_admits_only_the_fleets_certificates(tmp_path):
+    _fleet_certificates(tmp_path)
+    files = {k: tmp_path / f for k, f in (("ca", "ca.pem"), ("cert", "agent.pem"),
+                                          ("key", "agent-key.pem"))}  # fmt: skip
+    config = tmp_path / "tls.json5"
+    config.write_text(
+        "{ transport: { link: { tls: { "
+        f'root_ca_certificate: "{files["ca"]}", '
+        f'listen_certificate: "{files["cert"]}", listen_private_key: "{files["key"]}", '
+        f'connect_certificate: "{files["cert"]}", connect_private_key: "{files["key"]}", '
+        "enable_mtls: true } } } }"
+    )
+    endpoint = f"tls/localhost:{free_port()}"
+    with ZenohBus(listen=[endpoint], agent=1, config_file=config) as a:
+        stranger = ZenohBus(connect=[endpoint], agent=3)  # no certificate of the fleet
+        with ZenohBus(connect=[endpoint], agent=2, config_file=config) as b:
+            view = PeerView(owner=2)
+            b.subscribe(view.receive)
+            a.publish(_state(1, 1, claim=4))
+            assert until(lambda: 1 in view.states)
+        time.sleep(0.3)
+        assert a.alive() == {1} and stranger.alive() == {3}
+        stranger.close()
