@@ -12,6 +12,7 @@ import contextlib
 import io
 import json
 import os
+import re
 import signal
 import socket
 import subprocess
@@ -25,7 +26,7 @@ import pytest
 from mission.geodesy import LocalFrame
 from sim_stub import Swarm, VehicleConfig
 from uav_bridge.cli import main
-from uav_bridge.peers import ACTIVE, LOST, PeerView
+from uav_bridge.peers import ACTIVE, LOST, PeerView, TaskNotice
 
 zenoh_bus = pytest.importorskip("uav_bridge.zenoh_bus")
 
@@ -95,10 +96,12 @@ class Ground:
 
     def agent(self, url, tasks, *, listen, peers, speedup, extra=()) -> subprocess.Popen:
         argv = [sys.executable, "-m", "uav_bridge.cli", "agent", "--connect", url]
-        argv += ["--tasks", str(tasks), "--depot", f"{DEPOT[0]},{DEPOT[1]}"]
-        argv += ["--speedup", str(speedup), "--horizon", "90", "--json", "--quiet"]
+        argv += [] if tasks is None else ["--tasks", str(tasks)]
+        argv += ["--depot", f"{DEPOT[0]},{DEPOT[1]}", "--speedup", str(speedup)]
+        argv += [*extra] if "--horizon" in extra else ["--horizon", "90", *extra]
+        argv += ["--json", "--quiet"]
         argv += ["--timeout", "60", "--swarm", self.swarm, "--mission-start", repr(self.start)]
-        argv += ["--listen", listen, "--peer", self.endpoint, *extra]
+        argv += ["--listen", listen, "--peer", self.endpoint]
         for p in peers:
             argv += ["--peer", p]
         env = dict(os.environ, PYTHONPATH=str(ROOT))
@@ -139,6 +142,55 @@ def test_run_with_agent_processes_flies_as_with_threads(tmp_path):
     assert [p["exit"] for p in process["live"]["processes"]] == [0, 0]
     assert sorted(_delivered(process)) == [1, 2, 3, 4]  # each once, nothing twice
     assert process["live"]["duplicates"] == [] and process["robot_ids"] == [1, 2]
+
+
+def _agent_children(url: str) -> list[int]:
+    """Pids of this process's ``mrta agent`` children on vehicle link `url` (Linux /proc)."""
+    pids = []
+    for task in Path(f"/proc/{os.getpid()}/task").iterdir():
+        with contextlib.suppress(OSError):
+            pids += [int(p) for p in (task / "children").read_text().split()]
+    out = []
+    for pid in pids:
+        with contextlib.suppress(OSError):
+            argv = Path(f"/proc/{pid}/cmdline").read_bytes().split(b"\0")
+            if b"agent" in argv and url.encode() in argv:
+                out.append(pid)
+    return out
+
+
+def test_run_with_processes_says_when_an_agent_was_killed_and_its_task_re_served(tmp_path, capsys):
+    tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80), (2, -5.0, 0.5, 80)])
+    with Swarm(2, speedup=300, home=DEPOT, config=FAST) as swarm:
+        url = dict(swarm.endpoints)[1]
+        argv = ["run", "--tasks", str(tasks), "--depot", f"{DEPOT[0]},{DEPOT[1]}"]
+        argv += ["--speedup", "300", "--horizon", "80", "--json", "--quiet", "--timeout", "60"]
+        argv += ["--agents", "process", "--no-journal"]
+        for _, u in swarm.endpoints:
+            argv += ["--connect", u]
+        out: dict = {}
+        runner = threading.Thread(target=lambda: out.setdefault("code", main(argv)))
+        runner.start()
+        try:
+            assert until(lambda: not swarm.states()[0].landed, 20)  # vehicle 1 on its way
+            time.sleep(0.2)
+            (pid,) = _agent_children(url)
+            os.kill(pid, signal.SIGKILL)
+        finally:
+            runner.join(90)
+    assert out["code"] == 0
+    d = json.loads(capsys.readouterr().out)
+    assert [p["exit"] for p in d["live"]["processes"]] == [-signal.SIGKILL, 0]
+    notes = "\n".join(d["live"]["notes"])
+    assert re.search(
+        r"agent 1's process left the swarm at [\d.]+ min; its claims \[\d\] held", notes
+    )
+    assert re.search(
+        r"task \d, held by agent 1 when its process left, re-served by vehicle 2", notes
+    ), d["live"]["vehicles"]
+    assert d["tasks_done"] == 2 and d["robot_ids"] == [2, 1]
+    gone = d["live"]["vehicles"][1]
+    assert gone["vehicle"] == 1 and gone["state"] == "agent process gone"
 
 
 def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_path):
@@ -204,6 +256,24 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_pa
     assert any("rejoins the swarm" in e for e in back["live"]["vehicles"][0]["events"])
 
 
+def test_an_agent_with_no_task_file_flies_the_tasks_its_peers_announce(tmp_path):
+    # Announced before the agent starts: it learns them by catch-up, as a late joiner.
+    ground = Ground("notices", 300)
+    with Swarm(1, speedup=300, home=DEPOT, config=FAST) as swarm, ground.bus:
+        ground.bus.publish([TaskNotice(5, 1.5, 1.0, 19.0), TaskNotice(6, -1.0, 1.0, 19.0)])
+        argv = ["--horizon", "20"]
+        proc = ground.agent(swarm.endpoints[0][1], None, listen=f"tcp/127.0.0.1:{free_port()}",
+                            peers=[], speedup=300, extra=argv)  # fmt: skip
+        try:
+            doc = _summary(proc)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.communicate()
+    assert sorted(_delivered(doc)) == [5, 6] and doc["tasks_total"] == 2
+    assert doc["live"]["ended"] == "horizon"  # tasks from peers: it stays to the horizon
+
+
 class Gate:
     """A TCP relay 127.0.0.1:port -> target that refuses connections until opened."""
 
@@ -247,7 +317,7 @@ class Gate:
 def test_a_partition_healed_in_flight_leaves_one_vehicle_on_the_task(tmp_path):
     # Two agents that cannot hear each other both claim the one task; when the
     # link comes up while they fly, the later claim yields: one kit, one conflict.
-    tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80)])
+    tasks = _csv(tmp_path / "t.csv", [(1, 7.0, 0.0, 80)])
     speed = 200
     ground = Ground("split", speed, answer=False)  # no bridge between the two sides
     p1 = free_port()

@@ -118,9 +118,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.method.start(None, 0, config.seed * 1000 + self.id)  # type: ignore[arg-type]
         self.view = PeerView(self.id, peer_timeout_s=config.peer_timeout_s)
         bus.subscribe(self.view.receive)
-        # A peer's process gone (a network carrier sees it): its vehicle flies on,
-        # so its claims are held as a silent vehicle's are.
-        bus.on_peer_lost(lambda agent: self.view.lose(agent, config.silent_margin_min))
+        bus.on_peer_lost(self._peer_lost)
         self._wake = threading.Event()
         self.view.on_change(self._wake.set)
         # (kind, value, perf time): "reached" seq, "text" STATUSTEXT
@@ -206,6 +204,15 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         if self.state == "lost":
             return True
         return t is not None and self._landed_at_depot(t)
+
+    def _peer_lost(self, agent: int) -> None:
+        """A peer's process gone (a network carrier sees it): its vehicle flies on, so
+        its claims are held as a silent vehicle's are; a task this agent yielded to
+        it may be chosen again once the hold runs out."""
+        last = self.view.states.get(agent)
+        self.view.lose(agent, self.cfg.silent_margin_min)
+        if last is not None:
+            self._excluded = self._excluded - set(last.claims())  # rebound: read elsewhere
 
     def _log(self, text: str) -> None:
         self.events.append(f"{self.clock.now_min():7.2f} min  vehicle {self.id}: {text}")

@@ -30,7 +30,13 @@ from mission.metrics import Result, Stop
 from uav_bridge.live import LiveResult
 from uav_bridge.peers import PeerView
 
-__all__ = ["agent_argv", "merge_summaries", "run_agent_processes", "run_processes_cli"]
+__all__ = [
+    "agent_argv",
+    "deliveries",
+    "merge_summaries",
+    "run_agent_processes",
+    "run_processes_cli",
+]
 
 #: Options of ``mrta run`` passed on to every ``mrta agent`` as they are.
 _PASSED = (
@@ -151,15 +157,18 @@ def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) 
     result = merge_summaries(
         docs, scenario, books, wall_s=time.perf_counter() - t0, interrupted=interrupted
     )
+    _add_gone(result, ground, lost_claims)
+    final = deliveries(docs, books)
     for agent, claims in lost_claims.items():
         for tid in sorted(claims):
-            by = books.get(tid)
+            by = final.get(tid)
             if by is not None and by[0] != agent:
                 notes.append(
                     f"task {tid}, held by agent {agent} when its process left, re-served by "
                     f"vehicle {by[0]} (delivered at {by[1]:.1f} min)"
                 )
-    result.live["notes"] = notes + result.live["notes"]
+    # The agents noted the same departures: each once.
+    result.live["notes"] = list(dict.fromkeys(notes + result.live["notes"]))
     result.live["processes"] = processes
     result.live["agents"] = "process"
     return result
@@ -187,6 +196,40 @@ def run_processes_cli(args, finish, progress_of) -> int:
             file=sys.stderr,
         )
     return finish(args, run_agent_processes(args, sc, table, every))
+
+
+def _add_gone(result: LiveResult, ground: PeerView, lost_claims: dict) -> None:
+    """Agents heard of whose process gave no summary (killed): a row each, from their
+    last state, so the summary names every vehicle of the swarm."""
+    r = result.result
+    ids = list(r.robot_ids or [])
+    for agent, s in sorted(ground.states.items()):
+        if agent in ids:
+            continue
+        ids.append(agent)
+        r.routes.append([])
+        held = sorted(lost_claims.get(agent, ()))
+        result.live["vehicles"].append(
+            {
+                "vehicle": agent,
+                "state": "agent process gone",
+                "delivered": len(s.delivered),
+                "km": 0.0,
+                "conflicts": 0,
+                "yields": 0,
+                "lead_decisions": 0,
+                "release_to_next_start_s": [],
+                "point_to_ack_ms_median": 0.0,
+                "point_to_ack_ms_p95": 0.0,
+                "uploads": 0,
+                "dropped": {},
+                "events": [
+                    "agent process gone, no summary; its last state: "
+                    f"{len(s.delivered)} deliveries, claims held {held}"
+                ],
+            }
+        )
+    r.robot_ids, r.robots = ids, len(ids)
 
 
 def _root() -> str:
@@ -227,6 +270,20 @@ def _pct(values, q: float) -> float:
     return float(np.percentile(values, q)) if len(values) else 0.0
 
 
+def deliveries(docs: list[dict], books: dict) -> dict:
+    """Task -> (vehicle, minute) of its first delivery: `books` (what the ground station
+    heard) and the agents' own routes (an agent's last beat may not have reached it)."""
+    delivered = dict(books)
+    for d in docs:
+        for rid, route in zip(d["robot_ids"], d.get("routes", []), strict=False):
+            for s in route:
+                if s["delivered"] and s["task"] is not None:
+                    at = delivered.get(s["task"])
+                    if at is None or s["arrive_min"] < at[1]:
+                        delivered[s["task"]] = (int(rid), s["arrive_min"])
+    return delivered
+
+
 def merge_summaries(
     docs: list[dict], scenario, books: dict, *, wall_s: float, interrupted: bool = False
 ) -> LiveResult:
@@ -235,7 +292,7 @@ def merge_summaries(
     `books` (task -> (vehicle, minute)) are the deliveries the ground station
     heard; each agent's own are added (its last beat may have been missed).
     """
-    delivered = dict(books)
+    delivered = deliveries(docs, books)
     vehicles, routes, ids, tracks = [], [], [], {}
     samples: dict[str, list] = {"decision_ms": [], "point_to_ack_ms": []}
     for d in docs:
@@ -243,14 +300,8 @@ def merge_summaries(
         for v in lv["vehicles"]:
             vehicles.append(v)
         for rid, route in zip(d["robot_ids"], d.get("routes", []), strict=False):
-            stops = [Stop(**s) for s in route]
-            routes.append(stops)
+            routes.append([Stop(**s) for s in route])
             ids.append(int(rid))
-            for s in stops:
-                if s.delivered and s.task is not None:
-                    at = delivered.get(s.task)
-                    if at is None or s.arrive_min < at[1]:
-                        delivered[s.task] = (int(rid), s.arrive_min)
         sm = lv.get("samples", {})
         for k in samples:
             samples[k] += sm.get(k, [])
