@@ -362,8 +362,8 @@ def test_a_peer_config_with_user_and_password_keeps_others_out(tmp_path):
         anyone = ZenohBus(connect=[endpoint], agent=4)
         with ZenohBus(connect=[endpoint], agent=2, config_file=config("b", "uav2", "secret2")) as b:
             assert until(lambda: a.alive() == {1, 2} == b.alive())
-        time.sleep(0.3)  # the two others had as long, and more
-        assert a.alive() == {1} and wrong.alive() == {3} and anyone.alive() == {4}
+        assert until(lambda: a.alive() == {1})  # b gone; the two others had longer
+        assert wrong.alive() == {3} and anyone.alive() == {4}
         wrong.close()
         anyone.close()
 
@@ -406,6 +406,6 @@ def test_a_peer_config_with_mutual_tls_admits_only_the_fleets_certificates(tmp_p
             b.subscribe(view.receive)
             a.publish(_state(1, 1, claim=4))
             assert until(lambda: 1 in view.states)
-        time.sleep(0.3)
-        assert a.alive() == {1} and stranger.alive() == {3}
+        assert until(lambda: a.alive() == {1})  # b gone; the stranger had longer
+        assert stranger.alive() == {3}
         stranger.close()
