@@ -193,6 +193,7 @@ _REQUIRED = {
     "simulate": ["--generate", "3", "--robots", "1"],
     "run": ["--connect", "udpin:127.0.0.1:14550", "--tasks", "t.csv"],
     "stub": [],
+    "agent": ["--connect", "udpin:127.0.0.1:14550"],
 }
 
 
@@ -205,6 +206,7 @@ def test_every_lat_lon_option_takes_a_negative_first_number():
         ("simulate", "--depot"),
         ("run", "--depot"),
         ("stub", "--home"),
+        ("agent", "--depot"),
     }  # a new one: add it to _REQUIRED
     for command, option, dest in found:
         for words in ([option, "-35.36,149.16"], [f"{option}=-35.36,149.16"]):

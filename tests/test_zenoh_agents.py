@@ -65,12 +65,15 @@ def _csv(path, rows) -> Path:
 class Ground:
     """The test's listening session: agents connect to it; it never publishes."""
 
-    def __init__(self, swarm: str, speedup: float, *, answer: bool = True) -> None:
+    def __init__(self, swarm: str, speedup: float, agents: int, *, answer: bool = True) -> None:
         self.endpoint = f"tcp/127.0.0.1:{free_port()}"
         self.bus = zenoh_bus.ZenohBus(listen=[self.endpoint], swarm=swarm, answer_catch_up=answer)
-        self.start = time.time()
         self.speedup = speedup
-        self.bus.mission_start, self.bus.speedup = self.start, speedup
+        self.bus.speedup = speedup
+        # The mission clock starts once every agent is up, as `mrta run --agents
+        # process` does (a loaded machine may take seconds to start a process).
+        threading.Thread(target=self._start_when, args=(agents,), daemon=True).start()
+        self.answer = answer  # if not, it cannot tell the start: the agents are given it
         self.view = PeerView(0, peer_timeout_s=1e9)
         self.bus.subscribe(self.view.receive)
         self.bus.on_peer_lost(lambda a: self.view.lose(a, 5.0))
@@ -78,8 +81,13 @@ class Ground:
         self.bus.subscribe(self._log_claims)
         self.swarm = swarm
 
+    def _start_when(self, agents: int) -> None:
+        until(lambda: len(self.bus.alive()) >= agents, 60)
+        self.bus.mission_start = time.time()
+
     def now_min(self) -> float:
-        return (time.time() - self.start) * self.speedup / 60.0
+        start = self.bus.mission_start
+        return 0.0 if start is None else (time.time() - start) * self.speedup / 60.0
 
     def _log_claims(self, data: bytes) -> None:
         from uav_bridge.peers import PeerState, decode
@@ -100,7 +108,12 @@ class Ground:
         argv += ["--depot", f"{DEPOT[0]},{DEPOT[1]}", "--speedup", str(speedup)]
         argv += [*extra] if "--horizon" in extra else ["--horizon", "90", *extra]
         argv += ["--json", "--quiet"]
-        argv += ["--timeout", "60", "--swarm", self.swarm, "--mission-start", repr(self.start)]
+        argv += ["--timeout", "60", "--swarm", self.swarm]
+        if self.answer:
+            argv += ["--await-start", "60"]
+        else:
+            until(lambda: self.bus.mission_start is not None, 60)
+            argv += ["--mission-start", repr(self.bus.mission_start)]
         argv += ["--listen", listen, "--peer", self.endpoint]
         for p in peers:
             argv += ["--peer", p]
@@ -199,7 +212,7 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_pa
     tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80), (2, -1.0, 0.5, 80),
                                       (3, 1.0, 1.0, 85, 45)])  # fmt: skip
     speed = 300
-    ground = Ground("kill", speed)
+    ground = Ground("kill", speed, 2)
     with Swarm(2, speedup=speed, home=DEPOT, config=FAST) as swarm, ground.bus:
         urls = dict(swarm.endpoints)
         ports = {a: f"tcp/127.0.0.1:{free_port()}" for a in urls}
@@ -258,12 +271,12 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_pa
 
 def test_an_agent_with_no_task_file_flies_the_tasks_its_peers_announce(tmp_path):
     # Announced before the agent starts: it learns them by catch-up, as a late joiner.
-    ground = Ground("notices", 300)
-    with Swarm(1, speedup=300, home=DEPOT, config=FAST) as swarm, ground.bus:
+    ground = Ground("notices", 400, 1)
+    with Swarm(1, speedup=400, home=DEPOT, config=FAST) as swarm, ground.bus:
         ground.bus.publish([TaskNotice(5, 1.5, 1.0, 19.0), TaskNotice(6, -1.0, 1.0, 19.0)])
         argv = ["--horizon", "20"]
         proc = ground.agent(swarm.endpoints[0][1], None, listen=f"tcp/127.0.0.1:{free_port()}",
-                            peers=[], speedup=300, extra=argv)  # fmt: skip
+                            peers=[], speedup=400, extra=argv)  # fmt: skip
         try:
             doc = _summary(proc)
         finally:
@@ -319,7 +332,7 @@ def test_a_partition_healed_in_flight_leaves_one_vehicle_on_the_task(tmp_path):
     # link comes up while they fly, the later claim yields: one kit, one conflict.
     tasks = _csv(tmp_path / "t.csv", [(1, 7.0, 0.0, 80)])
     speed = 200
-    ground = Ground("split", speed, answer=False)  # no bridge between the two sides
+    ground = Ground("split", speed, 0, answer=False)  # no bridge between the two sides
     p1 = free_port()
     gate = Gate(p1)
     with Swarm(2, speedup=speed, home=DEPOT, config=FAST) as swarm, ground.bus:

@@ -99,6 +99,17 @@ def open_bus(args, agent: int | None):
     return bus
 
 
+def _await_start(bus, seconds: float) -> None:
+    """Wait for a peer to tell the swarm's mission start (``mrta run --agents process``
+    starts the clock once every agent has its vehicle and its session up)."""
+    end = time.monotonic() + seconds
+    while bus.mission_start is None:
+        if time.monotonic() > end:
+            raise TimeoutError(f"no mission start from the peers within {seconds:g} s")
+        bus.catch_up(0.3)
+        time.sleep(0.05)
+
+
 def _restorer(bus, kept: list):
     """``before_start``: the agent goes on from its previous process's last state.
 
@@ -193,6 +204,8 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                     frame=LocalFrame(*depot), **extra,
                 )  # fmt: skip
         with open_bus(args, int(vehicles[0].sysid)) as bus:
+            if args.mission_start is None and args.await_start:
+                _await_start(bus, args.await_start)
             start = args.mission_start or bus.mission_start or time.time()
             if bus.speedup is not None and abs(bus.speedup - args.speedup) > 1e-9:
                 raise ValueError(
@@ -275,6 +288,15 @@ def _add_agent(sub) -> None:
         metavar="EPOCH",
         help="wall-clock time (Unix seconds) of mission minute 0 (default: the swarm's, from "
         "its peers; now if none answers)",
+    )
+    p.add_argument(
+        "--await-start",
+        type=non_negative,
+        default=0.0,
+        metavar="S",
+        help="without --mission-start, wait up to S seconds for a peer to tell the mission "
+        "start, once connected (a ground station starting the swarm's clock when every agent "
+        "is up); 0: take the swarm's if a peer answers at once, else now (default: 0)",
     )
     p.add_argument(
         "--horizon", type=positive, metavar="MIN", help="mission length, minutes (default: 300)"

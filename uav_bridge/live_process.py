@@ -67,7 +67,7 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def agent_argv(args, url: str, listen: str, peers: list[str], swarm: str, start: float) -> list:
+def agent_argv(args, url: str, listen: str, peers: list[str], swarm: str) -> list:
     """The command line of the ``mrta agent`` of vehicle link `url`."""
     argv = [sys.executable, "-m", "uav_bridge.cli", "agent", "--connect", url]
     argv += ["--tasks", str(args.tasks), "--depot", f"{args.depot[0]!r},{args.depot[1]!r}"]
@@ -76,7 +76,8 @@ def agent_argv(args, url: str, listen: str, peers: list[str], swarm: str, start:
         if value is not None:
             argv += [flag, str(value)]
     argv += ["--json", "--quiet", "--listen", listen, "--swarm", swarm]
-    argv += ["--mission-start", repr(start)]
+    # The clock starts once every agent is up (see run_agent_processes).
+    argv += ["--await-start", f"{args.wait + args.fix_timeout + 30:g}"]
     for p in peers:
         argv += ["--peer", p]
     if getattr(args, "peer_config", None):
@@ -95,18 +96,20 @@ def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) 
     ground_ep = f"tcp/127.0.0.1:{_free_port()}"
     own = [f"tcp/127.0.0.1:{_free_port()}" for _ in urls]
     swarm = f"run{os.getpid()}"
-    start = time.time()
     notes: list[str] = []
     procs: list[subprocess.Popen] = []
     t0 = time.perf_counter()
     with ZenohBus(listen=[ground_ep], swarm=swarm, config_file=args.peer_config) as bus:
-        bus.mission_start, bus.speedup = start, args.speedup
+        # No mission start yet: it is told (catch-up) once every agent is up, as a
+        # run with threads starts its clock once every vehicle is connected.
+        bus.speedup = args.speedup
         ground = PeerView(0, peer_timeout_s=math.inf)
         bus.subscribe(ground.receive)
         margin = args.silent_margin
 
         def now_min() -> float:
-            return (time.time() - start) * args.speedup / 60.0
+            start = bus.mission_start
+            return 0.0 if start is None else (time.time() - start) * args.speedup / 60.0
 
         def gone(agent: int) -> None:
             ground.lose(agent, margin)
@@ -122,7 +125,7 @@ def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) 
         bus.on_peer_lost(gone)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [_root(), _pp()])))
         for k, url in enumerate(urls):
-            argv = agent_argv(args, url, own[k], [ground_ep, *own[:k]], swarm, start)
+            argv = agent_argv(args, url, own[k], [ground_ep, *own[:k]], swarm)
             procs.append(
                 subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
             )
@@ -132,6 +135,8 @@ def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) 
             next_progress = 0.0
             while any(p.poll() is None for p in procs):
                 time.sleep(0.05)
+                if bus.mission_start is None and len(bus.alive()) >= len(procs):
+                    bus.mission_start = time.time()
                 if progress is not None and time.perf_counter() >= next_progress:
                     progress(_snapshot(ground, scenario, now_min()))
                     next_progress = time.perf_counter() + progress_s
