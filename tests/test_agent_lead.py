@@ -186,6 +186,24 @@ def test_lead_point_decides_from_the_predicted_state_and_uploads_both():
     assert mine.payload == agent.cfg.capacity - 2
 
 
+def test_no_lead_decision_until_the_vehicle_is_up():
+    # A task near the depot is within the lead time at once. On the ground (the
+    # take-off still to come) the mission would go up by the ground path, which
+    # PX4 flies from its first item before the start that skips A: not yet.
+    bus, _ground, vehicle, agent = _setup([(1, 0.5, 0.0)])
+    agent._step()
+    assert agent.task == 1 and len(vehicle.uploads) == 1
+    bus.publish([_notice(2, 0.8, 0.0)])
+    vehicle.place(0.0, 0.0, on_ground=True)  # armed at the depot, not up yet
+    vehicle.telemetry = replace(vehicle.telemetry, armed=True)
+    agent._step()
+    assert agent.next_task is None and len(vehicle.uploads) == 1
+    vehicle.place(0.1, 0.0)  # in the air, 0.4 km from task 1
+    agent._step()
+    assert agent.next_task == 2 and agent.lead_decisions == 1
+    assert vehicle.starts[-2][0] == "reposition"  # the divert path
+
+
 def test_lead_point_excludes_both_claims_of_a_peer_and_its_own_task():
     vehicle, agent, _ = _lead_choice(peer_claims=True)
     assert agent.next_task == 4  # 2 and 3 held by peer 2 (claim, next claim); 1 is its own

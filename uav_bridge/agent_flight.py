@@ -110,6 +110,12 @@ class FlightMixin:
             or f.lead_tried
             or self.payload < 2
             or t.remaining_range_km is None
+            # Not before the vehicle is up: the mission then goes up by the ground
+            # path, and PX4 flies a mission uploaded in mission mode from its first
+            # item at once while the start that skips A may be seconds late on a
+            # lossy link (seen at 20 % loss: A released twice). Once in the air the
+            # divert stops the old mission first (uav_bridge.takeover).
+            or not t.airborne
         ):
             return
         a = self._notice(f.task)
