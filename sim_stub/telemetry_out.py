@@ -82,7 +82,7 @@ class TelemetryOut:
                 _SENSORS,
                 200,
                 round(bat.voltage_v * 1000),
-                round(bat.current_a * 100),
+                _clip16(bat.current_a * 100),  # int16 cA: a tiny pack draws beyond it
                 bat.percent_as(self.flavour.sys_status_rounding),
                 0,
                 0,
@@ -179,7 +179,7 @@ class TelemetryOut:
                 mavlink.MAV_BATTERY_TYPE_LION,
                 32767,
                 voltages,
-                round(bat.current_a * 100),
+                _clip16(bat.current_a * 100),  # int16 cA: a tiny pack draws beyond it
                 round(bat.consumed_mah),
                 round(bat.consumed_hj),
                 pct,

@@ -86,6 +86,8 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
     track : list of (minute, x_km, y_km)
     events : list of str
     rejections : list of str
+    down : str or None
+        Why the vehicle left the mission away from the depot (landed there).
     confirmations : dict
         Deliveries confirmed by ``item_reached`` and by ``progress``.
     conflicts : int
@@ -149,6 +151,9 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.events: list[str] = []
         self._journal_failed = False
         self.rejections: list[str] = []
+        self._down_since: float | None = None
+        #: Why the vehicle left the mission in the field (None: it did not).
+        self.down: str | None = None
         self.confirmations = {
             "item_reached": 0,
             "gripper": 0,
@@ -308,6 +313,8 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             self._grounded_since = None
             self._next_free = (self.depot.copy(), now, 0.0, self.payload)
             self._publish()
+        if self._down_in_the_field(t, f):
+            self._leave_the_mission(t)
         if self.state == "starting" and pos is not None and t.remaining_range_km is not None:
             self.state = "idle" if self._landed_at_depot(t) else "returning"
             self._ground_since = now
@@ -317,6 +324,38 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         if self.state == "idle":
             self._idle(t, now)
         self._beat()
+
+    def _down_in_the_field(self, t, f) -> bool:
+        """Landed and disarmed away from the depot after its flight took off (a
+        battery failsafe lands where the vehicle is; seen in ``mrta demo`` at 20 %
+        loss: two vehicles down, and the run waiting for them for ever)."""
+        if self.state not in ("to_task", "returning") or f is None or not f.airborne_seen:
+            self._down_since = None
+            return False
+        if t.armed or t.landed_state != "on_ground" or self._on_ground_at_depot(t):
+            self._down_since = None
+            return False
+        if self._down_since is None:
+            self._down_since = time.perf_counter()
+        # A moment's grace: the landed state and the position come in different messages.
+        return time.perf_counter() - self._down_since > self.cfg.start_grace_s
+
+    def _leave_the_mission(self, t) -> None:
+        f = self.flight
+        held = [k for k in (self.task, self.next_task) if k is not None]
+        if f is not None and f.confirmed and held and held[0] == f.task:
+            held = held[1:]  # delivered before it came down
+        battery = "?" if t.battery_fraction is None else f"{100 * t.battery_fraction:.0f} %"
+        why = f"landed away from the depot (battery {battery})"
+        self._log(
+            f"{why}; " + (f"task(s) {held} handed back; " if held else "") + "out of the mission"
+        )
+        self.down = f"vehicle {self.id}: {why}"
+        self.task = self.next_task = None
+        self.flight = None
+        self.state, self.status = "retired", RETIRED
+        self._down_since = None
+        self._publish()
 
     def _track(self, now: float, pos: tuple[float, float]) -> None:
         if self.track:

@@ -201,6 +201,8 @@ class LiveResult:
         lines += [f"    {w}" for w in lv.get("warnings", [])]
         for text in lv["rejected"]:
             lines.append(f"    upload refused: {text}")
+        for text in lv.get("down", []):
+            lines.append(f"    out of the mission: {text}")
         if lv["notes"]:
             lines += [f"    note: {n}" for n in lv["notes"][-10:]]
         return "\n".join(lines)
@@ -730,6 +732,7 @@ def _result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, now, w
         "silent_margin_min": opts.silent_margin_min,
         "duplicates": duplicates,
         "rejected": [r for a in agents for r in a.rejections],
+        "down": [a.down for a in agents if getattr(a, "down", None)],
         "confirmed": {
             k: sum(a.confirmations[k] for a in agents)
             for k in ("item_reached", "gripper", "later_item", "progress", "after_silence")
