@@ -42,6 +42,7 @@ class ScriptedVehicle:
         self.mission = None
         self.refuse = False
         self.during_upload = None  # called inside upload_mission (a report before the ACK)
+        self.during_start = None  # called inside start_mission (a report before its ACK)
         self._callbacks: list = []
         self.tracker = SimpleNamespace(current_reports=0)
         self.telemetry = Telemetry(1, 1, "px4", 2, armed=False, landed_state="on_ground")
@@ -93,6 +94,9 @@ class ScriptedVehicle:
 
     def start_mission(self, *, first: int = 0, **_) -> None:
         self.starts.append(first)
+        if self.during_start is not None:
+            self.during_start()
+            self.during_start = None
 
     def set_current_item(self, seq: int) -> None:
         self.starts.append(("current", seq))
@@ -202,6 +206,25 @@ def test_no_lead_decision_until_the_vehicle_is_up():
     agent._step()
     assert agent.next_task == 2 and agent.lead_decisions == 1
     assert vehicle.starts[-2][0] == "reposition"  # the divert path
+
+
+def test_a_release_reported_before_the_start_is_acknowledged_counts():
+    # On a lossy link the start's ACK can come seconds after the vehicle set off:
+    # a release reported meanwhile belongs to the new mission (nothing else runs
+    # after the upload's ACK on the ground) and is booked, not flown again.
+    _bus, ground, vehicle, agent = _setup([(1, 0.3, 0.0)])
+
+    def fly_and_release():
+        release = vehicle.uploads[-1].release_of(1)
+        vehicle.report(release - 1)
+        vehicle.report(release)
+
+    vehicle.during_start = fly_and_release
+    agent._step()  # decides task 1, uploads, starts: the release comes before the ACK
+    vehicle.place(0.3, 0.0)
+    agent._step()
+    assert [tid for tid, _ in agent.delivered] == [1]
+    assert 1 in ground.delivered()
 
 
 def test_lead_point_excludes_both_claims_of_a_peer_and_its_own_task():

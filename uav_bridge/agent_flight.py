@@ -347,8 +347,12 @@ class FlightMixin:
         self._flown = True
         # The release cannot come sooner than half the flight there (old reports aside).
         earliest = now + 0.5 * d / self.cfg.speed_km_min
-        self.flight = _Flight(mission, task, earliest, report.started, next_task=queued)
-        self.flight.watch_task(report.started, self.cfg.confirm_by_progress)
+        # Its reports count from the upload's ACK, not from the start's: no item of
+        # the old mission runs after the divert (or on the ground), and the start's
+        # ACK may come seconds after the vehicle set off on a lossy link (seen at 20 %
+        # loss: a release reported before it was not booked, and flown again).
+        self.flight = _Flight(mission, task, earliest, report.acked, next_task=queued)
+        self.flight.watch_task(report.acked, self.cfg.confirm_by_progress)
         self.state = "to_task" if task is not None else "returning"
         if queued is not None:
             self.lead_decisions += 1
