@@ -33,11 +33,12 @@ from mission.domain import Fleet, Scenario, TaskSet
 from mission.geodesy import LocalFrame
 from uav_bridge.journal import JournalContents, JournalError
 from uav_bridge.mission_items import MissionItem, same_mission
+from uav_bridge.peers import RETIRED, PeerState
 
 #: Flight modes (pymavlink's names) in which a vehicle flies its mission on board.
 FLYING_A_MISSION = ("AUTO", "MISSION")
 
-__all__ = ["Adoption", "ResumePlan", "VehicleBooks", "plan_resume", "reconcile"]
+__all__ = ["Adoption", "ResumePlan", "VehicleBooks", "plan_resume", "reconcile", "resume_books"]
 
 
 @dataclass
@@ -265,3 +266,27 @@ def _mission_current(v, timeout: float) -> int | None:
             return int(cur)
         time.sleep(0.05)
     return None
+
+
+def resume_books(plan: ResumePlan, agents, bus, feed, capacity: int) -> None:
+    """Each agent's deliveries, kits and adopted flight from the journal, published
+    before any agent starts deciding, so no peer takes a task already held."""
+    notices = {n.id: n for n in feed.notices}
+    here = {a.id for a in agents}
+    for a in agents:
+        b = plan.books.get(a.id)
+        if b is None:
+            continue
+        a.delivered = list(b.delivered)
+        a.payload = max(0, capacity - b.kits_since_swap)
+        ad = plan.adoptions.get(a.id)
+        if ad is not None:
+            a.adopt_flight(ad.items, ad.releases, ad.task, ad.next_task, notices.get(ad.task))
+    x, y = feed.frame.origin_km
+    for b in plan.books.values():
+        if b.vehicle not in here and b.delivered:
+            # A vehicle of the journal not flying now: its deliveries stay counted.
+            bus.publish(
+                PeerState(b.vehicle, 1, RETIRED, x, y, plan.start_min, 0.0, 0,
+                          delivered=tuple(b.delivered))
+            )  # fmt: skip
