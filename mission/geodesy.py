@@ -12,9 +12,16 @@ from dataclasses import dataclass, field
 
 import numpy as np
 from numpy.typing import ArrayLike
-from pyproj import CRS, Transformer
+from pyproj import CRS, Geod, Transformer
 
-__all__ = ["LocalFrame", "check_lat_lon"]
+__all__ = ["LocalFrame", "check_lat_lon", "metres_between"]
+
+_WGS84 = Geod(ellps="WGS84")
+
+
+def metres_between(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
+    """Distance in metres on the WGS84 ellipsoid between two points (degrees)."""
+    return float(_WGS84.inv(lon1, lat1, lon2, lat2)[2])
 
 
 def check_lat_lon(lat: float, lon: float, where: str = "position") -> None:

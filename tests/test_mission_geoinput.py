@@ -187,3 +187,17 @@ def test_size_limit_names_the_limit_and_how_to_raise_it(tmp_path, monkeypatch):
     monkeypatch.setenv("MRTA_MAX_INPUT_MB", "2")
     with pytest.raises(TaskFileError, match="line 3, field id: duplicate id 1"):
         load_tasks(path, depot_latlon=DEPOT)  # read, now, to its first real problem
+
+
+def test_metres_between_matches_the_local_frame_and_a_sphere():
+    # Three ways to the same distance: the depot-centred frame (exact from its
+    # origin), the ellipsoid, and the haversine of the independent SITL observer.
+    from mission.geodesy import LocalFrame, metres_between
+    from tests.sitl_observer import metres
+
+    frame = LocalFrame(-35.363261, 149.165230)
+    lat, lon = frame.to_wgs84(3.0, 4.0)
+    d = metres_between(frame.lat, frame.lon, float(lat), float(lon))
+    assert abs(d - 5000.0) < 1.0
+    assert abs(d - metres(frame.lat, frame.lon, float(lat), float(lon))) < 0.005 * d
+    assert metres_between(10.0, 20.0, 10.0, 20.0) == 0.0

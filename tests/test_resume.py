@@ -8,7 +8,6 @@ judge, not the bridge's books.
 from __future__ import annotations
 
 import json
-import math
 import os
 import signal
 import subprocess
@@ -19,6 +18,7 @@ import pytest
 
 from mission.geodesy import LocalFrame
 from sim_stub import Swarm, VehicleConfig
+from tests.sitl_observer import metres
 from uav_bridge.journal import Journal, JournalError, read_journal
 
 DEPOT = (47.3977, 8.5456)
@@ -37,12 +37,6 @@ def _victims_csv(path, scale: float = 1.0) -> dict[int, tuple[float, float]]:
         lines.append(f"{tid},{lat:.7f},{lon:.7f},200")
     path.write_text("\n".join(lines) + "\n")
     return where
-
-
-def _metres(a, b) -> float:
-    dlat = math.radians(b[0] - a[0])
-    dlon = math.radians(b[1] - a[1]) * math.cos(math.radians(a[0]))
-    return 6371000.0 * math.hypot(dlat, dlon)
 
 
 def _mrta(*argv: str, **kw) -> subprocess.Popen:
@@ -97,7 +91,7 @@ def _served_once(releases, where) -> dict[int, int]:
     """Victim -> the stub vehicle that released its kit; each victim exactly once."""
     served: dict[int, list[int]] = {}
     for sysid, r in releases:
-        near = [t for t, ll in where.items() if _metres(ll, (r.lat, r.lon)) <= 30.0]
+        near = [t for t, ll in where.items() if metres(*ll, r.lat, r.lon) <= 30.0]
         assert len(near) == 1, (sysid, r)  # a kit released anywhere else is a fault
         served.setdefault(near[0], []).append(sysid)
     assert {t: len(v) for t, v in served.items()} == {t: 1 for t in where}, served
@@ -199,7 +193,7 @@ def test_a_flight_the_journal_promised_is_adopted_or_counted_never_flown_again(t
     assert says in d["live"]["notes"], d["live"]["notes"]
     assert d["tasks_done"] == 1 and d["live"]["ended"] == "complete"
     (r,) = releases  # one kit, at the victim
-    assert _metres((lat, lon), (r.lat, r.lon)) <= 30.0
+    assert metres(lat, lon, r.lat, r.lon) <= 30.0
     c = read_journal(path)
     resumed = next(c.of_kind("run_resumed")).seq
     again = [e for e in c.of_kind("mission_uploading") if e.seq > resumed and e.task == 5]
@@ -234,7 +228,7 @@ def test_a_damaged_journal_is_resumed_from_its_last_good_event_and_serves_no_vic
     served: dict[int, list[int]] = {}
     for sysid, r in releases:
         for t, ll in where.items():
-            if _metres(ll, (r.lat, r.lon)) <= 30.0:
+            if metres(*ll, r.lat, r.lon) <= 30.0:
                 served.setdefault(t, []).append(sysid)
     assert kept["delivered"]
     for task, vehicle in kept["delivered"].items():  # a delivery the journal kept: one kit

@@ -30,7 +30,7 @@ import numpy as np
 
 from allocator import IncentiveParams
 from mission.domain import Fleet, Scenario, TaskSet
-from mission.geodesy import LocalFrame
+from mission.geodesy import LocalFrame, metres_between
 from uav_bridge.journal import JournalContents, JournalError
 from uav_bridge.mission_items import MissionItem, same_mission
 from uav_bridge.peers import RETIRED, PeerState
@@ -247,15 +247,9 @@ def _matches(
         if ll is None or not 0 < seq < len(items):
             return False
         wp = next((it for it in reversed(items[:seq]) if it.x or it.y), None)
-        if wp is None or _metres(ll, (wp.x / 1e7, wp.y / 1e7)) > tol_m:
+        if wp is None or metres_between(*ll, wp.x / 1e7, wp.y / 1e7) > tol_m:
             return False
     return True
-
-
-def _metres(a: tuple[float, float], b: tuple[float, float]) -> float:
-    dlat = math.radians(b[0] - a[0])
-    dlon = math.radians(b[1] - a[1]) * math.cos(math.radians(a[0]))
-    return 6371000.0 * math.hypot(dlat, dlon)
 
 
 def _mission_current(v, timeout: float) -> int | None:
