@@ -14,6 +14,7 @@ from allocator import IncentiveParams, Robots, Tasks, allocate
 from .argtypes import key_value, lat_lon, non_negative, positive, positive_int, seed
 from .domain import AREA_KM, DEPOT_KM, HORIZON_MIN, PAYLOAD, RANGE_KM, SPEED_KM_PER_MIN, Fleet
 from .outputs import print_summary
+from .shapes import SHAPES
 from .size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 
 
@@ -121,6 +122,8 @@ def _scenario_from(args: argparse.Namespace):
     fleet = fleet_from_args(args, args.robots)
     if args.generate is not None:
         check_scenario_size(args.generate, args.robots, max_tasks=args.max_tasks)
+    if args.shape != "flood" and args.generate is None:
+        raise ValueError("--shape goes with --generate")
     if args.depot is not None and args.tasks is None:
         raise ValueError(
             "--depot goes with --tasks; a data set or a generated scenario has its own depot"
@@ -133,6 +136,7 @@ def _scenario_from(args: argparse.Namespace):
         seed=args.seed,
         fleet=fleet,
         horizon=args.horizon,
+        shape=args.shape,
     )
     if args.dynamic:
         sc = dynamic_release(sc, initial=args.initial_tasks, batch=args.batch, every=args.every)
@@ -184,6 +188,14 @@ def _add_scenario_options(p: argparse.ArgumentParser) -> None:
         "--tasks",
         metavar="FILE",
         help="real-world tasks: GeoJSON points or CSV id,lat,lon,deadline_min[,release_min]",
+    )
+    src.add_argument(
+        "--shape",
+        choices=sorted(SHAPES),
+        default="flood",
+        help="shape of a --generate scenario: flood (the paper's flood model), villages "
+        "(clustered, one deadline per village), edge (flood model, depot on the area's edge), "
+        "urgent (late deadlines with a share of very urgent victims) (default: flood)",
     )
     src.add_argument(
         "--depot",

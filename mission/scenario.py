@@ -58,9 +58,11 @@ def load_scenario(
     seed: int = 0,
     fleet: Fleet | None = None,
     horizon: float | None = None,
+    shape: str = "flood",
 ) -> Scenario:
-    """One scenario from exactly one source: a ``.mat`` data set, the seeded flood
-    generator (`generate` tasks), or a GeoJSON/CSV task file with a geographic depot."""
+    """One scenario from exactly one source: a ``.mat`` data set, the seeded
+    generator (`generate` tasks of `shape`, :mod:`mission.shapes`), or a GeoJSON/CSV
+    task file with a geographic depot."""
     given = [x is not None for x in (dataset, generate, tasks_file)]
     if sum(given) != 1:
         raise ValueError("give exactly one of a data set, a number of tasks to generate, or a file")
@@ -69,7 +71,13 @@ def load_scenario(
         from .datasets import load_mat
 
         return load_mat(dataset, fleet=fleet, **extra)
+    if shape != "flood" and generate is None:
+        raise ValueError(f"shape {shape!r} goes with a number of tasks to generate")
     if generate is not None:
+        if shape != "flood":
+            from .shapes import generate_shape
+
+            return generate_shape(shape, generate, seed, fleet=fleet, **extra)
         from .generator import generate as gen
 
         return gen(generate, seed, fleet=fleet, **extra)
