@@ -64,12 +64,15 @@ class WeightCache:
         benchmarks: a decision after one robot moved computes one row.
     """
 
+    # Columns of a robot's state in the cache key (see :meth:`_row_state`).
+    STATE_WIDTH = 7
+
     def __init__(self) -> None:
         self.params: IncentiveParams | None = None
         self.uid = np.empty(0, dtype=np.int64)  # universe task ids, ascending
         self.ux = self.uy = self.udl = np.empty(0)
         self.rid = np.empty(0, dtype=np.int64)  # robot ids with a slot, ascending
-        self.state = np.empty((0, 7))
+        self.state = np.empty((0, self.STATE_WIDTH))
         self.valid = np.zeros(0, dtype=bool)
         self.rows = np.empty((0, 0))  # slot x universe weights
         self.computed_rows = 0
@@ -128,11 +131,12 @@ class WeightCache:
         union = np.union1d(self.rid, robots.ids)
         if union.size > 2 * robots.ids.size:
             self.rid = np.empty(0, dtype=np.int64)
-            self.state, self.valid = np.empty((0, 7)), np.zeros(0, dtype=bool)
+            self.state = np.empty((0, self.STATE_WIDTH))
+            self.valid = np.zeros(0, dtype=bool)
             self.rows = np.empty((0, self.uid.size))
             union = np.unique(robots.ids)
         old = np.searchsorted(union, self.rid)
-        state = np.full((union.size, 7), np.nan)
+        state = np.full((union.size, self.STATE_WIDTH), np.nan)
         valid = np.zeros(union.size, dtype=bool)
         table = np.empty((union.size, self.uid.size))
         state[old], valid[old], table[old] = self.state, self.valid, self.rows
@@ -167,7 +171,7 @@ class WeightCache:
         if cols is None:
             self._new_universe(ids, x, y, dl)
             cols = slice(None)
-        state = _state(robots, rows)
+        state = self._row_state(robots, rows)
         stale = ~self.valid[slots] | (_bits(self.state[slots]) != _bits(state)).any(axis=1)
         k, n, u = slots.size, ids.size, self.uid.size
         out = self._buffer("_gather", k * n).reshape(k, n)
@@ -190,6 +194,11 @@ class WeightCache:
         else:
             np.take(self.rows[slots], cols, axis=1, out=out, mode="clip")
         return out
+
+    def _row_state(self, robots: Robots, rows: np.ndarray) -> np.ndarray:
+        """The key of each row: the robot inputs its weights depend on (a subclass
+        whose weights read more of the state widens it, with STATE_WIDTH)."""
+        return _state(robots, rows)
 
     def _buffer(self, name: str, size: int) -> np.ndarray:
         """A reused flat buffer (a fresh one pays a page fault per 4 KiB)."""

@@ -25,6 +25,7 @@ __all__ = [
     "DEPOT",
     "METHODS",
     "DecMRTA",
+    "DecPlus",
     "Method",
     "Plan",
     "RndFeas",
@@ -96,6 +97,36 @@ class DecMRTA(Method):
         return allocator.decide(robot_id, robots, tasks, params).task_id
 
 
+class DecPlus(Method):
+    """dec-plus: Dec-MRTA's per-robot matching with deadline urgency gated by the
+    fleet's load (:func:`allocator.decision_plus.decide_plus`, where it departs from
+    the paper and why). Options are the fields of
+    :class:`allocator.decision_plus.PlusParams`."""
+
+    name = "dec-plus"
+
+    def __init__(self, **options: float) -> None:
+        from allocator.decision_plus import PlusParams
+
+        self.plus = PlusParams(**options)
+
+    def start(self, scenario: Scenario, robots: int, seed: int) -> None:
+        from dataclasses import replace
+
+        # the mission's horizon and sortie size, which a robot knows before it starts
+        if self.plus.horizon is None:
+            self.plus = replace(self.plus, horizon=float(scenario.horizon))
+        if self.plus.capacity is None:
+            self.plus = replace(self.plus, capacity=float(scenario.fleet.capacity))
+
+    def decide(
+        self, robot_id: int, robots: Robots, tasks: Tasks, params: IncentiveParams
+    ) -> int | None:
+        from allocator.decision_plus import decide_plus
+
+        return decide_plus(robot_id, robots, tasks, params, self.plus).task_id
+
+
 class RndFeas(Method):
     """RND-Feas: a uniform random choice among the robot's feasible tasks (seeded),
     the random baseline of the paper."""
@@ -120,6 +151,7 @@ class RndFeas(Method):
 
 METHODS: dict[str, str | type[Method]] = {
     "dec": DecMRTA,
+    "dec-plus": DecPlus,
     "rnd": RndFeas,
     "ilp": "mission.centralized:IlpMethod",
     "vrp": "mission.centralized:VrpMethod",

@@ -1,0 +1,299 @@
+"""dec-plus: one robot's decision, Dec-MRTA's matching with sortie-aware incentives and
+deadline urgency gated by the fleet's load.
+
+The decision keeps the paper's shape: a robot, at its own decision time, builds the
+bigraph of the whole swarm (its own state now, its peers' next-free states as last
+shared) and the open tasks it knows, solves the maximum weight matching and takes its
+own match, or flies home. Only the weights differ from Eq. (1); see
+:func:`decide_plus` for what, why and what it builds on.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order
+from .incentive import DEFAULT_PARAMS, _row, _shared_depot_distance
+from .matching import _match_positive
+from .state import IncentiveParams, Robots, Tasks
+from .weight_cache import WeightCache, _state
+
+__all__ = ["PlusParams", "decide_plus", "plus_weights"]
+
+
+@dataclass(frozen=True)
+class PlusParams:
+    """Settings of dec-plus beyond Eq. (1) (defaults tuned on n1000_run_1 and
+    generated scenarios of seeds 0-4 only).
+
+    Parameters
+    ----------
+    urgency : float, default 4
+        Largest boost of a task's weights: a task about to become unreachable
+        weighs up to ``1 + urgency`` times its incentive.
+    urgency_scale : float, default 10
+        Minutes of slack over which the boost decays by a factor e.
+    load_knee : float, default 1
+        Fleet load (open tasks over the deliveries the fleet can still make) at
+        which the urgency boost is halved.
+    load_width : float, default 0.1
+        Width of the gate's logistic step around the knee.
+    km_per_kit : float, default 1
+        Flight per delivery besides its share of the depot legs, km: the pace in
+        the fleet's estimate of the deliveries it can still make.
+    alpha : float, default 120
+        Time scale of the incentive's exponential discount, minutes (Eq. (1)'s
+        alpha is the mission horizon, 300).
+    horizon : float, optional
+        End of the mission, minutes; the latest open deadline when not given.
+    capacity : float, optional
+        Kits per sortie, Q; the largest payload on board when not given.
+    """
+
+    urgency: float = 4.0
+    urgency_scale: float = 10.0
+    load_knee: float = 1.0
+    load_width: float = 0.1
+    km_per_kit: float = 1.0
+    alpha: float = 120.0
+    horizon: float | None = None
+    capacity: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("urgency", "urgency_scale", "load_knee", "load_width", "km_per_kit", "alpha"):
+            v = getattr(self, name)
+            if not (np.isfinite(v) and v >= 0):
+                raise ValueError(f"PlusParams.{name} is {v}; it must be a finite number >= 0")
+        for name in ("urgency_scale", "load_width", "alpha"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"PlusParams.{name} must be positive")
+        for name in ("horizon", "capacity"):
+            v = getattr(self, name)
+            if v is not None and not (np.isfinite(v) and v > 0):
+                raise ValueError(f"PlusParams.{name} is {v}; it must be positive")
+
+
+DEFAULT_PLUS = PlusParams()
+
+
+def _fill_plus(
+    robots: Robots,
+    rows: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    deadline: np.ndarray,
+    p: IncentiveParams,
+    out: np.ndarray,
+) -> None:
+    """dec-plus weights of the robots at `rows` for the tasks at (x, y, deadline), into
+    `out`; `p.alpha` is dec-plus's time scale. Every pass is elementwise, so a row
+    computed alone has the bits of the same row of a larger array (the cache relies
+    on it)."""
+    pos, dep = robots.position[rows], robots.depot[rows]
+    d = np.hypot(x - pos[:, 0:1], y - pos[:, 1:2])
+    d0 = np.hypot(x - dep[:, 0:1], y - dep[:, 1:2])
+    reserve = (robots.range_left[rows] - p.epsilon)[:, None] - d
+    ok = reserve - d0 >= 0.0  # Eq. (1)'s range test: task, then home
+    # the flight home is shared by the kits still on board
+    kits = np.maximum(robots.payload[rows], 1.0)[:, None]
+    value = reserve - d0 / kits
+    finish = d / robots.speed[rows][:, None]
+    finish += (robots.free_time[rows] + p.service_time)[:, None]
+    ok &= finish <= deadline
+    np.multiply(finish, -1.0 / p.alpha, out=out)
+    np.exp(out, out=out)
+    out *= value
+    out *= ok
+
+
+class _PlusCache(WeightCache):
+    """:class:`WeightCache` of dec-plus weights; the key holds the payload, which
+    they read."""
+
+    STATE_WIDTH = 8
+
+    def _row_state(self, robots: Robots, rows: np.ndarray) -> np.ndarray:
+        s = np.empty((rows.size, self.STATE_WIDTH))
+        s[:, :7] = _state(robots, rows)
+        s[:, 7] = robots.payload[rows]
+        return s
+
+    def _compute(self, robots: Robots, rows: np.ndarray, out: np.ndarray) -> None:
+        _fill_plus(robots, rows, self.ux, self.uy, self.udl, self.params, out)
+
+
+class _Local(threading.local):
+    def __init__(self) -> None:
+        self.cache = _PlusCache()
+
+
+_local = _Local()
+
+
+def plus_weights(
+    robots: Robots,
+    tasks: Tasks,
+    params: IncentiveParams | None = None,
+    plus: PlusParams | None = None,
+) -> np.ndarray:
+    """dec-plus's sortie-aware incentives of all robots for all tasks, m x n, before
+    the urgency boost (0 where Eq. (1) has no edge); for tests and inspection."""
+    p = params if params is not None else DEFAULT_PARAMS
+    q = plus if plus is not None else DEFAULT_PLUS
+    out = np.empty((len(robots), len(tasks)))
+    rows = np.arange(len(robots))
+    _fill_plus(robots, rows, tasks.x, tasks.y, tasks.deadline, replace(p, alpha=q.alpha), out)
+    out[~((robots.payload > 0) & (robots.range_left > p.epsilon))] = 0.0
+    return out
+
+
+def _gate(robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams) -> float:
+    """1 when the fleet can still deliver every open task, falling to 0 when it cannot.
+
+    The fleet's remaining deliveries are its robots' remaining flight time over the
+    flight one delivery takes: its share of a round trip to the depot (one per
+    sortie of Q kits) and `km_per_kit` between victims.
+    """
+    horizon = q.horizon if q.horizon is not None else float(tasks.deadline.max())
+    left = np.maximum(horizon - np.maximum(robots.free_time, now), 0.0)
+    q_kits = q.capacity if q.capacity is not None else max(float(robots.payload.max()), 1.0)
+    per_kit = 2.0 * float(d0.mean()) / q_kits + q.km_per_kit
+    deliverable = float((left * robots.speed).sum()) / per_kit
+    load = len(tasks) / max(deliverable, 1e-9)
+    z = min((load - q.load_knee) / q.load_width, 50.0)
+    return 1.0 / (1.0 + float(np.exp(z)))
+
+
+def decide_plus(
+    robot_id: int,
+    robots: Robots,
+    tasks: Tasks,
+    params: IncentiveParams | None = None,
+    plus: PlusParams | None = None,
+) -> Decision:
+    r"""The dec-plus decision of one robot at its decision time.
+
+    As :func:`allocator.decide` (Algorithm 1 of the paper): the robot builds the
+    bigraph of the swarm and the open tasks, solves the maximum weight matching and
+    takes its own match, or flies home when it has no payload, no range, no feasible
+    task or no match. The edge set is Eq. (1)'s (a task is feasible when it is
+    reached by its deadline with the range to fly home after it), so the same
+    choices are legal; the weights differ in three ways.
+
+    1. *The flight home is shared by the kits on board.* Eq. (1) weighs a task by
+       the range left after it and the flight home, :math:`l^r - d_{ri} - d_{i0}`,
+       as if every task ended a sortie; a robot with k kits flies home once for k
+       tasks, so here :math:`l^r - d_{ri} - d_{i0}/k`. The paper's form pulls a
+       robot with kits to spare back towards the depot at every step (a zig-zag);
+       with the share, far victims are served in one sortie. This is the cost
+       allocation of a tour's fixed cost over its stops, as in savings-based
+       routing (Clarke & Wright, 1964).
+    2. *A shorter time scale,* :math:`\alpha = 120` min instead of the horizon, so
+       that near tasks count for more than the range they leave: with (1), range
+       differences are small next to the range itself.
+    3. *Deadline urgency gated by the fleet's load.* Every weight of task i is
+       multiplied by :math:`1 + g \kappa e^{-s_i/\tau}`, where :math:`s_i` is the
+       task's slack (its deadline minus the earliest time this robot, or a robot
+       leaving the depot now, can be there) and g in [0, 1] a logistic gate on the
+       fleet's load (open tasks over the deliveries the fleet can still make in
+       the time left, :func:`_gate`). Urgency first is least-slack / earliest
+       deadline first scheduling (Liu & Layland, 1973), which is optimal when
+       everything can be served and collapses under overload (Locke, 1986): with
+       10 robots on the 1000-task set an ungated boost halves the tasks done. So
+       when the fleet cannot serve every task, the throughput of Eq. (1) decides.
+
+    Everything is computed from the arguments: the communication model (what the
+    robot knows of its peers and of the tasks) is the caller's, as for ``dec``.
+
+    Parameters
+    ----------
+    robot_id : int
+        Id of the deciding robot in ``robots.ids``.
+    robots : Robots
+        Its own state (now) and its peers' next-free states (as last shared);
+        its free time is its decision time.
+    tasks : Tasks
+        Open tasks as it knows them.
+    params : IncentiveParams, optional
+        Eq. (1)'s epsilon and service time (its alpha is replaced by dec-plus's).
+    plus : PlusParams, optional
+        dec-plus's settings.
+
+    Returns
+    -------
+    Decision
+        The task to take next (with its finish time and weight), or a return to
+        the depot with the reason.
+
+    Raises
+    ------
+    ValueError
+        If `robot_id` is not among ``robots.ids``.
+
+    Notes
+    -----
+    Weight rows are reused between decisions as by ``dec``
+    (:mod:`allocator.weight_cache`, keyed here on the payload too), so a decision
+    costs one or two new rows, the urgency pass and the matching.
+
+    References
+    ----------
+    .. [1] P. Ghassemi, D. DePauw, S. Chowdhury, "Decentralized Dynamic Task
+       Allocation in Swarm Robotic Systems for Disaster Response", Algorithm 1.
+    .. [2] G. Clarke, J. W. Wright, "Scheduling of vehicles from a central depot to
+       a number of delivery points", Operations Research 12(4), 1964.
+    .. [3] C. L. Liu, J. W. Layland, "Scheduling algorithms for multiprogramming in
+       a hard-real-time environment", J. ACM 20(1), 1973.
+    .. [4] C. D. Locke, "Best-effort decision making for real-time scheduling",
+       PhD thesis, Carnegie Mellon University, 1986.
+    """
+    where = np.flatnonzero(robots.ids == robot_id)
+    if where.size == 0:
+        raise ValueError(f"robot_id {robot_id} is not among robots.ids")
+    r = int(where[0])
+    p = params if params is not None else DEFAULT_PARAMS
+    q = plus if plus is not None else DEFAULT_PLUS
+    if robots.payload[r] <= 0:
+        return Decision(robot_id, None, Reason.NO_PAYLOAD)
+    if robots.range_left[r] <= p.epsilon:
+        return Decision(robot_id, None, Reason.NO_RANGE)
+    d0 = _shared_depot_distance(robots, tasks)
+    finish, excess = _row(robots, r, tasks, p, d0)
+    in_time = finish <= tasks.deadline
+    if not (in_time & (excess > 0)).any():
+        return Decision(
+            robot_id, None, Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
+        )
+    rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
+    pq = replace(p, alpha=q.alpha)
+    w = None
+    if rows.size * len(tasks) >= CACHE_FROM:
+        w = _local.cache.weights(robots, rows, tasks, cols, pq)
+    if w is None:
+        x, y, dl = tasks.x, tasks.y, tasks.deadline
+        if cols is not None:
+            x, y, dl = x[cols], y[cols], dl[cols]
+        w = np.empty((rows.size, x.size))
+        _fill_plus(robots, rows, x, y, dl, pq, w)
+    # `w` is a scratch array (the cache's gather buffer or our own): scaled in place
+    if d0 is None:
+        d0 = np.hypot(tasks.x - robots.depot[r, 0], tasks.y - robots.depot[r, 1])
+    now = float(robots.free_time[r])
+    g = _gate(robots, tasks, d0, now, q) if q.urgency > 0 else 0.0
+    if g > 1e-3:
+        reach = np.minimum(finish, now + d0 / robots.speed[r] + p.service_time)
+        boost = np.maximum(tasks.deadline - reach, 0.0)
+        boost *= -1.0 / q.urgency_scale
+        np.exp(boost, out=boost)
+        boost *= g * q.urgency
+        boost += 1.0
+        w *= boost if cols is None else boost[cols]
+    k = int(np.flatnonzero(rows == r)[0])
+    j = int(_match_positive(w, presorted=True)[k])
+    if j < 0:
+        return Decision(robot_id, None, Reason.UNMATCHED)
+    i = j if cols is None else int(cols[j])
+    return Decision(robot_id, int(tasks.ids[i]), Reason.MATCHED, float(finish[i]), float(w[k, j]))
