@@ -1,0 +1,245 @@
+"""On-time completion of dec, dec-plus, rnd and vrp on the flood sets and the generated shapes.
+
+Every method flies through the same simulator (static tasks, no latency), so the
+figures compare like with like. Cases:
+
+- the paper's flood sets: n1000_run_1 at 10/20/50/100 robots, n350_run_1 at
+  5/10/20, n150_run_1 at 3/5 (issue 12's sizes; the four n150 runs hold the same tasks);
+- generated shapes (``mission.shapes``: flood, villages, edge, urgent), 200 victims at
+  5 and 10 robots, seeds 0-6.
+
+The ``set`` column says *tuned* for the cases dec-plus was tuned on (n1000_run_1 and
+generated seeds 0-4) and *unseen* for every other.
+
+vrp (OR-Tools, ``--vrp-time-limit`` seconds per case) is by far the costliest column,
+so its result is kept per case in ``benchmarks/results/vrp_cache.json``, keyed by the
+scenario's tasks, depot, fleet, robots, time limit and the planner's source; a case
+whose inputs are unchanged reuses it (the table marks it ``cached``). ``--no-cache``
+plans afresh.
+
+Prints one JSON object (every row, and per-set summaries) and writes it with a
+Markdown table to ``--out`` (default benchmarks/results/quality.{json,md}).
+
+    python benchmarks/quality.py [--vrp-time-limit 60] [--quick] [--cases n1000,villages]
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import inspect
+import json
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from mission.datasets import flood_set, load_mat
+from mission.domain import Fleet, Scenario
+from mission.shapes import generate_shape
+from mission.simulator import simulate
+
+RESULTS = Path(__file__).resolve().parent / "results"
+METHODS = ("dec", "dec-plus", "rnd", "vrp")
+FLOOD = {"n1000_run_1": (10, 20, 50, 100), "n350_run_1": (5, 10, 20), "n150_run_1": (3, 5)}
+SHAPE_NAMES = ("flood", "villages", "edge", "urgent")
+SHAPE_SIZE = 200
+SHAPE_ROBOTS = (5, 10)
+TUNED_SEEDS = range(5)
+UNSEEN_SEEDS = (5, 6)
+
+
+def cases(quick: bool) -> list[dict]:
+    """Every case as {name, set, robots, load}, in table order."""
+    out: list[dict] = []
+    for name, sizes in FLOOD.items():
+        if quick and name != "n150_run_1":
+            continue
+        for m in sizes:
+            tuned = "tuned" if name == "n1000_run_1" else "unseen"
+            out.append({"name": name, "set": tuned, "robots": m, "load": ("mat", name)})
+    seeds = (0, 5) if quick else (*TUNED_SEEDS, *UNSEEN_SEEDS)
+    for shape in SHAPE_NAMES:
+        for seed in seeds:
+            for m in SHAPE_ROBOTS[:1] if quick else SHAPE_ROBOTS:
+                out.append(
+                    {
+                        "name": f"{shape}_n{SHAPE_SIZE}_seed_{seed}",
+                        "set": "tuned" if seed in TUNED_SEEDS else "unseen",
+                        "robots": m,
+                        "load": ("shape", shape, seed),
+                    }
+                )
+    return out
+
+
+def scenario(case: dict) -> Scenario:
+    kind, *what = case["load"]
+    if kind == "mat":
+        return load_mat(what[0], fleet=Fleet(size=case["robots"]))
+    shape, seed = what
+    return generate_shape(shape, SHAPE_SIZE, seed, fleet=Fleet(size=case["robots"]))
+
+
+def vrp_key(sc: Scenario, m: int, limit: float) -> str:
+    """What a vrp result depends on: the tasks, depot, fleet, robots, time limit and code."""
+    import mission.centralized
+    import mission.vrp
+
+    h = hashlib.sha256()
+    for a in (sc.tasks.position, sc.tasks.deadline, sc.tasks.release, sc.depot):
+        h.update(np.ascontiguousarray(a, dtype=float).tobytes())
+    h.update(repr((sc.fleet, m, sc.horizon, sc.params, float(limit))).encode())
+    h.update(inspect.getsource(mission.vrp).encode())
+    h.update(inspect.getsource(mission.centralized).encode())
+    return h.hexdigest()[:24]
+
+
+def run_case(case: dict, limit: float, cache: dict, use_cache: bool) -> dict:
+    sc = scenario(case)
+    m = case["robots"]
+    row = {k: case[k] for k in ("name", "set", "robots")}
+    row["tasks"] = len(sc.tasks)
+    for method in METHODS:
+        t0 = time.perf_counter()
+        if method == "vrp":
+            key = vrp_key(sc, m, limit)
+            hit = cache.get(key) if use_cache else None
+            if hit is not None:
+                row["vrp"], row["vrp_cached"] = hit["completion"], True
+                continue
+            from mission.centralized import VrpMethod
+
+            res = simulate(sc, VrpMethod(time_limit=limit), robots=m)
+            cache[key] = {"case": f"{case['name']}@{m}", "completion": res.completion_rate}
+            row["vrp"], row["vrp_cached"] = res.completion_rate, False
+        else:
+            res = simulate(sc, method, robots=m, seed=0)
+            row[method] = res.completion_rate
+        row[f"{method}_s"] = round(time.perf_counter() - t0, 2)
+    row["plus_minus_dec"] = row["dec-plus"] - row["dec"]
+    row["plus_over_vrp"] = row["dec-plus"] / row["vrp"] if row["vrp"] > 0 else None
+    return row
+
+
+def summary(rows: list[dict]) -> dict:
+    out = {}
+    for s in ("tuned", "unseen"):
+        sel = [r for r in rows if r["set"] == s]
+        if not sel:
+            continue
+        out[s] = {
+            "cases": len(sel),
+            **{m: round(float(np.mean([r[m] for r in sel])), 4) for m in METHODS},
+            "plus_below_dec": sum(r["plus_minus_dec"] < -1e-12 for r in sel),
+            "plus_below_95pct_vrp": sum(r["dec-plus"] < 0.95 * r["vrp"] - 1e-12 for r in sel),
+        }
+    return out
+
+
+def markdown(rows: list[dict], meta: dict) -> str:
+    lines = [
+        f"On-time completion, static, same simulator; vrp: OR-Tools {meta['vrp_time_limit_s']:g} s "
+        "per case (`cached`: reused from benchmarks/results/vrp_cache.json, same inputs).",
+        "",
+        "| case | set | tasks | robots | dec | dec-plus | rnd | vrp | plus − dec | plus / vrp |",
+        "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
+    ]
+    for r in rows:
+        vrp = f"{r['vrp']:.3f}" + (" (cached)" if r["vrp_cached"] else "")
+        ratio = "-" if r["plus_over_vrp"] is None else f"{r['plus_over_vrp']:.3f}"
+        lines.append(
+            f"| {r['name']} | {r['set']} | {r['tasks']} | {r['robots']} | {r['dec']:.3f} | "
+            f"{r['dec-plus']:.3f} | {r['rnd']:.3f} | {vrp} | {r['plus_minus_dec']:+.3f} | "
+            f"{ratio} |"
+        )
+    lines += ["", "| set | cases | dec | dec-plus | rnd | vrp | plus < dec | plus < 95 % vrp |"]
+    lines.append("| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |")
+    for s, v in meta["summary"].items():
+        lines.append(
+            f"| {s} | {v['cases']} | {v['dec']:.3f} | {v['dec-plus']:.3f} | {v['rnd']:.3f} | "
+            f"{v['vrp']:.3f} | {v['plus_below_dec']} | {v['plus_below_95pct_vrp']} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _positive(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not (np.isfinite(v) and v > 0):
+        raise argparse.ArgumentTypeError(f"{text!r}: it must be positive")
+    return v
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument(
+        "--vrp-time-limit",
+        type=_positive,
+        default=60.0,
+        metavar="S",
+        help="seconds of OR-Tools search per case (default: 60)",
+    )
+    ap.add_argument(
+        "--quick",
+        action="store_true",
+        help="n150 and seeds 0 and 5 of each shape at 5 robots only",
+    )
+    ap.add_argument(
+        "--cases",
+        default="",
+        help="comma-separated substrings; only cases whose name has one (default: all)",
+    )
+    ap.add_argument("--no-cache", action="store_true", help="plan every vrp case afresh")
+    ap.add_argument(
+        "--out",
+        type=Path,
+        default=RESULTS,
+        help="folder of quality.json, quality.md and vrp_cache.json (default: benchmarks/results)",
+    )
+    args = ap.parse_args(argv)
+    if not flood_set(1000, 1).exists():
+        print(
+            f"benchmarks/quality.py: error: data set not found: {flood_set(1000, 1)}",
+            file=sys.stderr,
+        )
+        return 2
+    todo = cases(args.quick)
+    if args.cases:
+        keys = [k.strip() for k in args.cases.split(",") if k.strip()]
+        todo = [c for c in todo if any(k in c["name"] for k in keys)]
+        if not todo:
+            print(
+                f"benchmarks/quality.py: error: --cases {args.cases!r} matches no case",
+                file=sys.stderr,
+            )
+            return 2
+    args.out.mkdir(parents=True, exist_ok=True)
+    cache_path = args.out / "vrp_cache.json"
+    cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
+    rows = []
+    for case in todo:
+        rows.append(run_case(case, args.vrp_time_limit, cache, not args.no_cache))
+        cache_path.write_text(json.dumps(cache, indent=1, sort_keys=True))
+        r = rows[-1]
+        print(
+            f"{r['name']}@{r['robots']}: dec {r['dec']:.3f} dec-plus {r['dec-plus']:.3f} "
+            f"rnd {r['rnd']:.3f} vrp {r['vrp']:.3f}",
+            file=sys.stderr,
+            flush=True,
+        )
+    meta = {"vrp_time_limit_s": args.vrp_time_limit, "summary": summary(rows)}
+    result = {**meta, "rows": rows}
+    (args.out / "quality.json").write_text(json.dumps(result, indent=1))
+    (args.out / "quality.md").write_text(markdown(rows, meta))
+    print(json.dumps(result))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
