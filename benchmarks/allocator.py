@@ -20,6 +20,9 @@ twice, interleaved with the reference on the same state:
 - ``lsa_ms``: raw ``scipy.optimize.linear_sum_assignment(w, maximize=True)`` alone on
   the weights w of that state's whole bigraph (``incentive_graph``), the floor the
   issue compares against; ``ratio = ours / lsa`` (medians, same run);
+- ``plus_ms``: ``decide_plus`` (dec-plus) as the simulator calls it, on the same
+  states after its own cache was cleared; ``plus_over_ours`` = plus / ours (issue 12
+  allows 1.5 at 100 x 1000);
 - ``networkx_ms``: ``networkx.max_weight_matching`` on the first state's graph, and
   whether its weight equals ours.
 
@@ -45,6 +48,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from scipy.optimize import linear_sum_assignment
 
+import allocator.decision_plus
 import allocator.matching
 from allocator import Robots, Tasks, allocate, decide, incentive_graph, matching_weight
 from allocator.weight_cache import thread_cache
@@ -163,6 +167,12 @@ def main() -> int:
                     inside.append(sum(spent))
             finally:
                 allocator.matching.linear_sum_assignment = inner
+            allocator.decision_plus._local.cache.clear()
+            plus = [
+                timed(lambda r=r, rob=rob, tk=tk: allocator.decision_plus.decide_plus(r, rob, tk))
+                for r, rob, tk in states
+            ]
+            plus_ms = float(np.median(plus) * 1e3)
             ours_ms, cold_ms, lsa_ms = (float(np.median(v) * 1e3) for v in (ours, cold, raw))
             alloc = allocate(robots, tasks)
             w = alloc.graph.weights
@@ -190,6 +200,9 @@ def main() -> int:
                         # the issue's target, set for 100 x 1000
                         "target_ms": round(min(0.5, 1.2 * lsa_ms), 4),
                         "ok": ours_ms <= min(0.5, 1.2 * lsa_ms) if (m, n) == (100, 1000) else None,
+                        "plus_ms_median": round(plus_ms, 4),
+                        "plus_over_ours": round(plus_ms / ours_ms, 3),
+                        "plus_ok": plus_ms <= 1.5 * ours_ms if (m, n) == (100, 1000) else None,
                         "networkx_ms_median": None if nx_ms is None else round(nx_ms, 2),
                         "networkx_over_ours": None if nx_ms is None else round(nx_ms / ours_ms, 1),
                         "same_weight": same,

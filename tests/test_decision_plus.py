@@ -1,0 +1,161 @@
+"""dec-plus: its weights against a loop oracle, its choice against a brute-force matching,
+legality and determinism along whole missions, and dec-plus >= dec on tuned cases."""
+
+from __future__ import annotations
+
+import itertools
+import json
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+import allocator.decision_plus as dp
+from allocator import IncentiveParams, Reason, Robots, Tasks, feasible_row
+from allocator.decision_plus import PlusParams, decide_plus, plus_weights
+from mission.shapes import generate_shape
+from mission.simulator import simulate
+from uav_bridge.cli import main
+
+P = IncentiveParams(alpha=300.0)
+
+
+def _state(draw_seed: int, m: int, n: int) -> tuple[Robots, Tasks]:
+    rng = np.random.default_rng(draw_seed)
+    robots = Robots(
+        rng.uniform(0, 20, size=(m, 2)),
+        rng.uniform(0, 60, size=m),
+        rng.uniform(10, 140, size=m),
+        rng.integers(0, 6, size=m),
+        2 / 3,
+        [10.0, 10.0],
+        ids=rng.permutation(100)[:m],
+    )
+    tasks = Tasks(
+        rng.uniform(0, 20, size=(n, 2)), rng.uniform(20, 300, size=n), rng.permutation(500)[:n]
+    )
+    return robots, tasks
+
+
+def _oracle_weight(robots: Robots, r: int, tasks: Tasks, i: int, alpha: float) -> float:
+    """dec-plus's weight, one pair at a time in plain Python (the docstring's formula)."""
+    if robots.payload[r] <= 0 or robots.range_left[r] <= 0:
+        return 0.0
+    (x, y), (dx, dy) = robots.position[r], robots.depot[r]
+    tx, ty = tasks.position[i]
+    d, d0 = float(np.hypot(tx - x, ty - y)), float(np.hypot(tx - dx, ty - dy))
+    t = robots.free_time[r] + d / robots.speed[r]
+    if t > tasks.deadline[i] or robots.range_left[r] - d - d0 < 0:
+        return 0.0
+    return float(np.exp(-t / alpha) * (robots.range_left[r] - d - d0 / robots.payload[r]))
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 6), st.integers(1, 12))
+def test_weights_match_the_loop_oracle(seed, m, n):
+    robots, tasks = _state(seed, m, n)
+    w = plus_weights(robots, tasks, P)
+    for r, i in itertools.product(range(m), range(n)):
+        assert w[r, i] == pytest.approx(_oracle_weight(robots, r, tasks, i, 120.0), abs=1e-9)
+
+
+def _brute_force_match(w: np.ndarray) -> dict[int, int]:
+    """Maximum weight matching of a tiny array by trying every assignment."""
+    m, n = w.shape
+    best, best_pairs = 0.0, {}
+    for cols in itertools.permutations([*range(n), *([-1] * m)], m):
+        pairs = {r: c for r, c in enumerate(cols) if c >= 0 and w[r, c] > 0}
+        if len(set(pairs.values())) < len(pairs):
+            continue
+        total = sum(w[r, c] for r, c in pairs.items())
+        if total > best + 1e-12:
+            best, best_pairs = total, pairs
+    return best_pairs
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 3), st.integers(1, 4))
+def test_choice_is_its_row_of_a_maximum_weight_matching(seed, m, n):
+    robots, tasks = _state(seed, m, n)
+    q = PlusParams(urgency=0.0)  # no boost: the matching of plus_weights alone
+    pairs = _brute_force_match(plus_weights(robots, tasks, P, q))
+    for r in range(m):
+        d = decide_plus(int(robots.ids[r]), robots, tasks, P, q)
+        feasible = feasible_row(robots, r, tasks, P)
+        if d.task_id is None:
+            assert r not in pairs or not feasible.any()
+        else:
+            i = int(np.flatnonzero(tasks.ids == d.task_id)[0])
+            assert feasible[i] and pairs.get(r) == i
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(1, 8), st.integers(1, 30))
+def test_choice_is_feasible_and_a_function_of_the_state(seed, m, n):
+    robots, tasks = _state(seed, m, n)
+    for r in range(m):
+        a = decide_plus(int(robots.ids[r]), robots, tasks, P)
+        dp._local.cache.clear()
+        b = decide_plus(int(robots.ids[r]), robots, tasks, P)
+        assert a == b
+        if a.task_id is not None:
+            i = int(np.flatnonzero(tasks.ids == a.task_id)[0])
+            assert feasible_row(robots, r, tasks, P)[i]
+        elif robots.payload[r] <= 0:
+            assert a.reason is Reason.NO_PAYLOAD
+
+
+@pytest.mark.parametrize(("latency", "shape"), [(0.0, "urgent"), (3.0, "villages")])
+def test_missions_are_legal_and_deterministic(latency, shape, monkeypatch):
+    sc = generate_shape(shape, 120, 1)
+    runs = [simulate(sc, "dec-plus", robots=6, latency=latency, seed=s) for s in (4, 4)]
+    # the weight cache changes the cost of a decision, never its result
+    monkeypatch.setattr(dp, "CACHE_FROM", 0)
+    runs.append(simulate(sc, "dec-plus", robots=6, latency=latency, seed=4))
+    a = runs[0]
+    for b in runs[1:]:
+        np.testing.assert_array_equal(a.done_by, b.done_by)
+        np.testing.assert_array_equal(a.done_time, b.done_time)
+    done = a.done_by >= 0
+    assert (a.done_time[done] <= sc.tasks.deadline[done] + 1e-9).all()
+    if latency == 0:
+        assert a.conflicts == 0  # no task is held by two robots
+    delivered = [s.task for route in a.routes for s in route if s.delivered]
+    assert len(delivered) == len(set(delivered)) == done.sum()
+    for route in a.routes:
+        assert all(s.range_left_km >= -1e-6 for s in route)  # never out of range
+        assert all(s.payload >= 0 for s in route)
+
+
+@pytest.mark.parametrize(
+    ("shape", "seed", "robots"), [("flood", 0, 5), ("urgent", 0, 5), ("villages", 1, 10)]
+)
+def test_at_least_dec_on_tuned_cases(shape, seed, robots):
+    sc = generate_shape(shape, 200, seed)
+    dec = simulate(sc, "dec", robots=robots).completion_rate
+    plus = simulate(sc, "dec-plus", robots=robots).completion_rate
+    assert plus >= dec
+
+
+def test_ungated_urgency_collapses_an_overloaded_fleet():
+    # why the gate exists: 3 robots cannot serve 200 victims; urgency alone costs throughput
+    sc = generate_shape("flood", 200, 2)
+    gated = simulate(sc, "dec-plus", robots=3).completion_rate
+    ungated = simulate(sc, dp_method(load_knee=1e6), robots=3).completion_rate
+    assert ungated < gated
+
+
+def dp_method(**options):
+    from mission.methods import make_method
+
+    return make_method("dec-plus", **options)
+
+
+def test_bad_option_is_a_one_line_error(capsys):
+    argv = ["simulate", "--generate", "20", "--robots", "2", "--method", "dec-plus"]
+    assert main([*argv, "--method-option", "urgency=-1"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "PlusParams.urgency is -1" in err
+    assert main([*argv, "--json", "--no-routes"]) == 0
+    assert json.loads(capsys.readouterr().out)["method"] == "dec-plus"
