@@ -264,7 +264,10 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
         "--method",
         choices=sorted(METHODS),
         default="dec",
-        help="dec: Dec-MRTA (maximum weight matching); rnd: RND-Feas (random feasible task); "
+        help="dec: Dec-MRTA (maximum weight matching); dec-plus: Dec-MRTA's matching with "
+        "sortie-aware incentives and deadline urgency gated by the fleet's load (options: "
+        "--method-option urgency=4 etc., allocator.decision_plus.PlusParams); "
+        "rnd: RND-Feas (random feasible task); "
         "ilp: the paper's centralized ILP (HiGHS; small cases; --method-option time_limit=S); "
         "vrp: OR-Tools multi-trip routing (--method-option time_limit=S, 60 if not given) "
         "(default: dec)",
