@@ -159,3 +159,20 @@ def test_bad_option_is_a_one_line_error(capsys):
     assert "\n" not in err and "PlusParams.urgency is -1" in err
     assert main([*argv, "--json", "--no-routes"]) == 0
     assert json.loads(capsys.readouterr().out)["method"] == "dec-plus"
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.integers(0, 10_000), st.integers(9, 14), st.integers(45, 90), st.integers(1, 4))
+def test_pruned_matching_is_feasible_and_falls_back_to_the_exact_one(seed, m, n, top):
+    robots, tasks = _state(seed, m, n)
+    pruned, exact = PlusParams(top=top), PlusParams(top=0)
+    for r in range(m):
+        rid = int(robots.ids[r])
+        a = decide_plus(rid, robots, tasks, P, pruned)
+        assert a == decide_plus(rid, robots, tasks, P, pruned)
+        if a.task_id is None:
+            # left without a task on the pruned bigraph, the exact matching decides
+            assert decide_plus(rid, robots, tasks, P, exact).task_id is None
+        else:
+            i = int(np.flatnonzero(tasks.ids == a.task_id)[0])
+            assert feasible_row(robots, r, tasks, P)[i]
