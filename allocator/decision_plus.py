@@ -57,10 +57,11 @@ class PlusParams:
         matching cheaper; 15 costs about 1.8x dec at 100 x 1000 instead of 2.5x,
         with n1000_run_1 within 0.01 of the default.
     top : int, default 8
-        The matching is first solved on the union of every robot's `top` best
-        tasks, and exactly only when that leaves the deciding robot without a task
-        (0: always exactly). The boost makes robots compete for the same urgent
-        tasks, which made the exact solve 3x slower than on Eq. (1)'s weights;
+        With at least 4 `top` robots, the matching is first solved on the union of
+        every robot's `top` best tasks, and exactly only when that leaves the
+        deciding robot without a task (0: always exactly). The boost makes robots
+        compete for the same urgent tasks, which made the exact solve 3x slower
+        than on Eq. (1)'s weights;
         8 keeps the decision at about dec's cost at 100 x 1000, with n1000_run_1
         within 0.005 of the exact matching.
     """
@@ -195,7 +196,8 @@ def _own_match(w: np.ndarray, k: int, top: int) -> int:
     k is left without a column there is the exact matching solved.
     """
     m, n = w.shape
-    if top <= 0 or n <= 3 * m or top >= m:
+    # with few robots the exact solve is cheap, and `top` of their tasks too few
+    if top <= 0 or n <= 3 * m or 4 * top > m:
         return int(_match_positive(w, presorted=True)[k])
     # each row's `top`-th largest weight, exactly: the sampled estimate of the exact
     # matching's pruning keeps most columns at this small a share

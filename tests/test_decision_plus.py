@@ -162,7 +162,7 @@ def test_bad_option_is_a_one_line_error(capsys):
 
 
 @settings(max_examples=25, deadline=None)
-@given(st.integers(0, 10_000), st.integers(9, 14), st.integers(45, 90), st.integers(1, 4))
+@given(st.integers(0, 10_000), st.integers(9, 14), st.integers(45, 90), st.integers(1, 2))
 def test_pruned_matching_is_feasible_and_falls_back_to_the_exact_one(seed, m, n, top):
     robots, tasks = _state(seed, m, n)
     pruned, exact = PlusParams(top=top), PlusParams(top=0)
