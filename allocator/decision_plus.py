@@ -61,9 +61,8 @@ class PlusParams:
         every robot's `top` best tasks, and exactly only when that leaves the
         deciding robot without a task (0: always exactly). The boost makes robots
         compete for the same urgent tasks, which made the exact solve 3x slower
-        than on Eq. (1)'s weights;
-        8 keeps the decision at about dec's cost at 100 x 1000, with n1000_run_1
-        within 0.005 of the exact matching.
+        than on Eq. (1)'s weights; 8 keeps the decision at about dec's cost at
+        100 x 1000, with n1000_run_1 at 50 and 100 robots unchanged.
     """
 
     urgency: float = 4.0
