@@ -54,8 +54,8 @@ class PlusParams:
     peers_within : float, default inf
         Only peers next free within this many minutes of the deciding robot take
         part in its matching (inf: all, as in the paper). Fewer rows make the
-        matching cheaper; 15 costs about 1.8x dec at 100 x 1000 instead of 2.5x,
-        with n1000_run_1 within 0.01 of the default.
+        matching cheaper (with ``top=0``, 15 cost 1.8x dec at 100 x 1000 instead
+        of 2.5x, with n1000_run_1 within 0.01); `top` is the cheaper lever.
     top : int, default 8
         With at least 4 `top` robots, the matching is first solved on the union of
         every robot's `top` best tasks, and exactly only when that leaves the
