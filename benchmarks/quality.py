@@ -143,7 +143,7 @@ def summary(rows: list[dict]) -> dict:
 def markdown(rows: list[dict], meta: dict) -> str:
     lines = [
         f"On-time completion, static, same simulator; vrp: OR-Tools {meta['vrp_time_limit_s']:g} s "
-        "per case (`cached`: reused from benchmarks/results/vrp_cache.json, same inputs).",
+        f"per case (`cached`: reused from {meta['vrp_cache']}, same inputs).",
         "",
         "| case | set | tasks | robots | dec | dec-plus | rnd | vrp | plus − dec | plus / vrp |",
         "| --- | --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: | ---: |",
@@ -164,6 +164,14 @@ def markdown(rows: list[dict], meta: dict) -> str:
             f"{v['vrp']:.3f} | {v['plus_below_dec']} | {v['plus_below_95pct_vrp']} |"
         )
     return "\n".join(lines) + "\n"
+
+
+def _shown(path: Path) -> str:
+    """`path` relative to the repository when it is inside it."""
+    try:
+        return str(path.resolve().relative_to(RESULTS.parents[1]))
+    except ValueError:
+        return str(path)
 
 
 def _positive(text: str) -> float:
@@ -233,7 +241,11 @@ def main(argv: list[str] | None = None) -> int:
             file=sys.stderr,
             flush=True,
         )
-    meta = {"vrp_time_limit_s": args.vrp_time_limit, "summary": summary(rows)}
+    meta = {
+        "vrp_time_limit_s": args.vrp_time_limit,
+        "vrp_cache": _shown(cache_path),
+        "summary": summary(rows),
+    }
     result = {**meta, "rows": rows}
     (args.out / "quality.json").write_text(json.dumps(result, indent=1))
     (args.out / "quality.md").write_text(markdown(rows, meta))
