@@ -147,3 +147,25 @@ def test_a_divert_refused_on_the_ground_takes_the_ground_path():
     else:
         raise AssertionError("a divert refused in flight must not be ignored")
     assert flying.calls == ["reposition"]
+
+
+def test_a_caller_that_knows_the_vehicle_flies_gets_the_divert_whatever_the_telemetry():
+    # At speedup 200 on a lossy link the 1 Hz heartbeat and landed state can lag a
+    # whole sortie: the agent, which has just had a kit released, knows better.
+    from uav_bridge.mission_items import build_mission
+    from uav_bridge.takeover import take_over
+
+    class Diverts(_LandedVehicle):
+        def reposition(self, *a):
+            self.calls.append("reposition")
+
+    stale = Diverts(armed=False)  # the last heartbeat: disarmed, on the ground
+    stale.telemetry.airborne = False
+    mission = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=False)
+    take_over(stale, mission, start_seq=0, in_flight=True)
+    assert stale.calls[:2] == ["reposition", "upload"]
+    assert stale.calls[-1] == ("start", 0, False)  # started in flight: no arming
+    ground = Diverts(armed=False)
+    ground.telemetry.airborne = False
+    take_over(ground, mission, start_seq=0)
+    assert ground.calls[0] == "upload"  # without the hint: the ground path

@@ -205,6 +205,7 @@ class FlightMixin:
                     now,
                     trigger,
                     pos,
+                    in_flight=True,
                 )
             return
         d = math.hypot(notice.x_km - pos[0], notice.y_km - pos[1])
@@ -216,6 +217,7 @@ class FlightMixin:
             pos,
             d,
             after_release=after_release,
+            in_flight=airborne,
         )
 
     def adopt_flight(self, items, releases: dict[int, int], task: int, next_task, notice) -> None:
@@ -277,6 +279,7 @@ class FlightMixin:
         *,
         queued: int | None = None,
         after_release: bool = False,
+        in_flight: bool = False,
     ):
         """Make `mission` (for `task`, then `queued`, on board too) the one flown
         (:func:`~uav_bridge.takeover.take_over`)."""
@@ -310,6 +313,7 @@ class FlightMixin:
                 mission,
                 start_seq=mission.release_of(task) - 1 if queued is not None else first,
                 choose=choose if queued is not None else None,
+                in_flight=in_flight or queued is not None,
             )
         except VehicleError as exc:
             self._record("mission_uploaded", task=task, ok=False, error=str(exc))

@@ -122,6 +122,7 @@ def take_over(
     choose: Callable[[], int] | None = None,
     verify: bool = True,
     arm_timeout: float = 30.0,
+    in_flight: bool = False,
     **upload_options,
 ) -> TakeoverReport:
     """Make `mission` the one `vehicle` flies, from item `start_seq`.
@@ -145,6 +146,14 @@ def take_over(
         flight the vehicle holds its course in the guided mode meanwhile.
     arm_timeout : float
         Seconds to keep retrying arming while pre-arm checks refuse.
+    in_flight : bool, default False
+        The caller knows the vehicle is in the air (it has just released a kit):
+        the in-flight path is taken even if the telemetry still says "landed".
+        At speedup 200 on a lossy link the 1 Hz HEARTBEAT and EXTENDED_SYS_STATE
+        can lag a whole sortie (seen: the ground path taken for a flying PX4,
+        which flew the new mission from its first item at once, a second kit).
+        A vehicle that has landed after all refuses the divert and takes the
+        ground path.
     **upload_options
         Passed to :meth:`~uav_bridge.Vehicle.upload_mission` (``retries``, ``progress``...).
 
@@ -154,7 +163,7 @@ def take_over(
         As :meth:`~uav_bridge.Vehicle.upload_mission` and :meth:`~uav_bridge.Vehicle.command`;
         a :class:`~uav_bridge.mission_check.MissionCheckError` before anything is sent.
     """
-    flying = vehicle.telemetry.airborne
+    flying = in_flight or vehicle.telemetry.airborne
     ardupilot = mission.autopilot == "ardupilot"
     if not 0 <= start_seq < len(mission):
         raise ValueError(f"start_seq {start_seq} is not an item of a {len(mission)}-item mission")
