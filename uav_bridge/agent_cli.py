@@ -369,12 +369,19 @@ def _cmd_watch(args: argparse.Namespace) -> int:
     import math
 
     from uav_bridge.peers import PeerView
+    from uav_bridge.web_cli import open_web
 
-    with open_bus(args, None) as bus:
+    if args.web is not None and args.depot is None:
+        raise ValueError(
+            "--web needs --depot LAT,LON: positions on the swarm's bus are km from its depot"
+        )
+    with open_web(args) as server, open_bus(args, None) as bus:
         view = PeerView(0, peer_timeout_s=math.inf)
         bus.subscribe(view.receive)
         bus.on_peer_lost(lambda agent: view.lose(agent, 0.0))
         bus.catch_up(CATCH_UP_S)
+        if server is not None:
+            _serve_view(server, bus, view, args)
         end = None if args.duration is None else time.monotonic() + args.duration
         tty = sys.stdout.isatty()
         shown = 0
@@ -389,6 +396,23 @@ def _cmd_watch(args: argparse.Namespace) -> int:
             time.sleep(args.interval)
             # Peers do not forward each other's messages: ask them what they know.
             bus.catch_up(min(1.0, args.interval))
+
+
+def _serve_view(server, bus, view, args: argparse.Namespace) -> None:
+    """The live map of a swarm this process does not fly, from its peer view alone."""
+    from mission.geodesy import LocalFrame
+    from uav_bridge.web_state import state_from_view
+
+    frame = LocalFrame(*args.depot)
+
+    def source() -> dict:  # on the server's broadcaster thread
+        now = 0.0
+        if bus.mission_start is not None and bus.speedup:
+            now = (time.time() - bus.mission_start) * bus.speedup / 60.0
+        return state_from_view(view, frame, now, args.horizon, tiles=args.tiles)
+
+    view.on_change(server.wake)  # a delivery or a vehicle lost: at once
+    server.attach(source)
 
 
 def _add_watch(sub) -> None:
@@ -415,6 +439,23 @@ def _add_watch(sub) -> None:
         type=non_negative,
         metavar="S",
         help="stop after S seconds (0: one table) (default: until Ctrl-C)",
+    )
+    from uav_bridge.web_cli import add_web_options
+
+    add_web_options(p)
+    p.add_argument(
+        "--depot",
+        type=lat_lon,
+        metavar="LAT,LON",
+        help="the swarm's depot, for the live map (positions on the bus are km from it) "
+        "(default: none; needed with --web)",
+    )
+    p.add_argument(
+        "--horizon",
+        type=positive,
+        default=300.0,
+        metavar="MIN",
+        help="mission minutes the live map's timeline spans (default: 300)",
     )
     p.set_defaults(func=_cmd_watch)
 
