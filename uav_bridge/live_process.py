@@ -378,6 +378,7 @@ def merge_summaries(
         "silent_margin_min": docs[0]["live"]["silent_margin_min"] if docs else 0.0,
         "duplicates": [x for d in docs for x in d["live"]["duplicates"]],
         "rejected": [x for d in docs for x in d["live"]["rejected"]],
+        "down": [x for d in docs for x in d["live"].get("down", [])],
         "confirmed": {k: sum(d["live"]["confirmed"][k] for d in docs) for k in confirmed_keys},
         "dropped": _sum_dicts([d["live"]["dropped"] for d in docs]),
         "yields": total("yields"),
