@@ -169,3 +169,27 @@ def test_a_caller_that_knows_the_vehicle_flies_gets_the_divert_whatever_the_tele
     ground.telemetry.airborne = False
     take_over(ground, mission, start_seq=0)
     assert ground.calls[0] == "upload"  # without the hint: the ground path
+
+
+def test_a_divert_refused_with_stale_telemetry_waits_for_a_fresh_heartbeat():
+    # The last heartbeat (a sortie old at speedup 200) says armed and in the air,
+    # and the "Reposition denied: disarmed" text was lost: the next heartbeat says
+    # disarmed, so the vehicle takes the ground path instead of being retired.
+    from uav_bridge.mission_items import build_mission
+    from uav_bridge.takeover import take_over
+
+    stale = _LandedVehicle(armed=True)
+    stale.telemetry.last_statustext = None
+    stale.telemetry.last_heartbeat = 1.0
+
+    def heartbeat_disarmed():
+        stale.telemetry.armed = False
+        stale.telemetry.last_heartbeat = 2.0
+
+    timer = threading.Timer(0.3, heartbeat_disarmed)
+    timer.start()
+    mission = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=False)
+    report = take_over(stale, mission, start_seq=0)
+    timer.join()
+    assert stale.calls == ["reposition", "upload", ("start", 0, True)]
+    assert report.old_stopped == report.acked

@@ -48,6 +48,8 @@ __all__ = ["TakeoverReport", "take_over"]
 
 #: Wall seconds to wait for MISSION_CURRENT to show the item set as current.
 CURRENT_TIMEOUT_S = 3.0
+#: Wall seconds to wait for a fresh HEARTBEAT after a refused divert (1 Hz, lossy).
+FRESH_HEARTBEAT_S = 2.5
 
 
 @dataclass(frozen=True)
@@ -108,10 +110,28 @@ def _landed_meanwhile(vehicle) -> bool:
     """A divert refused because the vehicle is on the ground after all: on a
     lossy link "airborne" can be a few seconds old (seen in ``mrta demo`` at 20 %
     loss: landed at the depot, PX4 refused DO_REPOSITION, "Reposition denied:
-    disarmed", and the vehicle was retired for the rest of the run)."""
+    disarmed", and the vehicle was retired for the rest of the run). When the
+    telemetry still says armed and in the air, a fresh HEARTBEAT is waited for
+    (:data:`FRESH_HEARTBEAT_S`): at speedup 200 the last one can be a sortie old and
+    the STATUSTEXT that says why lost (seen at 20 % loss)."""
+
+    def landed(t) -> bool:
+        text = (t.last_statustext or "").lower()
+        return not t.armed or not t.airborne or ("denied" in text and "disarmed" in text)
+
     t = vehicle.telemetry
-    text = (t.last_statustext or "").lower()
-    return not t.armed or not t.airborne or ("denied" in text and "disarmed" in text)
+    if landed(t):
+        return True
+    since = getattr(t, "last_heartbeat", None)
+    if since is None:
+        return False
+    deadline = time.monotonic() + FRESH_HEARTBEAT_S
+    while time.monotonic() < deadline:
+        t = vehicle.telemetry
+        if t.last_heartbeat > since:
+            return not t.armed  # the heartbeat's own word, fresh
+        time.sleep(0.02)
+    return False
 
 
 def take_over(
