@@ -252,6 +252,8 @@ def _battery_reset(v: Vehicle, c: Command, now: float):
 
 
 def _set_current(v: Vehicle, c: Command, now: float):
+    if not v.flavour.set_current_command:
+        return UNSUPPORTED, None
     seq = _int(c.params[0], -1)
     if not v.flight.set_current(seq):
         return _refuse(v, f"Set current denied: no mission item {seq}")

@@ -168,6 +168,9 @@ class Flavour:
         DO_GRIPPER grab command (or the stub's refill API).
     battery_reset : bool
         MAV_CMD_BATTERY_RESET is supported (ArduPilot; PX4 answers UNSUPPORTED).
+    set_current_command : bool
+        MAV_CMD_DO_SET_MISSION_CURRENT is supported (ArduPilot; PX4 SIH SITL
+        answers UNSUPPORTED, seen; the MISSION_SET_CURRENT message is taken by both).
     servo_gripper : bool
         ArduPilot's servo gripper reports its state in STATUSTEXT ("Gripper
         load releasing", then "... released" once the servo has moved) and a
@@ -213,6 +216,7 @@ class Flavour:
     disarm_resets_mission: bool = False
     refills_on_ground: bool = True
     battery_reset: bool = False
+    set_current_command: bool = False
     servo_gripper: bool = False
     signing: bool = False
     battery: BatteryPack = field(default_factory=BatteryPack)
@@ -314,6 +318,7 @@ ARDUPILOT = Flavour(
     disarm_resets_mission=True,
     refills_on_ground=False,
     battery_reset=True,
+    set_current_command=True,
     servo_gripper=True,
     signing=True,
     battery=SITL_COPTER_PACK,

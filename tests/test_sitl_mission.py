@@ -423,6 +423,23 @@ def test_real_mismatch_fails_naming_the_item(request, autopilot):
     assert "vehicle holds" in same_mission(items[:-1], got, autopilot=autopilot)
 
 
+def test_set_current_by_command_as_the_autopilot_answers(backend):
+    # The stub answers DO_SET_MISSION_CURRENT as each SITL does: ArduCopter takes it
+    # (the bridge's take-over in flight uses it), PX4 SIH answers UNSUPPORTED.
+    from uav_bridge.vehicle import CommandError
+
+    vehicle = backend.vehicle
+    mission = build_mission(_targets(2), autopilot=backend.autopilot, depot=DEPOT)
+    vehicle.upload_mission(mission)
+    if backend.autopilot == "ardupilot":
+        since = vehicle.tracker.current_reports
+        vehicle.set_current_item(2)
+        assert vehicle.wait_mission_current(2, 5.0, since=since)
+    else:
+        with pytest.raises(CommandError, match="MAV_RESULT_UNSUPPORTED"):
+            vehicle.set_current_item(2)
+
+
 # ------------------------------------------------------------------------ mrta upload / download
 
 

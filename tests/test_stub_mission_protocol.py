@@ -254,9 +254,11 @@ def test_set_current_by_message_and_by_command(px4):
     c.mav.mission_set_current_send(1, 1, 2)
     cur = c.recv("MISSION_CURRENT", cond=lambda m: m.seq == 2)
     assert cur is not None and cur.total == 4
-    assert c.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1) == mavlink.MAV_RESULT_ACCEPTED
-    assert swarm.state(1).current_seq == 1
-    assert c.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 9) == mavlink.MAV_RESULT_DENIED
+    # PX4 SIH SITL has no DO_SET_MISSION_CURRENT (test_sitl_mission.py); ArduPilot's
+    # is tested in test_stub_ardupilot_flight.py.
+    unsupported = mavlink.MAV_RESULT_UNSUPPORTED
+    assert c.command(mavlink.MAV_CMD_DO_SET_MISSION_CURRENT, 1) == unsupported
+    assert swarm.state(1).current_seq == 2
 
 
 def test_upload_and_download_under_30_percent_loss_each_way():
