@@ -194,6 +194,7 @@ _REQUIRED = {
     "run": ["--connect", "udpin:127.0.0.1:14550", "--tasks", "t.csv"],
     "stub": [],
     "agent": ["--connect", "udpin:127.0.0.1:14550"],
+    "watch": ["--peer", "tcp/127.0.0.1:7447"],
 }
 
 
@@ -207,6 +208,7 @@ def test_every_lat_lon_option_takes_a_negative_first_number():
         ("run", "--depot"),
         ("stub", "--home"),
         ("agent", "--depot"),
+        ("watch", "--depot"),
     }  # a new one: add it to _REQUIRED
     for command, option, dest in found:
         for words in ([option, "-35.36,149.16"], [f"{option}=-35.36,149.16"]):
