@@ -141,6 +141,33 @@ def allocate(robots: Robots, tasks: Tasks, params: IncentiveParams | None = None
     return Allocation(match, graph)
 
 
+def _own_row(
+    robot_id: int, robots: Robots, tasks: Tasks, p: IncentiveParams
+) -> tuple[int, Decision | None, np.ndarray | None, np.ndarray | None]:
+    """The deciding robot's index; its decision when it has nothing to match (no
+    payload, no range, no feasible task of positive incentive); the tasks' depot
+    distances and its finish time at each (None without payload or range).
+
+    Its own row first: a robot with no edge of positive incentive need not
+    build the m x n graph of the whole swarm.
+    """
+    where = np.flatnonzero(robots.ids == robot_id)
+    if where.size == 0:
+        raise ValueError(f"robot_id {robot_id} is not among robots.ids")
+    r = int(where[0])
+    if robots.payload[r] <= 0:
+        return r, Decision(robot_id, None, Reason.NO_PAYLOAD), None, None
+    if robots.range_left[r] <= p.epsilon:
+        return r, Decision(robot_id, None, Reason.NO_RANGE), None, None
+    d0 = _shared_depot_distance(robots, tasks)
+    finish, excess = _row(robots, r, tasks, p, d0)
+    in_time = finish <= tasks.deadline
+    if not (in_time & (excess > 0)).any():
+        why = Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
+        return r, Decision(robot_id, None, why), d0, finish
+    return r, None, d0, finish
+
+
 def decide(
     robot_id: int, robots: Robots, tasks: Tasks, params: IncentiveParams | None = None
 ) -> Decision:
@@ -187,24 +214,10 @@ def decide(
     .. [1] P. Ghassemi, D. DePauw, S. Chowdhury, "Decentralized Dynamic Task
        Allocation in Swarm Robotic Systems for Disaster Response", Algorithm 1.
     """
-    where = np.flatnonzero(robots.ids == robot_id)
-    if where.size == 0:
-        raise ValueError(f"robot_id {robot_id} is not among robots.ids")
-    r = int(where[0])
     p = params if params is not None else DEFAULT_PARAMS
-    if robots.payload[r] <= 0:
-        return Decision(robot_id, None, Reason.NO_PAYLOAD)
-    if robots.range_left[r] <= p.epsilon:
-        return Decision(robot_id, None, Reason.NO_RANGE)
-    # Its own row first: a robot with no edge of positive incentive need not
-    # build the m x n graph of the whole swarm.
-    d0 = _shared_depot_distance(robots, tasks)
-    finish, excess = _row(robots, r, tasks, p, d0)
-    in_time = finish <= tasks.deadline
-    if not (in_time & (excess > 0)).any():
-        return Decision(
-            robot_id, None, Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
-        )
+    r, idle, d0, finish = _own_row(robot_id, robots, tasks, p)
+    if idle is not None:
+        return idle
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     # Rows of robots whose state is as at an earlier decision are reused (exactly);
     # on small arrays the bookkeeping costs more than the arithmetic it saves.

@@ -15,8 +15,8 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order
-from .incentive import DEFAULT_PARAMS, _row, _shared_depot_distance
+from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _own_row
+from .incentive import DEFAULT_PARAMS
 from .matching import _match_positive
 from .state import IncentiveParams, Robots, Tasks
 from .weight_cache import WeightCache, _state
@@ -298,23 +298,11 @@ def decide_plus(
     .. [4] C. D. Locke, "Best-effort decision making for real-time scheduling",
        PhD thesis, Carnegie Mellon University, 1986.
     """
-    where = np.flatnonzero(robots.ids == robot_id)
-    if where.size == 0:
-        raise ValueError(f"robot_id {robot_id} is not among robots.ids")
-    r = int(where[0])
     p = params if params is not None else DEFAULT_PARAMS
     q = plus if plus is not None else DEFAULT_PLUS
-    if robots.payload[r] <= 0:
-        return Decision(robot_id, None, Reason.NO_PAYLOAD)
-    if robots.range_left[r] <= p.epsilon:
-        return Decision(robot_id, None, Reason.NO_RANGE)
-    d0 = _shared_depot_distance(robots, tasks)
-    finish, excess = _row(robots, r, tasks, p, d0)
-    in_time = finish <= tasks.deadline
-    if not (in_time & (excess > 0)).any():
-        return Decision(
-            robot_id, None, Reason.NO_RANGE if in_time.any() else Reason.NO_FEASIBLE_TASK
-        )
+    r, idle, d0, finish = _own_row(robot_id, robots, tasks, p)
+    if idle is not None:
+        return idle
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]
