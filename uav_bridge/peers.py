@@ -53,6 +53,7 @@ __all__ = [
     "beaten",
     "decode",
     "encode",
+    "stamped",
 ]
 
 ACTIVE, LOST, RETIRED = "active", "lost", "retired"
@@ -281,6 +282,20 @@ class PeerView:
             return out
 
 
+def stamped(
+    message: PeerState | Iterable[TaskNotice], stamp: int
+) -> PeerState | list[TaskNotice]:
+    """`message` as a bus sends it: a claim (or next claim) without a stamp gets
+    `stamp`, the sender's clock at sending (the conflict rule of :func:`beaten`)."""
+    if not isinstance(message, PeerState):
+        return list(message)
+    if message.claim is not None and message.claim_stamp == 0:
+        message = replace(message, claim_stamp=stamp)
+    if message.next_claim is not None and message.next_claim_stamp == 0:
+        message = replace(message, next_claim_stamp=stamp)
+    return message
+
+
 class PeerBus:
     """The interface agents talk through: publish bytes, receive everyone's.
 
@@ -342,14 +357,8 @@ class InProcessBus(PeerBus):
         with self._lock:
             self.messages += 1
             stamp = self.messages
-            if isinstance(message, PeerState):
-                if message.claim is not None and message.claim_stamp == 0:
-                    message = replace(message, claim_stamp=stamp)
-                if message.next_claim is not None and message.next_claim_stamp == 0:
-                    message = replace(message, next_claim_stamp=stamp)
-                data = encode(message)
-            else:
-                data = encode(list(message))
+            message = stamped(message, stamp)
+            data = encode(message)
             targets = [s for s in self._subscribers if not self._rng.random() < self.loss]
             self.bytes += len(data)
             if self.latency_s == 0:

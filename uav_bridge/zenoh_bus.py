@@ -42,10 +42,9 @@ import random
 import re
 import threading
 from collections.abc import Callable, Iterable, Sequence
-from dataclasses import replace
 from pathlib import Path
 
-from uav_bridge.peers import PeerBus, PeerState, TaskNotice, decode, encode
+from uav_bridge.peers import PeerBus, PeerState, TaskNotice, decode, encode, stamped
 
 __all__ = ["ENDPOINT", "LamportClock", "ZenohBus", "check_endpoint"]
 
@@ -251,15 +250,8 @@ class ZenohBus(PeerBus):
 
     def publish(self, message: PeerState | Iterable[TaskNotice]) -> int:
         stamp = self.clock.tick()
-        if isinstance(message, PeerState):
-            if message.claim is not None and message.claim_stamp == 0:
-                message = replace(message, claim_stamp=stamp)
-            if message.next_claim is not None and message.next_claim_stamp == 0:
-                message = replace(message, next_claim_stamp=stamp)
-            data = encode(message)
-        else:
-            message = list(message)
-            data = encode(message)
+        message = stamped(message, stamp)
+        data = encode(message)
         self._keep(message)
         with self._lock:
             self.messages += 1
