@@ -274,6 +274,34 @@ def test_ctrl_c_during_start_up_is_one_line_and_exit_130(tmp_path, argv, wait_fo
     assert not [c for c in peer.commands if c.command != mavlink.MAV_CMD_SET_MESSAGE_INTERVAL]
 
 
+def test_an_import_broken_by_ctrl_c_is_an_interruption_too(monkeypatch, capsys):
+    # Seen in CI: SIGINT inside scipy's HiGHS module init comes out as
+    # "ImportError: initialization failed" chained to the KeyboardInterrupt.
+    from uav_bridge import cli
+
+    def broken_import():
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt as exc:
+            raise ImportError("initialization failed") from exc
+
+    monkeypatch.setattr(cli, "build_parser", broken_import)
+    monkeypatch.setattr(cli, "_settle_interrupt", lambda: None)  # keep pytest's own SIGINT
+    assert cli.main(["simulate"]) == 130
+    assert capsys.readouterr().err == "mrta: interrupted\n"
+
+
+def test_an_import_error_of_its_own_is_not_taken_for_an_interruption(monkeypatch):
+    from uav_bridge import cli
+
+    def broken_import():
+        raise ImportError("no module named foo")
+
+    monkeypatch.setattr(cli, "build_parser", broken_import)
+    with pytest.raises(ImportError, match="foo"):
+        cli.main(["simulate"])
+
+
 @pytest.mark.skipif(not Path("/dev/full").exists(), reason="no /dev/full on this system")
 def test_summary_goes_to_stderr_when_stdout_fails():
     with open("/dev/full", "w") as full:

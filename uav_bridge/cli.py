@@ -66,6 +66,25 @@ def _settle_interrupt() -> None:
         signal.signal(signal.SIGINT, signal.SIG_DFL)
 
 
+def _from_interrupt(exc: BaseException) -> bool:
+    """Whether ``exc`` was raised because of a Ctrl-C: an extension module whose
+    initialisation is interrupted (scipy's HiGHS, for one) re-raises the
+    KeyboardInterrupt as ``ImportError: initialization failed`` chained to it."""
+    seen: set[int] = set()
+    while exc is not None and id(exc) not in seen:
+        if isinstance(exc, KeyboardInterrupt):
+            return True
+        seen.add(id(exc))
+        exc = exc.__cause__ or exc.__context__
+    return False
+
+
+def _interrupted() -> int:
+    _settle_interrupt()
+    print("mrta: interrupted", file=sys.stderr)
+    return 130
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = None
     try:
@@ -81,13 +100,15 @@ def main(argv: Sequence[str] | None = None) -> int:
             return 2
         return int(args.func(args) or 0)
     except KeyboardInterrupt:
-        _settle_interrupt()
-        print("mrta: interrupted", file=sys.stderr)
-        return 130
+        return _interrupted()
     except BrokenPipeError:
         # The reader (``| head``) has gone: it had what it wanted. Silence the flush at exit.
         sys.stdout = open(os.devnull, "w")
         return 0
+    except ImportError as exc:
+        if _from_interrupt(exc):
+            return _interrupted()
+        raise
     except (ValueError, OSError, TimeoutError) as exc:
         # Bad input, unreachable vehicles, missing files: one line, no traceback.
         command = f"mrta {args.command}" if args is not None else "mrta"
