@@ -121,11 +121,11 @@ def _notice(tid: int, x: float, y: float) -> TaskNotice:
     return TaskNotice(tid, x, y, deadline_min=300.0)
 
 
-def _setup(tasks, *, lead_min: float = 2.0):
+def _setup(tasks, *, lead_min: float = 2.0, vehicle=None):
     bus = InProcessBus()
     ground = PeerView(0)
     bus.subscribe(ground.receive)
-    vehicle = ScriptedVehicle()
+    vehicle = vehicle or ScriptedVehicle()
     agent = Agent(vehicle, bus, FRAME, MissionClock(1.0), AgentConfig(lead_min=lead_min))
     bus.publish([_notice(*t) for t in tasks])
     return bus, ground, vehicle, agent
@@ -401,6 +401,64 @@ def test_a_mission_that_never_takes_off_hands_both_tasks_back_and_flies_again(mo
     # back in the pool, and decided again from the ground: a mission with a take-off
     assert agent.state == "to_task" and agent.task in (1, 2) and len(vehicle.uploads) == 3
     assert vehicle.uploads[-1].items[0].command == 22  # MAV_CMD_NAV_TAKEOFF
+
+
+class _LandsBeforeTheDivert(ScriptedVehicle):
+    """The vehicle released A, flew home and landed before the lead point's divert
+    came (speedup 200, 20 % loss); A's release reports were lost. It refuses the
+    divert as PX4 does, and answers a request for MISSION_CURRENT with its item
+    now (`current`)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.current: int | None = None
+        self.tracker = SimpleNamespace(current_reports=0, snapshot=lambda: self.telemetry)
+
+    def reposition(self, lat: float, lon: float, alt: float) -> None:
+        from uav_bridge.vehicle import CommandError
+
+        self.starts.append("reposition refused")
+        self.place(0.0, 0.0, on_ground=True)  # disarmed at the depot
+        raise CommandError("vehicle 1: MAV_CMD_DO_REPOSITION refused: MAV_RESULT_DENIED", 2)
+
+    def request_message(self, msg_id: int) -> None:
+        self.telemetry = replace(self.telemetry, mission_current=self.current)
+        self.tracker.current_reports += 1
+
+    def wait_mission_current(self, seq: int, timeout: float, since: int | None = None) -> bool:
+        return True  # started where asked (what is tested is what was uploaded)
+
+
+@pytest.mark.parametrize("released", [True, False])
+def test_a_vehicle_landed_before_the_lead_divert_flies_nothing_built_for_the_air(released):
+    # Seen at 20 % loss: the lead mission [A, release, B, ...] (no take-off) went
+    # up to a vehicle that had landed meanwhile; PX4 armed in AUTO.MISSION and flew
+    # it from A, a second kit there. Now nothing goes up; B is handed back, A is
+    # settled from the vehicle's MISSION_CURRENT, and the agent decides again
+    # from the ground, with a take-off.
+    bus, ground, vehicle, agent = _setup([(1, 2.0, 0.0)], vehicle=_LandsBeforeTheDivert())
+    _fly_to_first(vehicle, agent)
+    old = vehicle.uploads[-1]
+    # Landed through the old mission's land item, or (not released) short of A.
+    vehicle.current = len(old.items) - 1 if released else old.release_of(1) - 1
+    bus.publish([_notice(2, 2.5, 0.0)])
+    vehicle.place(1.0, 0.0)  # inside the lead
+    agent._step()
+    assert len(vehicle.uploads) == 1 and "reposition refused" in vehicle.starts
+    assert agent.next_task is None
+    mine = ground.snapshot()[0][0]
+    assert mine.next_claim is None
+    assert [tid for tid, _ in agent.delivered] == ([1] if released else [])
+    agent._step()  # landed at the depot: idle; A handed back if it was not released
+    assert agent.state in ("idle", "to_task")
+    if not released:
+        assert any("without a report of task 1 released; handed back" in e for e in agent.events)
+    for _ in range(3):
+        agent._step()
+    # Decided again from the ground: a mission with a take-off, never A twice.
+    assert len(vehicle.uploads) == 2 and vehicle.uploads[-1].items[0].command == 22
+    flown = set(vehicle.uploads[-1].release_seq.values())
+    assert flown == ({2} if released else {1}) or (not released and 1 in flown)
 
 
 @pytest.mark.parametrize("upload_s, fires", [(0.0, False), (0.2, True)])

@@ -129,14 +129,21 @@ class _LandedVehicle:
 
 def test_a_divert_refused_on_the_ground_takes_the_ground_path():
     from uav_bridge.mission_items import build_mission
-    from uav_bridge.takeover import take_over
+    from uav_bridge.takeover import LandedMeanwhile, take_over
     from uav_bridge.vehicle import CommandError
 
-    mission = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=False)
+    mission = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=True)
     landed = _LandedVehicle(armed=False)
     report = take_over(landed, mission, start_seq=0)
     assert landed.calls == ["reposition", "upload", ("start", 0, True)]  # armed, started
     assert report.old_stopped == report.acked  # nothing ran: it was on the ground
+    # A mission built for the air (no take-off) is not flown from the ground:
+    # PX4 would arm in AUTO.MISSION and fly it from its first item at once.
+    airborne = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=False)
+    landed = _LandedVehicle(armed=False)
+    with pytest.raises(LandedMeanwhile, match="landed before the divert"):
+        take_over(landed, airborne, start_seq=0)
+    assert landed.calls == ["reposition"]  # nothing uploaded
     # Still armed (in the air): the refusal is the vehicle's answer, not stale telemetry.
     flying = _LandedVehicle(armed=True)
     flying.telemetry.last_statustext = None
@@ -188,7 +195,7 @@ def test_a_divert_refused_with_stale_telemetry_waits_for_a_fresh_heartbeat():
 
     timer = threading.Timer(0.3, heartbeat_disarmed)
     timer.start()
-    mission = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=False)
+    mission = build_mission([(47.40, 8.55)], autopilot="px4", depot=DEPOT, on_ground=True)
     report = take_over(stale, mission, start_seq=0)
     timer.join()
     assert stale.calls == ["reposition", "upload", ("start", 0, True)]

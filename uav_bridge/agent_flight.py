@@ -44,9 +44,9 @@ from uav_bridge.agent_config import ARM_RETRY_S
 from uav_bridge.delivery import ReleaseWatch
 from uav_bridge.mission_items import Mission, build_mission
 from uav_bridge.naming import about_vehicle, without_vehicle
-from uav_bridge.old_progress import old_current
+from uav_bridge.old_progress import old_current, read_old_current
 from uav_bridge.peers import RETIRED
-from uav_bridge.takeover import take_over
+from uav_bridge.takeover import LandedMeanwhile, take_over
 
 __all__ = ["FlightMixin"]
 
@@ -315,6 +315,10 @@ class FlightMixin:
                 choose=choose if queued is not None else None,
                 in_flight=in_flight or queued is not None,
             )
+        except LandedMeanwhile as exc:
+            self._record("mission_uploaded", task=task, ok=False, error=str(exc))
+            self._landed_instead(old, task, queued)
+            return
         except VehicleError as exc:
             self._record("mission_uploaded", task=task, ok=False, error=str(exc))
             if race is not None:
@@ -362,6 +366,42 @@ class FlightMixin:
             self.lead_decisions += 1
             if race is not None:
                 self._deliver_raced(old, race, now)
+
+    def _landed_instead(self, old: _Flight | None, task, queued) -> None:
+        """The vehicle landed before the new mission could take over
+        (:class:`~uav_bridge.takeover.LandedMeanwhile`; nothing new went up).
+
+        The task claimed for the new mission is handed back (B at a lead point,
+        the task decided after a release otherwise); the old mission's task is
+        settled from a MISSION_CURRENT read now, which can only be the old
+        mission's (the one on board): past its release, the kit was dropped
+        there and its report lost. The landed vehicle is then handled as any
+        that lands (:meth:`Agent._step`): refilled and decided for from the
+        ground, with a take-off.
+        """
+        given_up = queued if queued is not None else task
+        if old is not None and given_up == old.task:
+            given_up = None
+        with self._pub_lock:
+            if queued is not None:
+                self.next_task, self.next_stamp = None, 0
+            elif task is not None:
+                self.task = None
+            self.flight = old
+            self._idle_version = None
+            self._publish()
+        self._log(
+            "landed before the next mission could take over"
+            + (f"; task {given_up} handed back" if given_up is not None else "")
+        )
+        if old is None or old.confirmed or old.task is None or old.watch is None:
+            return
+        read_old_current(self.vehicle, 0.1)
+        race = self._old_release(old)
+        if race is not None:
+            how, at = race
+            t = self.vehicle.telemetry
+            self._deliver(t, self._minute_at(at), how, at, decide=False)
 
     def _deliver_raced(self, old: _Flight, race: tuple[str, float], now: float) -> None:
         """The old mission released its task during the upload: that report counts."""

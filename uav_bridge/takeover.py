@@ -40,16 +40,32 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
+from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
 from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, Mission
 from uav_bridge.old_progress import read_old_current
 from uav_bridge.vehicle import CommandError, UploadReport
 
-__all__ = ["TakeoverReport", "take_over"]
+__all__ = ["LandedMeanwhile", "TakeoverReport", "take_over"]
 
 #: Wall seconds to wait for MISSION_CURRENT to show the item set as current.
 CURRENT_TIMEOUT_S = 3.0
 #: Wall seconds to wait for a fresh HEARTBEAT after a refused divert (1 Hz, lossy).
 FRESH_HEARTBEAT_S = 2.5
+
+
+class LandedMeanwhile(CommandError):
+    """The divert was refused because the vehicle has landed since, and the new
+    mission, built for a vehicle in the air, has no take-off: nothing was uploaded.
+
+    Flown from the ground it would be wrong on both autopilots: PX4 arms in
+    AUTO.MISSION and flies it from its first item at once, before the start that
+    skips a task already served (seen at 20 % loss in ``mrta demo``: a lead mission
+    [A, release, B, ...] for a vehicle that had released A, flown home and landed
+    before the divert came; a second kit over A); ArduPilot will not take off in
+    AUTO without a take-off item. The caller still has the old mission on board
+    (finished, or ended by a failsafe) and decides again from the ground.
+    """
 
 
 @dataclass(frozen=True)
@@ -134,6 +150,11 @@ def _landed_meanwhile(vehicle) -> bool:
     return False
 
 
+def _takes_off(mission: Mission) -> bool:
+    # Item 0 on PX4; ArduPilot's item 0 is home and the take-off is item 1.
+    return any(it.command == mavlink.MAV_CMD_NAV_TAKEOFF for it in mission.items[:2])
+
+
 def take_over(
     vehicle,
     mission: Mission,
@@ -179,6 +200,9 @@ def take_over(
 
     Raises
     ------
+    LandedMeanwhile
+        The divert was refused by a vehicle that has landed since, and `mission`
+        has no take-off (nothing uploaded).
     MissionError, CommandError, TimeoutError
         As :meth:`~uav_bridge.Vehicle.upload_mission` and :meth:`~uav_bridge.Vehicle.command`;
         a :class:`~uav_bridge.mission_check.MissionCheckError` before anything is sent.
@@ -196,9 +220,15 @@ def take_over(
         t0 = time.perf_counter()
         try:
             vehicle.reposition(lat, lon, alt if ardupilot else None)
-        except CommandError:
+        except CommandError as refused:
             if not _landed_meanwhile(vehicle):
                 raise
+            if not _takes_off(mission):
+                raise LandedMeanwhile(
+                    f"vehicle {vehicle.sysid}: landed before the divert; the mission, built "
+                    "for a vehicle in the air, was not uploaded",
+                    refused.result,
+                ) from None
             flying = False
         else:
             old_stopped = time.perf_counter()
