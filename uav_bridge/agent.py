@@ -48,6 +48,7 @@ from uav_bridge.agent_claims import ClaimsMixin
 from uav_bridge.agent_config import ARM_RETRY_S, AgentConfig, MissionClock
 from uav_bridge.agent_delivery import DeliveryMixin
 from uav_bridge.agent_flight import FlightMixin, _Flight
+from uav_bridge.journal import JournalError
 from uav_bridge.naming import error_text
 from uav_bridge.peers import ACTIVE, RETIRED, PeerBus, PeerView
 from uav_bridge.silent import SilentMixin
@@ -229,8 +230,9 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             return
         try:
             journal.record(kind, mission_min=self.clock.now_min(), vehicle=self.id, **data)
-        except (OSError, sqlite3.Error, ValueError) as exc:
+        except (OSError, sqlite3.Error, JournalError) as exc:
             # The vehicle flies on without its record; said once, not at every event.
+            # (A ValueError of its own, an unknown kind, is a bug and is not hidden.)
             if not self._journal_failed:
                 self._journal_failed = True
                 self._log(f"journal not written any more ({exc})")

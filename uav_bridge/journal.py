@@ -233,7 +233,9 @@ class Journal:
         Raises
         ------
         ValueError
-            `kind` is not one of :data:`EVENT_KINDS`, or the journal is closed.
+            `kind` is not one of :data:`EVENT_KINDS` (a programming error).
+        JournalError
+            The journal is closed.
         """
         if kind not in EVENT_KINDS:
             raise ValueError(f"unknown journal event kind {kind!r}")
@@ -241,7 +243,7 @@ class Journal:
         mm = None if mission_min is None or not math.isfinite(mission_min) else float(mission_min)
         with self._lock:
             if self._closed:
-                raise ValueError(f"{self.path}: journal is closed")
+                raise JournalError(f"{self.path}: journal is closed")
             cur = self._db.execute(
                 "INSERT INTO events(wall, mission_min, kind, vehicle, task, data)"
                 " VALUES (?, ?, ?, ?, ?, ?)",
