@@ -128,3 +128,47 @@ def test_mission_start_is_not_sent_again_once_the_vehicle_is_past_its_first_item
         )
         kits = [r.seq for r in swarm.state(1).releases]
         assert kits.count(release) == 1, kits
+
+
+def test_mission_start_is_not_sent_again_to_a_vehicle_flying_it_when_its_reports_were_lost():
+    # Seen in `mrta demo` at 20 % loss and speedup 200: a PX4 armed in AUTO.MISSION
+    # flies its mission at once; the start's ACK was lost, and so was every
+    # MISSION_CURRENT of the second waited; the re-sent start sent the vehicle,
+    # past its release by then, back to item 0: a second kit over the victim.
+    # Here each start's ACK is "lost" (it comes, and the bridge is told it timed
+    # out) and so is every MISSION_CURRENT meanwhile: the bridge must ask where
+    # the vehicle is before it sends the start again.
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    lat, lon = DEFAULT_HOME
+    victim = (lat + 0.0003, lon)
+    with (
+        Swarm(n=1, autopilot="px4", speedup=50, seed=3) as swarm,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        mission = build_mission([victim], autopilot="px4", depot=DEFAULT_HOME)
+        vehicle.upload_mission(mission)
+        command = vehicle.command
+        starts = []
+
+        def ack_lost(cmd, *params, **kw):
+            if cmd != mavlink.MAV_CMD_MISSION_START:
+                return command(cmd, *params, **kw)
+            swarm.set_link(drop_out=frozenset({mavlink.MAVLINK_MSG_ID_MISSION_CURRENT}))
+            command(cmd, *params, **kw)
+            starts.append(time.monotonic())
+            time.sleep(1.0)  # the wait for an ACK that never came: 50 s of flight
+            swarm.set_link(drop_out=frozenset())
+            raise TimeoutError("vehicle 1: no COMMAND_ACK for MAV_CMD_MISSION_START")
+
+        vehicle.command = ack_lost
+        try:
+            vehicle.start_mission(first=0, arm=True, arm_timeout=20)
+        except TimeoutError:
+            pass  # every ACK "lost": what matters is what the vehicle did
+        release = mission.release_of(0)
+        assert swarm.wait_until(lambda s: s.states()[0].landed, timeout=20)
+        kits = [r.seq for r in swarm.state(1).releases]
+        assert kits.count(release) == 1, kits
+        assert len(starts) == 1  # asked, found flying, not sent again

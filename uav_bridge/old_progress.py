@@ -25,7 +25,7 @@ import weakref
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-__all__ = ["FRESH_CURRENT_TIMEOUT_S", "old_current", "read_old_current"]
+__all__ = ["FRESH_CURRENT_TIMEOUT_S", "ask_mission_current", "old_current", "read_old_current"]
 
 #: Wall seconds to wait for a MISSION_CURRENT after the divert.
 FRESH_CURRENT_TIMEOUT_S = 2.0
@@ -36,8 +36,35 @@ _MIN_PERIOD_S, _MAX_PERIOD_S = 0.05, 0.5
 _after_divert: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
+def ask_mission_current(vehicle, period_s: float, timeout_s: float) -> int | None:
+    """Ask `vehicle` for its MISSION_CURRENT until one arrives; its item, or None.
+
+    MAV_CMD_REQUEST_MESSAGE is re-sent every `period_s` (within 50..500 ms) while
+    no report comes, as the request or the answer may be lost; the stream's next
+    report counts as well. None when nothing came within `timeout_s`, or the
+    vehicle cannot be asked.
+    """
+    request = getattr(vehicle, "request_message", None)
+    tracker = getattr(vehicle, "tracker", None)
+    if request is None or not hasattr(tracker, "snapshot"):
+        return None
+    since = tracker.current_reports
+    period = min(max(period_s, _MIN_PERIOD_S), _MAX_PERIOD_S)
+    deadline = time.monotonic() + timeout_s
+    next_request = 0.0
+    while time.monotonic() < deadline:
+        if tracker.current_reports > since:
+            return tracker.snapshot().mission_current
+        if time.monotonic() >= next_request:
+            request(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)
+            next_request = time.monotonic() + period
+        time.sleep(0.005)
+    return None
+
+
 def read_old_current(vehicle, round_trip_s: float) -> int | None:
-    """Ask for MISSION_CURRENT until one arrives; remember and return its item.
+    """Ask for MISSION_CURRENT until one arrives (:func:`ask_mission_current`);
+    remember and return its item.
 
     Parameters
     ----------
@@ -53,24 +80,7 @@ def read_old_current(vehicle, round_trip_s: float) -> int | None:
         The item, or None when no report came within
         :data:`FRESH_CURRENT_TIMEOUT_S` (or the vehicle cannot be asked).
     """
-    request = getattr(vehicle, "request_message", None)
-    tracker = getattr(vehicle, "tracker", None)
-    if request is None or not hasattr(tracker, "snapshot"):
-        _forget(vehicle)
-        return None
-    since = tracker.current_reports
-    period = min(max(round_trip_s, _MIN_PERIOD_S), _MAX_PERIOD_S)
-    deadline = time.monotonic() + FRESH_CURRENT_TIMEOUT_S
-    next_request = 0.0
-    seq = None
-    while time.monotonic() < deadline:
-        if tracker.current_reports > since:
-            seq = tracker.snapshot().mission_current
-            break
-        if time.monotonic() >= next_request:
-            request(mavlink.MAVLINK_MSG_ID_MISSION_CURRENT)
-            next_request = time.monotonic() + period
-        time.sleep(0.005)
+    seq = ask_mission_current(vehicle, round_trip_s, FRESH_CURRENT_TIMEOUT_S)
     _remember(vehicle, seq)
     return seq
 

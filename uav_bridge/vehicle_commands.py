@@ -17,10 +17,13 @@ from pymavlink.dialects.v20 import ardupilotmega as mavlink
 from uav_bridge.autopilot_habits import COMMAND_PROGRESS_TIMEOUT_S
 from uav_bridge.command_ack import AckWaiter, ArmError, CommandError, command_name, result_name
 from uav_bridge.mission_protocol import RETRIES
+from uav_bridge.old_progress import ask_mission_current
 
 __all__ = ["COMMAND_TIMEOUT_S", "CommandsMixin"]
 
 COMMAND_TIMEOUT_S = 1.0
+#: Before a MISSION_START is re-sent: how often, and how long, to ask for MISSION_CURRENT.
+START_ASK_PERIOD_S, START_ASK_TIMEOUT_S = 0.1, 1.0
 
 
 class CommandsMixin:
@@ -243,6 +246,10 @@ class CommandsMixin:
         # mode alone is not enough: the heartbeat that shows it may be lost too,
         # and a vehicle diverted next to `first` is past it within a second (seen
         # at 20 % loss: back to the victim it had just served, a second kit).
+        # Nor is the streamed report enough: at speedup 200 and 20 % loss none may
+        # come in the second waited, and a re-sent start sent a PX4 that had armed
+        # in AUTO.MISSION and flown its release back to item 0 (a second kit). So
+        # before a re-send the vehicle is asked for its MISSION_CURRENT now.
         heard = self.tracker.current_reports
         error: TimeoutError | None = None
         for _ in range(RETRIES + 1):
@@ -251,6 +258,8 @@ class CommandsMixin:
                 return
             except TimeoutError as exc:
                 error = exc
+            if self.tracker.current_reports == heard:
+                ask_mission_current(self, START_ASK_PERIOD_S, START_ASK_TIMEOUT_S)
             t = self.telemetry
             current = t.mission_current
             if (
