@@ -330,3 +330,22 @@ def test_a_vehicle_whose_clock_is_far_behind_is_named_as_such():
         with Connection([swarm.endpoints[0][1]], signing_key=KEY) as conn:
             with pytest.raises(TimeoutError, match="timestamps over a minute old"):
                 conn.wait_vehicles(1, timeout=1.5)
+
+
+def test_a_resumed_run_checks_incoming_signatures_too(tmp_path, capsys):
+    # `run --resume` opened its link without the key: a vehicle (or a spoofer)
+    # signing with another key, or not at all, was heard as if it were the fleet's.
+    from uav_bridge.journal import Journal
+
+    path = tmp_path / "run.journal"
+    with Journal(path) as j:
+        j.record("run_started", mission_min=0.0, speedup=50.0, depot=list(DEFAULT_HOME),
+                 depot_km=[0.0, 0.0], horizon_min=60.0, method="dec", lead_min=0.0,
+                 fleet={"speed_km_min": 0.67, "range_km": 30.0, "capacity": 2},
+                 vehicles=[1], params={"epsilon": 0.0, "alpha": 200.0})  # fmt: skip
+    with Swarm(1, autopilot="ardupilot", speedup=50, config=FAST, signing_key=KEY) as swarm:
+        other = _key_file(tmp_path, secrets.token_bytes(32), "other.key")
+        argv = ["run", "--connect", swarm.endpoints[0][1], "--resume", str(path)]
+        code = main([*argv, "--signing-key", str(other), "--wait", "1.5"])
+    assert code == 2
+    assert "another key came from system id(s) 1" in capsys.readouterr().err

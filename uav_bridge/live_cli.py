@@ -11,8 +11,9 @@ from mission.argtypes import lat_lon, non_negative, positive, positive_int, seed
 from mission.cli import add_fleet_options, fleet_from_args
 from mission.outputs import check_output_file, print_summary, write_or_report
 from mission.size_limits import DEFAULT_MAX_TASKS, check_scenario_size
+from uav_bridge.fleet_link import connect_fleet, vehicle_home, wait_for_fix
 from uav_bridge.journal_cli import add_journal_options, open_journal
-from uav_bridge.signing import add_key_option, key_from_args, start_signing
+from uav_bridge.signing import add_key_option, key_from_args
 from uav_bridge.silent import SILENT_MARGIN_MIN
 from uav_bridge.web_cli import add_web_options, open_web, web_hook
 
@@ -199,10 +200,7 @@ def _run(args: argparse.Namespace, key, web) -> int:
     from mission.domain import Scenario, TaskSet
     from mission.geodesy import LocalFrame
     from mission.geoinput import load_tasks
-    from uav_bridge.commands import SETTLE_S
-    from uav_bridge.connection import Connection
     from uav_bridge.live import LiveOptions, run_live
-    from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
 
     if args.resume is not None:
         from uav_bridge.resume_cli import run_resumed
@@ -231,20 +229,8 @@ def _run(args: argparse.Namespace, key, web) -> int:
             if depot is not None or "no depot" not in str(exc):
                 raise
     journal = open_journal(args, "run")
-    with (
-        _closing(journal),
-        Connection(args.connect, lost_timeout=args.lost_timeout, signing_key=key) as conn,
-    ):
-        print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
-        vehicles = conn.wait_vehicles(want, timeout=args.wait)
-        conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
-        start_signing(vehicles, key)
-        _wait_for_fix(conn, vehicles, args.fix_timeout)
-        # No task beyond a full battery's range is ever planned; the check's default
-        # bound must not refuse one within it.
-        limits = MissionLimits(max_distance_km=max(DEFAULT_LIMITS.max_distance_km, args.range))
-        for v in vehicles:
-            v.mission_limits = limits
+    link = fleet_link_options(args, key)
+    with _closing(journal), connect_fleet(args.connect, want, **link) as (_conn, vehicles):
         fleet = fleet_from_args(args, len(vehicles))
         if sc is None:
             if depot is None:
@@ -284,6 +270,17 @@ def _run(args: argparse.Namespace, key, web) -> int:
     return _finish(args, result)
 
 
+def fleet_link_options(args: argparse.Namespace, key: bytes | None) -> dict:
+    """The keywords of :func:`~uav_bridge.fleet_link.connect_fleet` from the options."""
+    return dict(
+        key=key,
+        range_km=args.range,
+        wait_s=args.wait,
+        fix_timeout_s=args.fix_timeout,
+        lost_timeout_s=args.lost_timeout,
+    )
+
+
 def _warn(line: str) -> None:
     print(line, file=sys.stderr, flush=True)
 
@@ -296,37 +293,8 @@ def _confirmations(args):
     return OperatorConfirmations(sys.stdin, sys.stderr).confirmed
 
 
-def _wait_for_fix(conn, vehicles, timeout: float) -> None:
-    """Wait for every vehicle's real position (3D fix, EKF origin), saying so on stderr.
-
-    Before them a vehicle reports 0,0 or a position with no origin: neither may
-    become the depot or an agent's start.
-    """
-    from uav_bridge.telemetry import wait_position_ready
-
-    def report(line: str) -> None:
-        print(line, file=sys.stderr, flush=True)
-
-    try:
-        wait_position_ready(vehicles, timeout, report=report, check=conn.check_system_ids)
-    except TimeoutError as exc:
-        raise TimeoutError(f"{exc}; wait longer with --fix-timeout S") from None
-
-
-def _vehicle_home(vehicles) -> tuple[float, float]:
-    """The depot when none is given: the first vehicle's home (its position if none).
-
-    Called once every position is real (:func:`_wait_for_fix`).
-    """
-    for v in vehicles:
-        t = v.telemetry
-        if t.position_ready and t.home is not None:
-            return t.home[0], t.home[1]
-    for v in vehicles:
-        t = v.telemetry
-        if t.position_ready and t.lat is not None:
-            return t.lat, t.lon
-    raise ValueError("no depot: give --depot LAT,LON (the vehicles reported no home position)")
+# Kept under their old names for the commands that import them from here.
+_wait_for_fix, _vehicle_home = wait_for_fix, vehicle_home
 
 
 def _add_run(sub) -> None:

@@ -18,13 +18,12 @@ def run_resumed(args: argparse.Namespace, on_state=None) -> int:
     is ``LiveOptions.on_state`` (the live map).
     """
     from mission.domain import Fleet
-    from uav_bridge.commands import SETTLE_S
-    from uav_bridge.connection import Connection
+    from uav_bridge.fleet_link import connect_fleet
     from uav_bridge.journal import Journal, JournalError, read_journal
     from uav_bridge.live import LiveOptions, run_live
-    from uav_bridge.live_cli import _confirmations, _finish, _progress, _wait_for_fix, _warn
+    from uav_bridge.live_cli import _confirmations, _finish, _progress, _warn, fleet_link_options
     from uav_bridge.resume import plan_resume, reconcile
-    from uav_bridge.signing import key_from_args, start_signing
+    from uav_bridge.signing import key_from_args
 
     contents = read_journal(args.resume)
     if contents.damage:
@@ -47,15 +46,12 @@ def run_resumed(args: argparse.Namespace, on_state=None) -> int:
     key = key_from_args(args)
     want = args.vehicles or len(args.connect)
     journal = Journal(args.resume, append=True)
-    with (
-        contextlib.closing(journal),
-        Connection(args.connect, lost_timeout=args.lost_timeout) as conn,
-    ):
-        print(f"waiting for {want} vehicle(s) on {', '.join(args.connect)} ...", file=sys.stderr)
-        vehicles = conn.wait_vehicles(want, timeout=args.wait)
-        conn.check_system_ids(settle_s=SETTLE_S)
-        start_signing(vehicles, key)
-        _wait_for_fix(conn, vehicles, args.fix_timeout)
+    link = fleet_link_options(args, key)
+    # The journal's range bounds the missions it planned, as the first run's did.
+    link["range_km"] = max(link["range_km"], float(fd.get("range_km", 0.0)))
+    # With a key, incoming frames are checked too (signing_key of the Connection):
+    # the resumed run is as closed to forged reports as the first.
+    with contextlib.closing(journal), connect_fleet(args.connect, want, **link) as (_, vehicles):
         plan = plan_resume(contents, fleet(len(vehicles)))  # the clock as of now
         reconcile(plan, vehicles)
         if not args.quiet:
