@@ -71,3 +71,29 @@ def test_no_guess_before_the_first_request_nor_past_the_last_item():
     up.handle(_ack(INVALID))
     assert _seqs(peer) == ["count", 1]  # item 1 is the last: nothing beyond it
     assert not up.done.is_set()
+
+
+def test_a_vehicle_that_answers_out_of_sequence_gets_its_own_retry_period_before_giving_up():
+    import time
+
+    from uav_bridge.mission_errors import MissionInvalidSequenceError
+    from uav_bridge.mission_protocol import ITEM_TIMEOUT_S, SLOW_VEHICLE_RETRY_S
+
+    def stalled(answered: bool, spent_s: float) -> Upload:
+        up = Upload(Peer(), _items(3), retries=2)
+        up.begin()
+        up.handle(_request(0))
+        if answered:
+            up.handle(_ack(INVALID))  # alive: it has item 0 and waits for its own re-request
+        up.retries_left = 0
+        up._progress_at = time.perf_counter() - spent_s
+        up.on_timeout()
+        return up
+
+    spec = 3 * ITEM_TIMEOUT_S  # (retries + 1) item timeouts without progress
+    # Silent vehicle: the spec's budget.
+    assert stalled(False, spec + 0.05).done.is_set()
+    # A vehicle that answers: its 1 s re-requests, (retries + 1) of them.
+    assert not stalled(True, spec + 0.05).done.is_set()
+    up = stalled(True, 3 * SLOW_VEHICLE_RETRY_S + 0.05)
+    assert up.done.is_set() and isinstance(up.error, MissionInvalidSequenceError)

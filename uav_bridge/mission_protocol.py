@@ -104,6 +104,8 @@ MIN_ITEM_TIMEOUT_S = 0.03
 #: How soon a vehicle asks again for an item it did not get (PX4: 250 ms, the
 #: spec's item timeout; ArduPilot: 1 s).
 VEHICLE_RETRY_S = ITEM_TIMEOUT_S
+#: ArduPilot's own re-request period (MissionItemProtocol.cpp: 1 s).
+SLOW_VEHICLE_RETRY_S = 1.0
 # A vehicle answers MISSION_COUNT / REQUEST_LIST / CLEAR_ALL within a few ms on
 # loopback and SITL; a copy too many is harmless (ArduPilot restarts, PX4
 # re-requests item 0 before any item came; a second clear clears again).
@@ -430,6 +432,19 @@ class Upload(Transfer):
             return
         self._guess = nxt
         self._send_item(nxt)
+
+    @property
+    def budget_s(self) -> float:
+        """The spec's budget, or, once the vehicle has answered an item with
+        INVALID_SEQUENCE (ArduPilot, alive and waiting for an item whose request
+        was lost), as many of its 1 s re-requests as we have re-sends: the spec's
+        2.75 s without progress is under three of them, and at 30 % loss each way
+        that gave up 1 upload in 100 on a vehicle that was still asking
+        (``benchmarks/loss.py --autopilot ardupilot --uploads 100``)."""
+        base = super().budget_s
+        if self._nack is None:
+            return base
+        return max(base, (self.retries + 1) * SLOW_VEHICLE_RETRY_S)
 
     def _on_ack(self, result: int) -> None:
         if result == mavlink.MAV_MISSION_ACCEPTED:
