@@ -15,7 +15,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _own_row
+from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _own_row, decide
 from .incentive import DEFAULT_PARAMS
 from .matching import _match_positive
 from .state import IncentiveParams, Robots, Tasks
@@ -63,6 +63,12 @@ class PlusParams:
         compete for the same urgent tasks, which made the exact solve 3x slower
         than on Eq. (1)'s weights; 8 keeps the decision at about dec's cost at
         100 x 1000, with n1000_run_1 at 50 and 100 robots unchanged.
+    fallback_load : float, default 1.6
+        Fleet load above which the robot takes dec's decision (Eq. (1) as in the
+        paper) instead (inf: never). On the tuned 5-robot edge-depot cases (load
+        1.5-1.8) the shared flight home and the shorter time scale lost up to 2 %
+        to dec; from 1.6 they hold dec's figure. The price: n1000_run_1 at 10
+        robots (load 2.3) is dec's 0.644 instead of 0.657.
     """
 
     urgency: float = 4.0
@@ -75,6 +81,7 @@ class PlusParams:
     capacity: float | None = None
     peers_within: float = float("inf")
     top: int = 8
+    fallback_load: float = 1.6
 
     def __post_init__(self) -> None:
         names = ("urgency", "urgency_scale", "load_knee", "load_width", "km_per_kit", "alpha")
@@ -82,6 +89,10 @@ class PlusParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"PlusParams.{name} is {v}; it must be a finite number >= 0")
+        if not self.fallback_load >= 0:
+            raise ValueError(
+                f"PlusParams.fallback_load is {self.fallback_load}; it must be >= 0 (inf: never)"
+            )
         for name in ("urgency_scale", "load_width", "alpha"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"PlusParams.{name} must be positive")
@@ -169,8 +180,8 @@ def plus_weights(
     return out
 
 
-def _gate(robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams) -> float:
-    """1 when the fleet can still deliver every open task, falling to 0 when it cannot.
+def _load(robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams) -> float:
+    """The fleet's load: open tasks over the deliveries it can still make.
 
     The fleet's remaining deliveries are its robots' remaining flight time over the
     flight one delivery takes: its share of a round trip to the depot (one per
@@ -181,7 +192,11 @@ def _gate(robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParam
     q_kits = q.capacity if q.capacity is not None else max(float(robots.payload.max()), 1.0)
     per_kit = 2.0 * float(d0.mean()) / q_kits + q.km_per_kit
     deliverable = float((left * robots.speed).sum()) / per_kit
-    load = len(tasks) / max(deliverable, 1e-9)
+    return len(tasks) / max(deliverable, 1e-9)
+
+
+def _gate(load: float, q: PlusParams) -> float:
+    """1 when the fleet can still deliver every open task, falling to 0 when it cannot."""
     z = min((load - q.load_knee) / q.load_width, 50.0)
     return 1.0 / (1.0 + float(np.exp(z)))
 
@@ -303,6 +318,10 @@ def decide_plus(
     r, idle, d0, finish = _own_row(robot_id, robots, tasks, p)
     if idle is not None:
         return idle
+    now = float(robots.free_time[r])
+    load = _load(robots, tasks, d0, now, q)
+    if load > q.fallback_load:
+        return decide(robot_id, robots, tasks, p)
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]
@@ -317,10 +336,7 @@ def decide_plus(
         w = np.empty((rows.size, x.size))
         _fill_plus(robots, rows, x, y, dl, pq, w)
     # `w` is a scratch array (the cache's gather buffer or our own): scaled in place
-    if d0 is None:
-        d0 = np.hypot(tasks.x - robots.depot[r, 0], tasks.y - robots.depot[r, 1])
-    now = float(robots.free_time[r])
-    g = _gate(robots, tasks, d0, now, q) if q.urgency > 0 else 0.0
+    g = _gate(load, q) if q.urgency > 0 else 0.0
     if g > 1e-3:
         reach = np.minimum(finish, now + d0 / robots.speed[r] + p.service_time)
         boost = np.maximum(tasks.deadline - reach, 0.0)

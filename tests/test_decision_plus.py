@@ -142,8 +142,18 @@ def test_ungated_urgency_collapses_an_overloaded_fleet():
     # why the gate exists: 3 robots cannot serve 200 victims; urgency alone costs throughput
     sc = generate_shape("flood", 200, 2)
     gated = simulate(sc, "dec-plus", robots=3).completion_rate
-    ungated = simulate(sc, dp_method(load_knee=1e6), robots=3).completion_rate
-    assert ungated < gated
+    ungated = dp_method(load_knee=1e6, fallback_load=float("inf"))
+    assert simulate(sc, ungated, robots=3).completion_rate < gated
+
+
+def test_far_overloaded_fleet_takes_decs_decision():
+    # 3 robots for 200 victims: every decision of the mission is dec's, so is the result
+    sc = generate_shape("edge", 200, 4)
+    dec = simulate(sc, "dec", robots=3)
+    plus = simulate(sc, "dec-plus", robots=3)
+    np.testing.assert_array_equal(plus.done_by, dec.done_by)
+    never = simulate(sc, dp_method(fallback_load=float("inf")), robots=3)
+    assert not np.array_equal(never.done_by, dec.done_by)
 
 
 def dp_method(**options):
