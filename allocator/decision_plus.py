@@ -14,6 +14,7 @@ import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _own_row, decide
 from .incentive import DEFAULT_PARAMS
@@ -41,9 +42,16 @@ class PlusParams:
         which the urgency boost is halved.
     load_width : float, default 0.1
         Width of the gate's logistic step around the knee.
-    km_per_kit : float, default 1
+    km_per_kit : float, optional
         Flight per delivery besides its share of the depot legs, km: the pace in
-        the fleet's estimate of the deliveries it can still make.
+        the fleet's estimate of the deliveries it can still make. When not given,
+        `hop` times the mean distance from an open task to its nearest open
+        neighbour: clustered villages (neighbours 0.15 km apart) take far less
+        flight per victim than the flood sets (0.6-0.9 km), and a fixed 1 km
+        called a 5-robot village case overloaded that the fleet can nearly clear.
+    hop : float, default 2
+        Flight between two deliveries over the nearest-neighbour spacing (a sortie's
+        next victim is seldom the nearest one).
     alpha : float, default 120
         Time scale of the incentive's exponential discount, minutes (Eq. (1)'s
         alpha is the mission horizon, 300).
@@ -75,7 +83,8 @@ class PlusParams:
     urgency_scale: float = 10.0
     load_knee: float = 1.0
     load_width: float = 0.1
-    km_per_kit: float = 1.0
+    km_per_kit: float | None = None
+    hop: float = 2.0
     alpha: float = 120.0
     horizon: float | None = None
     capacity: float | None = None
@@ -84,7 +93,7 @@ class PlusParams:
     fallback_load: float = 1.6
 
     def __post_init__(self) -> None:
-        names = ("urgency", "urgency_scale", "load_knee", "load_width", "km_per_kit", "alpha")
+        names = ("urgency", "urgency_scale", "load_knee", "load_width", "hop", "alpha")
         for name in names:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
@@ -100,6 +109,10 @@ class PlusParams:
             raise ValueError(f"PlusParams.top is {self.top}; it must be a whole number >= 0")
         if not self.peers_within > 0:
             raise ValueError(f"PlusParams.peers_within is {self.peers_within}; it must be positive")
+        if self.km_per_kit is not None and not (
+            np.isfinite(self.km_per_kit) and self.km_per_kit >= 0
+        ):
+            raise ValueError(f"PlusParams.km_per_kit is {self.km_per_kit}; it must be >= 0")
         for name in ("horizon", "capacity"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
@@ -107,6 +120,10 @@ class PlusParams:
 
 
 DEFAULT_PLUS = PlusParams()
+
+# Tasks sampled for the spacing of the open tasks (_spacing): within about 10 % of the
+# exact mean at a tenth of its cost on 1000 tasks.
+SPACING_SAMPLE = 64
 
 
 def _fill_plus(
@@ -180,17 +197,35 @@ def plus_weights(
     return out
 
 
+def _spacing(tasks: Tasks) -> float:
+    """Mean distance from an open task to its nearest open neighbour, km (0 for one
+    task), sampled on at most SPACING_SAMPLE tasks taken by id, so that every robot
+    holding the same tasks gets the same figure."""
+    n = len(tasks)
+    if n < 2:
+        return 0.0
+    pts = np.column_stack([tasks.x, tasks.y])
+    order = _order(tasks.ids)
+    pick = np.arange(0, n, max(1, n // SPACING_SAMPLE))
+    probe = pts[pick] if order is None else pts[order[pick]]
+    # an unbalanced tree builds twice as fast, and it is queried only a few dozen times
+    near, _ = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(probe, k=2)
+    return float(near[:, 1].mean())
+
+
 def _load(robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams) -> float:
     """The fleet's load: open tasks over the deliveries it can still make.
 
     The fleet's remaining deliveries are its robots' remaining flight time over the
     flight one delivery takes: its share of a round trip to the depot (one per
-    sortie of Q kits) and `km_per_kit` between victims.
+    sortie of Q kits) and the flight between victims (`km_per_kit`, or `hop` times
+    the open tasks' spacing).
     """
     horizon = q.horizon if q.horizon is not None else float(tasks.deadline.max())
     left = np.maximum(horizon - np.maximum(robots.free_time, now), 0.0)
     q_kits = q.capacity if q.capacity is not None else max(float(robots.payload.max()), 1.0)
-    per_kit = 2.0 * float(d0.mean()) / q_kits + q.km_per_kit
+    between = q.km_per_kit if q.km_per_kit is not None else q.hop * _spacing(tasks)
+    per_kit = 2.0 * float(d0.mean()) / q_kits + between
     deliverable = float((left * robots.speed).sum()) / per_kit
     return len(tasks) / max(deliverable, 1e-9)
 

@@ -186,3 +186,43 @@ def test_pruned_matching_is_feasible_and_falls_back_to_the_exact_one(seed, m, n,
         else:
             i = int(np.flatnonzero(tasks.ids == a.task_id)[0])
             assert feasible_row(robots, r, tasks, P)[i]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 200))
+def test_spacing_is_the_nearest_neighbour_mean_of_its_sample(seed, n):
+    rng = np.random.default_rng(seed)
+    ids = rng.permutation(10 * n)[:n]
+    pts = rng.uniform(0, 20, size=(n, 2))
+    tasks = Tasks(pts, np.full(n, 300.0), ids)
+    by_id = np.argsort(ids)
+    probe = by_id[:: max(1, n // dp.SPACING_SAMPLE)]
+    gaps = np.hypot(*(pts[probe, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    gaps[np.arange(probe.size), probe] = np.inf  # not its own neighbour
+    assert dp._spacing(tasks) == pytest.approx(gaps.min(axis=1).mean(), rel=1e-12)
+    # the same tasks in another order: the same figure (robots hold them in any order)
+    shuffled = rng.permutation(n)
+    again = Tasks(pts[shuffled], np.full(n, 300.0), ids[shuffled])
+    assert dp._spacing(again) == dp._spacing(tasks)
+
+
+def test_villages_weigh_less_on_the_fleet_than_scattered_victims():
+    # same count of victims, same depot distances: clustered ones take less flight each
+    rng = np.random.default_rng(3)
+    scattered = rng.uniform(0, 20, size=(100, 2))
+    centres = rng.uniform(0, 20, size=(5, 2))
+    villages = np.repeat(centres, 20, axis=0) + rng.normal(0, 0.1, size=(100, 2))
+    robots = Robots(np.full((3, 2), 10.0), np.zeros(3), np.full(3, 140.0), 5, 2 / 3, [10.0, 10.0])
+    q = PlusParams(horizon=300.0, capacity=5.0)
+    d0 = np.full(100, 8.0)
+    loads = [
+        dp._load(robots, Tasks(p, np.full(100, 300.0), np.arange(100)), d0, 0.0, q)
+        for p in (scattered, villages)
+    ]
+    assert loads[1] < loads[0]
+    fixed = PlusParams(horizon=300.0, capacity=5.0, km_per_kit=1.0)
+    same = [
+        dp._load(robots, Tasks(p, np.full(100, 300.0), np.arange(100)), d0, 0.0, fixed)
+        for p in (scattered, villages)
+    ]
+    assert same[0] == same[1]
