@@ -70,6 +70,13 @@ def _cmd(args: argparse.Namespace) -> int:
 
 
 _SHOWN_FAILURES = 10
+# The paper's methods, with dec-plus beside them (latency: the paper ran dec alone).
+_DEFAULT_METHODS = {
+    "compare": ["dec", "dec-plus", "rnd", "ilp"],
+    "scalability": ["dec", "dec-plus", "rnd"],
+    "dynamic": ["dec", "dec-plus", "rnd"],
+    "latency": ["dec", "dec-plus"],
+}
 
 
 def _run_experiment(args: argparse.Namespace, common: dict[str, Any]) -> list[Path]:
@@ -85,7 +92,12 @@ def _run_experiment(args: argparse.Namespace, common: dict[str, Any]) -> list[Pa
         )
     elif args.experiment == "latency":
         files = latency(
-            args.out, dataset=args.dataset, robots=args.robots, latencies=args.latencies, **common
+            args.out,
+            dataset=args.dataset,
+            robots=args.robots,
+            latencies=args.latencies,
+            methods=args.methods,
+            **common,
         )
     else:
         files = scalability(
@@ -110,6 +122,7 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
             "scalability: the 1000-task set with 1 to 100 robots, dec against rnd; "
             "dynamic: the same with tasks released during the mission (500 known, 13 more "
             "every 13 minutes); latency: dec with 0 and 1 minute of communication latency. "
+            "Each adds dec-plus (beyond the paper) beside the paper's methods. "
             "Writes EXPERIMENT.csv (one row per mission) and EXPERIMENT.png into --out, "
             "with a progress bar on stderr. The missions run over every core (--workers) or "
             "on a Dask cluster (--scheduler), with the same results; a failed mission keeps "
@@ -152,8 +165,8 @@ def add_parser(sub: argparse._SubParsersAction) -> None:
         type=lambda s: [m for m in s.split(",") if m],
         default=None,
         metavar="LIST",
-        help="methods to run (default: dec,rnd,ilp for compare, the ILP on the 10-task "
-        "sets only; dec,rnd otherwise)",
+        help="methods to run (default: dec,dec-plus,rnd,ilp for compare, the ILP on the "
+        "10-task sets only; dec,dec-plus for latency; dec,dec-plus,rnd otherwise)",
     )
     p.add_argument(
         "--seeds",
@@ -206,7 +219,7 @@ def _with_defaults(args: argparse.Namespace) -> int:
     if args.seeds is None:
         args.seeds = 5 if args.experiment == "compare" else 1
     if args.methods is None:
-        args.methods = ["dec", "rnd", "ilp"] if args.experiment == "compare" else ["dec", "rnd"]
+        args.methods = _DEFAULT_METHODS[args.experiment]
     from .methods import METHODS
 
     for m in args.methods:

@@ -6,6 +6,9 @@
 - dynamic: the same with tasks released during the mission (:func:`dynamic_release`).
 - latency: Dec-MRTA with 0 and 1 minute of communication latency, 1 to 100 robots.
 
+Each keeps the paper's methods and adds dec-plus (:mod:`allocator.decision_plus`,
+beyond the paper) beside them, so that a plot shows both.
+
 Each writes a CSV (one row per simulated mission) and PNG plots into a folder. The
 missions run in parallel (:mod:`mission.sweep`: processes or a Dask cluster); a failed
 one keeps its row, with its parameters and the error in the ``error`` column.
@@ -167,20 +170,31 @@ def _run_and_write(
     return outcomes, done
 
 
+def _label(keys: Sequence[str], values: tuple) -> str:
+    return ", ".join(
+        f"L = {float(v):g} min" if k == "latency_min" else str(v)
+        for k, v in zip(keys, values, strict=True)
+    )
+
+
 def _plot_sweep(
-    rows, out: Path, name: str, title: str, series_key: str, conflicts: bool = False
+    rows, out: Path, name: str, title: str, series_keys: Sequence[str], conflicts: bool = False
 ) -> list[Path]:
+    """Completion and a second figure against robots, one line per value of
+    `series_keys` (a method, a latency, or both)."""
     plt = _plt()
-    rate = _mean_by(rows, (series_key, "robots"), "completion_rate")
+    keys = tuple(series_keys)
+    rate = _mean_by(rows, (*keys, "robots"), "completion_rate")
     second = "conflicts" if conflicts else "compute_time_s_per_robot"
-    other = _mean_by(rows, (series_key, "robots"), second)
-    series = sorted({k[0] for k in rate}, key=str)
+    other = _mean_by(rows, (*keys, "robots"), second)
+    # in the order the rows came (methods as asked, then latencies), not sorted
+    series = list(dict.fromkeys(k[:-1] for k in rate))
     fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2))
     for s in series:
-        xs = sorted(m for (k, m) in rate if k == s)
-        label = f"L = {s:g} min" if series_key == "latency_min" else str(s)
-        ax1.plot(xs, [100 * rate[(s, m)] for m in xs], marker="o", label=label)
-        ys = [other[(s, m)] if conflicts else max(other[(s, m)], 1e-6) for m in xs]
+        xs = sorted(k[-1] for k in rate if k[:-1] == s)
+        label = _label(keys, s)
+        ax1.plot(xs, [100 * rate[(*s, m)] for m in xs], marker="o", label=label)
+        ys = [other[(*s, m)] if conflicts else max(other[(*s, m)], 1e-6) for m in xs]
         ax2.plot(xs, ys, marker="o", label=label)
     ax1.set(xlabel="robots", ylabel="tasks done (%)", title=title, ylim=(0, 102))
     if conflicts:
@@ -213,7 +227,7 @@ def scalability(
     dataset: str | os.PathLike | None = None,
     generated: bool = False,
     robots: Sequence[int] = SWEEP,
-    methods: Sequence[str] = ("dec", "rnd"),
+    methods: Sequence[str] = ("dec", "dec-plus", "rnd"),
     seeds: int = 1,
     release: bool = False,
     time_step: float | None = None,
@@ -270,7 +284,8 @@ def scalability(
     csv_path = out / f"{name}.csv"
     outcomes, rows = _sweep(name, sc, runs, robots, seeds, progress, time_step, parallel, csv_path)
     title = f"{len(sc.tasks)} tasks" + (", dynamic release" if release else ", static")
-    return _finish(outcomes, [csv_path, *_plot_sweep(_ok(rows), out, name, title, "method")])
+    plots = _plot_sweep(_ok(rows), out, name, title, ("method",))
+    return _finish(outcomes, [csv_path, *plots])
 
 
 def dynamic(out: str | os.PathLike, **kwargs: Any) -> list[Path]:
@@ -285,27 +300,28 @@ def latency(
     generated: bool = False,
     robots: Sequence[int] = SWEEP,
     latencies: Sequence[float] = (0.0, 1.0),
-    method: str = "dec",
+    methods: Sequence[str] = ("dec", "dec-plus"),
     time_step: float | None = None,
     progress: Progress | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
 ) -> list[Path]:
-    """Dec-MRTA on the 1000-task set with and without communication latency.
+    """Dec-MRTA (and dec-plus) on the 1000-task set with and without communication latency.
 
     Writes ``latency.csv`` and ``latency.png`` (completion against robots, one
-    line per latency, and the conflicts it caused). Runs its missions, and fails, as
+    line per method and latency, and the conflicts it caused). Runs its missions, and fails, as
     :func:`scalability` does.
     """
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     sc = _big_scenario(dataset, generated)
-    runs = [(method, 0, float(v)) for v in latencies]
+    runs = [(method, 0, float(v)) for method in methods for v in latencies]
     parallel = dict(workers=workers, scheduler=scheduler)
     csv_path = out / "latency.csv"
     outcomes, rows = _sweep("latency", sc, runs, robots, 1, progress, time_step, parallel, csv_path)
-    title = f"{method}, communication latency"
-    plots = _plot_sweep(_ok(rows), out, "latency", title, "latency_min", conflicts=True)
+    title = "communication latency"
+    keys = ("method", "latency_min")
+    plots = _plot_sweep(_ok(rows), out, "latency", title, keys, conflicts=True)
     return _finish(outcomes, [csv_path, *plots])
 
 
@@ -316,7 +332,7 @@ def compare(
     generated: bool = False,
     sizes: dict[int, int] | None = None,
     runs: int = 10,
-    methods: Sequence[str] = ("dec", "rnd", "ilp"),
+    methods: Sequence[str] = ("dec", "dec-plus", "rnd", "ilp"),
     seeds: int = 5,
     time_step: float | None = None,
     progress: Progress | None = None,

@@ -22,10 +22,13 @@ def test_scalability_and_dynamic_on_a_generated_set(tmp_path):
     rows = _rows(tmp_path / "scalability.csv")
     assert [p.name for p in files] == ["scalability.csv", "scalability.png"]
     assert tuple(rows[0]) == COLUMNS
+    # the paper's methods, and dec-plus beside them
     assert [(r["method"], r["robots"]) for r in rows] == [
         ("dec", "1"),
+        ("dec-plus", "1"),
         ("rnd", "1"),
         ("dec", "3"),
+        ("dec-plus", "3"),
         ("rnd", "3"),
     ]
     assert (tmp_path / "scalability.png").read_bytes()[:8] == PNG
@@ -37,12 +40,18 @@ def test_scalability_and_dynamic_on_a_generated_set(tmp_path):
 def test_latency_and_compare(tmp_path):
     latency(tmp_path, generated=True, robots=[4], latencies=[0.0, 2.0])
     rows = _rows(tmp_path / "latency.csv")
-    assert [float(r["latency_min"]) for r in rows] == [0.0, 2.0]
-    assert int(rows[0]["conflicts"]) == 0
+    assert [(r["method"], float(r["latency_min"])) for r in rows] == [
+        ("dec", 0.0),
+        ("dec", 2.0),
+        ("dec-plus", 0.0),
+        ("dec-plus", 2.0),
+    ]
+    assert int(rows[0]["conflicts"]) == int(rows[2]["conflicts"]) == 0
     compare(tmp_path, generated=True, sizes={10: 2, 20: 3}, runs=2, seeds=2)
     rows = _rows(tmp_path / "compare.csv")
-    # 2 sizes x 2 runs x (dec once + rnd twice), and ilp on the 10-task sets only
-    assert len(rows) == 14
+    # 2 sizes x 2 runs x (dec, dec-plus once each + rnd twice), and ilp on the 10-task sets only
+    assert len(rows) == 18
+    assert sum(r["method"] == "dec-plus" for r in rows) == 4
     assert {r["tasks"] for r in rows if r["method"] == "ilp"} == {"10"}
     assert {r["robots"] for r in rows if r["tasks"] == "20"} == {"3"}
     assert (tmp_path / "compare.png").read_bytes()[:8] == PNG
@@ -54,6 +63,8 @@ def test_experiment_command_shows_progress_and_lists_files(tmp_path, capsys):
     out, err = capsys.readouterr()
     assert out.split() == [str(tmp_path / "latency.csv"), str(tmp_path / "latency.png")]
     assert "experiment latency [" in err and "100%" in err
+    with (tmp_path / "latency.csv").open() as fh:
+        assert {r["method"] for r in csv.DictReader(fh)} == {"dec", "dec-plus"}
 
 
 @pytest.mark.parametrize(
