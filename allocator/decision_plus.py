@@ -213,20 +213,29 @@ def _spacing(tasks: Tasks) -> float:
     return float(near[:, 1].mean())
 
 
-def _load(robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams) -> float:
+def _load(
+    robots: Robots,
+    tasks: Tasks,
+    d0: np.ndarray,
+    now: float,
+    q: PlusParams,
+    between: float | None = None,
+) -> float:
     """The fleet's load: open tasks over the deliveries it can still make.
 
     The fleet's remaining deliveries are its robots' remaining flight time over the
     flight one delivery takes: its share of a round trip to the depot (one per
-    sortie of Q kits) and the flight between victims (`km_per_kit`, or `hop` times
-    the open tasks' spacing).
+    sortie of Q kits) and the flight between victims (`between`; by default
+    `km_per_kit`, or `hop` times the open tasks' spacing). With ``between=0`` it
+    is a lower bound of the load, which needs no spacing.
     """
     horizon = q.horizon if q.horizon is not None else float(tasks.deadline.max())
     left = np.maximum(horizon - np.maximum(robots.free_time, now), 0.0)
     q_kits = q.capacity if q.capacity is not None else max(float(robots.payload.max()), 1.0)
-    between = q.km_per_kit if q.km_per_kit is not None else q.hop * _spacing(tasks)
+    if between is None:
+        between = q.km_per_kit if q.km_per_kit is not None else q.hop * _spacing(tasks)
     per_kit = 2.0 * float(d0.mean()) / q_kits + between
-    deliverable = float((left * robots.speed).sum()) / per_kit
+    deliverable = float((left * robots.speed).sum()) / max(per_kit, 1e-9)
     return len(tasks) / max(deliverable, 1e-9)
 
 
@@ -354,6 +363,10 @@ def decide_plus(
     if idle is not None:
         return idle
     now = float(robots.free_time[r])
+    # the bound without the flight between victims settles a far overloaded fleet
+    # without the spacing's nearest-neighbour search
+    if _load(robots, tasks, d0, now, q, between=0.0) > q.fallback_load:
+        return decide(robot_id, robots, tasks, p)
     load = _load(robots, tasks, d0, now, q)
     if load > q.fallback_load:
         return decide(robot_id, robots, tasks, p)
