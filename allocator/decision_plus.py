@@ -124,6 +124,8 @@ DEFAULT_PLUS = PlusParams()
 # Tasks sampled for the spacing of the open tasks (_spacing): within about 10 % of the
 # exact mean at a tenth of its cost on 1000 tasks.
 SPACING_SAMPLE = 64
+# Widths of the gate's step under its knee below which the gate is taken as 1.
+GATE_OPEN = 5.0
 
 
 def _fill_plus(
@@ -197,19 +199,34 @@ def plus_weights(
     return out
 
 
-def _spacing(tasks: Tasks) -> float:
+def _spacing(tasks: Tasks, upper: bool = False) -> float:
     """Mean distance from an open task to its nearest open neighbour, km (0 for one
     task), sampled on at most SPACING_SAMPLE tasks taken by id, so that every robot
-    holding the same tasks gets the same figure."""
+    holding the same tasks gets the same figure.
+
+    With `upper`, a bound from above at a tenth of the cost: each sampled task's
+    distance to the nearest of as many other sampled tasks (a nearest neighbour is
+    at most that far).
+    """
     n = len(tasks)
     if n < 2:
         return 0.0
-    pts = np.column_stack([tasks.x, tasks.y])
     order = _order(tasks.ids)
-    pick = np.arange(0, n, max(1, n // SPACING_SAMPLE))
-    probe = pts[pick] if order is None else pts[order[pick]]
+    step = max(1, n // SPACING_SAMPLE)
+    probe = np.arange(0, n, step) if order is None else order[::step]
+    px, py = tasks.x[probe], tasks.y[probe]
+    if upper and step >= 2:
+        # the tasks half a step on: none of them is a probe
+        other = np.arange(step // 2, n, step) if order is None else order[step // 2 :: step]
+        dx, dy = px[:, None] - tasks.x[other], py[:, None] - tasks.y[other]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        return float(np.sqrt(dx.min(axis=1)).mean())
+    pts = np.column_stack([tasks.x, tasks.y])
     # an unbalanced tree builds twice as fast, and it is queried only a few dozen times
-    near, _ = cKDTree(pts, balanced_tree=False, compact_nodes=False).query(probe, k=2)
+    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    near, _ = tree.query(np.column_stack([px, py]), k=2)
     return float(near[:, 1].mean())
 
 
@@ -243,6 +260,19 @@ def _gate(load: float, q: PlusParams) -> float:
     """1 when the fleet can still deliver every open task, falling to 0 when it cannot."""
     z = min((load - q.load_knee) / q.load_width, 50.0)
     return 1.0 / (1.0 + float(np.exp(z)))
+
+
+def _settled_gate(
+    robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams
+) -> float | None:
+    """1 when even the load's bound from above (:func:`_spacing` with `upper`) is
+    `GATE_OPEN` widths under the knee, where the gate is 1 within 0.7 %; None when
+    the exact load is needed. Mid-mission with spare robots, the usual case, this
+    spares the decision the nearest-neighbour search."""
+    if q.km_per_kit is not None:
+        return None
+    high = _load(robots, tasks, d0, now, q, between=q.hop * _spacing(tasks, upper=True))
+    return 1.0 if high <= q.load_knee - GATE_OPEN * q.load_width else None
 
 
 def _own_match(w: np.ndarray, k: int, top: int) -> int:
@@ -344,7 +374,11 @@ def decide_plus(
     solved on each robot's `top` best tasks first (:class:`PlusParams`), exactly
     when that leaves the deciding robot without one; with the default the choice
     is its row of a maximum weight matching of the pruned bigraph, which on
-    mid-mission states is almost always the exact one.
+    mid-mission states is almost always the exact one. The load costs a bound
+    from below (far overloaded: dec's decision at once) and one from above (an
+    open gate, the usual case with spare robots); only between them the sampled
+    nearest-neighbour search. At 100 x 1000 a decision costs about 1.1x dec's
+    (``benchmarks/allocator.py``).
 
     References
     ----------
@@ -367,9 +401,12 @@ def decide_plus(
     # without the spacing's nearest-neighbour search
     if _load(robots, tasks, d0, now, q, between=0.0) > q.fallback_load:
         return decide(robot_id, robots, tasks, p)
-    load = _load(robots, tasks, d0, now, q)
-    if load > q.fallback_load:
-        return decide(robot_id, robots, tasks, p)
+    g = _settled_gate(robots, tasks, d0, now, q)
+    if g is None:
+        load = _load(robots, tasks, d0, now, q)
+        if load > q.fallback_load:
+            return decide(robot_id, robots, tasks, p)
+        g = _gate(load, q)
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]
@@ -384,8 +421,7 @@ def decide_plus(
         w = np.empty((rows.size, x.size))
         _fill_plus(robots, rows, x, y, dl, pq, w)
     # `w` is a scratch array (the cache's gather buffer or our own): scaled in place
-    g = _gate(load, q) if q.urgency > 0 else 0.0
-    if g > 1e-3:
+    if q.urgency > 0 and g > 1e-3:
         reach = np.minimum(finish, now + d0 / robots.speed[r] + p.service_time)
         boost = np.maximum(tasks.deadline - reach, 0.0)
         boost *= -1.0 / q.urgency_scale

@@ -226,3 +226,28 @@ def test_villages_weigh_less_on_the_fleet_than_scattered_victims():
         for p in (scattered, villages)
     ]
     assert same[0] == same[1]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 400))
+def test_spacing_bound_is_never_under_the_spacing(seed, n):
+    # the gate is taken as open on the bound only: it must never be the smaller
+    rng = np.random.default_rng(seed)
+    ids = rng.permutation(10 * n)[:n]
+    tasks = Tasks(rng.uniform(0, 20, size=(n, 2)), np.full(n, 300.0), ids)
+    assert dp._spacing(tasks, upper=True) >= dp._spacing(tasks) - 1e-12
+
+
+def test_an_open_gate_settled_on_the_bound_is_the_exact_gate_within_a_percent():
+    rng = np.random.default_rng(5)
+    tasks = Tasks(rng.uniform(0, 20, size=(300, 2)), np.full(300, 300.0), np.arange(300))
+    q = PlusParams(horizon=300.0, capacity=5.0)
+    d0 = np.hypot(tasks.x - 10, tasks.y - 10)
+
+    def fleet(m):
+        return Robots(np.full((m, 2), 10.0), np.zeros(m), np.full(m, 140.0), 5, 2 / 3, [10, 10])
+
+    assert dp._settled_gate(fleet(60), tasks, d0, 0.0, q) == 1.0
+    assert dp._gate(dp._load(fleet(60), tasks, d0, 0.0, q), q) > 0.99
+    # 10 robots for the same tasks: not settled, the exact load decides
+    assert dp._settled_gate(fleet(10), tasks, d0, 0.0, q) is None
