@@ -161,6 +161,7 @@ def test_the_command_names_a_failed_case_and_exits_non_zero(tmp_path, capsys, mo
     monkeypatch.setattr(sweep_mod, "simulate", lambda *a, **k: 1 / 0)
     robots = ",".join(map(str, range(1, 13)))
     argv = ["experiment", "latency", "--generate", "--robots", robots, "--latencies", "0"]
+    argv += ["--methods", "dec"]
     assert main([*argv, "--workers", "1", "--out", str(tmp_path)]) == 1
     lines = [ln for ln in capsys.readouterr().err.splitlines() if ln.startswith("mrta experiment")]
     assert len(lines) == 11 and lines[0].endswith("failed: ZeroDivisionError: division by zero")
