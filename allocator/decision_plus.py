@@ -14,8 +14,9 @@ import threading
 from dataclasses import dataclass, replace
 
 import numpy as np
+from scipy.spatial import cKDTree
 
-from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _own_row
+from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _own_row, decide
 from .incentive import DEFAULT_PARAMS
 from .matching import _match_positive
 from .state import IncentiveParams, Robots, Tasks
@@ -41,9 +42,16 @@ class PlusParams:
         which the urgency boost is halved.
     load_width : float, default 0.1
         Width of the gate's logistic step around the knee.
-    km_per_kit : float, default 1
+    km_per_kit : float, optional
         Flight per delivery besides its share of the depot legs, km: the pace in
-        the fleet's estimate of the deliveries it can still make.
+        the fleet's estimate of the deliveries it can still make. When not given,
+        `hop` times the mean distance from an open task to its nearest open
+        neighbour: clustered villages (neighbours 0.15 km apart) take far less
+        flight per victim than the flood sets (0.6-0.9 km), and a fixed 1 km
+        called a 5-robot village case overloaded that the fleet can nearly clear.
+    hop : float, default 2
+        Flight between two deliveries over the nearest-neighbour spacing (a sortie's
+        next victim is seldom the nearest one).
     alpha : float, default 120
         Time scale of the incentive's exponential discount, minutes (Eq. (1)'s
         alpha is the mission horizon, 300).
@@ -63,25 +71,37 @@ class PlusParams:
         compete for the same urgent tasks, which made the exact solve 3x slower
         than on Eq. (1)'s weights; 8 keeps the decision at about dec's cost at
         100 x 1000, with n1000_run_1 at 50 and 100 robots unchanged.
+    fallback_load : float, default 1.6
+        Fleet load above which the robot takes dec's decision (Eq. (1) as in the
+        paper) instead (inf: never). On the tuned 5-robot edge-depot cases (load
+        1.5-1.8) the shared flight home and the shorter time scale lost up to 2 %
+        to dec; from 1.6 they hold dec's figure. The price: n1000_run_1 at 10
+        robots (load 2.3) is dec's 0.644 instead of 0.657.
     """
 
     urgency: float = 4.0
     urgency_scale: float = 10.0
     load_knee: float = 1.0
     load_width: float = 0.1
-    km_per_kit: float = 1.0
+    km_per_kit: float | None = None
+    hop: float = 2.0
     alpha: float = 120.0
     horizon: float | None = None
     capacity: float | None = None
     peers_within: float = float("inf")
     top: int = 8
+    fallback_load: float = 1.6
 
     def __post_init__(self) -> None:
-        names = ("urgency", "urgency_scale", "load_knee", "load_width", "km_per_kit", "alpha")
+        names = ("urgency", "urgency_scale", "load_knee", "load_width", "hop", "alpha")
         for name in names:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"PlusParams.{name} is {v}; it must be a finite number >= 0")
+        if not self.fallback_load >= 0:
+            raise ValueError(
+                f"PlusParams.fallback_load is {self.fallback_load}; it must be >= 0 (inf: never)"
+            )
         for name in ("urgency_scale", "load_width", "alpha"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"PlusParams.{name} must be positive")
@@ -89,6 +109,10 @@ class PlusParams:
             raise ValueError(f"PlusParams.top is {self.top}; it must be a whole number >= 0")
         if not self.peers_within > 0:
             raise ValueError(f"PlusParams.peers_within is {self.peers_within}; it must be positive")
+        if self.km_per_kit is not None and not (
+            np.isfinite(self.km_per_kit) and self.km_per_kit >= 0
+        ):
+            raise ValueError(f"PlusParams.km_per_kit is {self.km_per_kit}; it must be >= 0")
         for name in ("horizon", "capacity"):
             v = getattr(self, name)
             if v is not None and not (np.isfinite(v) and v > 0):
@@ -96,6 +120,12 @@ class PlusParams:
 
 
 DEFAULT_PLUS = PlusParams()
+
+# Tasks sampled for the spacing of the open tasks (_spacing): within about 10 % of the
+# exact mean at a tenth of its cost on 1000 tasks.
+SPACING_SAMPLE = 64
+# Widths of the gate's step under its knee below which the gate is taken as 1.
+GATE_OPEN = 5.0
 
 
 def _fill_plus(
@@ -169,21 +199,80 @@ def plus_weights(
     return out
 
 
-def _gate(robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams) -> float:
-    """1 when the fleet can still deliver every open task, falling to 0 when it cannot.
+def _spacing(tasks: Tasks, upper: bool = False) -> float:
+    """Mean distance from an open task to its nearest open neighbour, km (0 for one
+    task), sampled on at most SPACING_SAMPLE tasks taken by id, so that every robot
+    holding the same tasks gets the same figure.
+
+    With `upper`, a bound from above at a tenth of the cost: each sampled task's
+    distance to the nearest of as many other sampled tasks (a nearest neighbour is
+    at most that far).
+    """
+    n = len(tasks)
+    if n < 2:
+        return 0.0
+    order = _order(tasks.ids)
+    step = max(1, n // SPACING_SAMPLE)
+    probe = np.arange(0, n, step) if order is None else order[::step]
+    px, py = tasks.x[probe], tasks.y[probe]
+    if upper and step >= 2:
+        # the tasks half a step on: none of them is a probe
+        other = np.arange(step // 2, n, step) if order is None else order[step // 2 :: step]
+        dx, dy = px[:, None] - tasks.x[other], py[:, None] - tasks.y[other]
+        dx *= dx
+        dy *= dy
+        dx += dy
+        return float(np.sqrt(dx.min(axis=1)).mean())
+    pts = np.column_stack([tasks.x, tasks.y])
+    # an unbalanced tree builds twice as fast, and it is queried only a few dozen times
+    tree = cKDTree(pts, balanced_tree=False, compact_nodes=False)
+    near, _ = tree.query(np.column_stack([px, py]), k=2)
+    return float(near[:, 1].mean())
+
+
+def _load(
+    robots: Robots,
+    tasks: Tasks,
+    d0: np.ndarray,
+    now: float,
+    q: PlusParams,
+    between: float | None = None,
+) -> float:
+    """The fleet's load: open tasks over the deliveries it can still make.
 
     The fleet's remaining deliveries are its robots' remaining flight time over the
     flight one delivery takes: its share of a round trip to the depot (one per
-    sortie of Q kits) and `km_per_kit` between victims.
+    sortie of Q kits) and the flight between victims (`between`; by default
+    `km_per_kit`, or `hop` times the open tasks' spacing). With ``between=0`` it
+    is a lower bound of the load, which needs no spacing.
     """
     horizon = q.horizon if q.horizon is not None else float(tasks.deadline.max())
     left = np.maximum(horizon - np.maximum(robots.free_time, now), 0.0)
     q_kits = q.capacity if q.capacity is not None else max(float(robots.payload.max()), 1.0)
-    per_kit = 2.0 * float(d0.mean()) / q_kits + q.km_per_kit
-    deliverable = float((left * robots.speed).sum()) / per_kit
-    load = len(tasks) / max(deliverable, 1e-9)
+    if between is None:
+        between = q.km_per_kit if q.km_per_kit is not None else q.hop * _spacing(tasks)
+    per_kit = 2.0 * float(d0.mean()) / q_kits + between
+    deliverable = float((left * robots.speed).sum()) / max(per_kit, 1e-9)
+    return len(tasks) / max(deliverable, 1e-9)
+
+
+def _gate(load: float, q: PlusParams) -> float:
+    """1 when the fleet can still deliver every open task, falling to 0 when it cannot."""
     z = min((load - q.load_knee) / q.load_width, 50.0)
     return 1.0 / (1.0 + float(np.exp(z)))
+
+
+def _settled_gate(
+    robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams
+) -> float | None:
+    """1 when even the load's bound from above (:func:`_spacing` with `upper`) is
+    `GATE_OPEN` widths under the knee, where the gate is 1 within 0.7 %; None when
+    the exact load is needed. Mid-mission with spare robots, the usual case, this
+    spares the decision the nearest-neighbour search."""
+    if q.km_per_kit is not None:
+        return None
+    high = _load(robots, tasks, d0, now, q, between=q.hop * _spacing(tasks, upper=True))
+    return 1.0 if high <= q.load_knee - GATE_OPEN * q.load_width else None
 
 
 def _own_match(w: np.ndarray, k: int, top: int) -> int:
@@ -285,7 +374,11 @@ def decide_plus(
     solved on each robot's `top` best tasks first (:class:`PlusParams`), exactly
     when that leaves the deciding robot without one; with the default the choice
     is its row of a maximum weight matching of the pruned bigraph, which on
-    mid-mission states is almost always the exact one.
+    mid-mission states is almost always the exact one. The load costs a bound
+    from below (far overloaded: dec's decision at once) and one from above (an
+    open gate, the usual case with spare robots); only between them the sampled
+    nearest-neighbour search. At 100 x 1000 a decision costs about 1.1x dec's
+    (``benchmarks/allocator.py``).
 
     References
     ----------
@@ -303,6 +396,17 @@ def decide_plus(
     r, idle, d0, finish = _own_row(robot_id, robots, tasks, p)
     if idle is not None:
         return idle
+    now = float(robots.free_time[r])
+    # the bound without the flight between victims settles a far overloaded fleet
+    # without the spacing's nearest-neighbour search
+    if _load(robots, tasks, d0, now, q, between=0.0) > q.fallback_load:
+        return decide(robot_id, robots, tasks, p)
+    g = _settled_gate(robots, tasks, d0, now, q)
+    if g is None:
+        load = _load(robots, tasks, d0, now, q)
+        if load > q.fallback_load:
+            return decide(robot_id, robots, tasks, p)
+        g = _gate(load, q)
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]
@@ -317,11 +421,7 @@ def decide_plus(
         w = np.empty((rows.size, x.size))
         _fill_plus(robots, rows, x, y, dl, pq, w)
     # `w` is a scratch array (the cache's gather buffer or our own): scaled in place
-    if d0 is None:
-        d0 = np.hypot(tasks.x - robots.depot[r, 0], tasks.y - robots.depot[r, 1])
-    now = float(robots.free_time[r])
-    g = _gate(robots, tasks, d0, now, q) if q.urgency > 0 else 0.0
-    if g > 1e-3:
+    if q.urgency > 0 and g > 1e-3:
         reach = np.minimum(finish, now + d0 / robots.speed[r] + p.service_time)
         boost = np.maximum(tasks.deadline - reach, 0.0)
         boost *= -1.0 / q.urgency_scale

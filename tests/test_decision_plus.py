@@ -142,8 +142,18 @@ def test_ungated_urgency_collapses_an_overloaded_fleet():
     # why the gate exists: 3 robots cannot serve 200 victims; urgency alone costs throughput
     sc = generate_shape("flood", 200, 2)
     gated = simulate(sc, "dec-plus", robots=3).completion_rate
-    ungated = simulate(sc, dp_method(load_knee=1e6), robots=3).completion_rate
-    assert ungated < gated
+    ungated = dp_method(load_knee=1e6, fallback_load=float("inf"))
+    assert simulate(sc, ungated, robots=3).completion_rate < gated
+
+
+def test_far_overloaded_fleet_takes_decs_decision():
+    # 3 robots for 200 victims: every decision of the mission is dec's, so is the result
+    sc = generate_shape("edge", 200, 4)
+    dec = simulate(sc, "dec", robots=3)
+    plus = simulate(sc, "dec-plus", robots=3)
+    np.testing.assert_array_equal(plus.done_by, dec.done_by)
+    never = simulate(sc, dp_method(fallback_load=float("inf")), robots=3)
+    assert not np.array_equal(never.done_by, dec.done_by)
 
 
 def dp_method(**options):
@@ -176,3 +186,68 @@ def test_pruned_matching_is_feasible_and_falls_back_to_the_exact_one(seed, m, n,
         else:
             i = int(np.flatnonzero(tasks.ids == a.task_id)[0])
             assert feasible_row(robots, r, tasks, P)[i]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 200))
+def test_spacing_is_the_nearest_neighbour_mean_of_its_sample(seed, n):
+    rng = np.random.default_rng(seed)
+    ids = rng.permutation(10 * n)[:n]
+    pts = rng.uniform(0, 20, size=(n, 2))
+    tasks = Tasks(pts, np.full(n, 300.0), ids)
+    by_id = np.argsort(ids)
+    probe = by_id[:: max(1, n // dp.SPACING_SAMPLE)]
+    gaps = np.hypot(*(pts[probe, None, :] - pts[None, :, :]).transpose(2, 0, 1))
+    gaps[np.arange(probe.size), probe] = np.inf  # not its own neighbour
+    assert dp._spacing(tasks) == pytest.approx(gaps.min(axis=1).mean(), rel=1e-12)
+    # the same tasks in another order: the same figure (robots hold them in any order)
+    shuffled = rng.permutation(n)
+    again = Tasks(pts[shuffled], np.full(n, 300.0), ids[shuffled])
+    assert dp._spacing(again) == dp._spacing(tasks)
+
+
+def test_villages_weigh_less_on_the_fleet_than_scattered_victims():
+    # same count of victims, same depot distances: clustered ones take less flight each
+    rng = np.random.default_rng(3)
+    scattered = rng.uniform(0, 20, size=(100, 2))
+    centres = rng.uniform(0, 20, size=(5, 2))
+    villages = np.repeat(centres, 20, axis=0) + rng.normal(0, 0.1, size=(100, 2))
+    robots = Robots(np.full((3, 2), 10.0), np.zeros(3), np.full(3, 140.0), 5, 2 / 3, [10.0, 10.0])
+    q = PlusParams(horizon=300.0, capacity=5.0)
+    d0 = np.full(100, 8.0)
+    loads = [
+        dp._load(robots, Tasks(p, np.full(100, 300.0), np.arange(100)), d0, 0.0, q)
+        for p in (scattered, villages)
+    ]
+    assert loads[1] < loads[0]
+    fixed = PlusParams(horizon=300.0, capacity=5.0, km_per_kit=1.0)
+    same = [
+        dp._load(robots, Tasks(p, np.full(100, 300.0), np.arange(100)), d0, 0.0, fixed)
+        for p in (scattered, villages)
+    ]
+    assert same[0] == same[1]
+
+
+@settings(max_examples=30, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 400))
+def test_spacing_bound_is_never_under_the_spacing(seed, n):
+    # the gate is taken as open on the bound only: it must never be the smaller
+    rng = np.random.default_rng(seed)
+    ids = rng.permutation(10 * n)[:n]
+    tasks = Tasks(rng.uniform(0, 20, size=(n, 2)), np.full(n, 300.0), ids)
+    assert dp._spacing(tasks, upper=True) >= dp._spacing(tasks) - 1e-12
+
+
+def test_an_open_gate_settled_on_the_bound_is_the_exact_gate_within_a_percent():
+    rng = np.random.default_rng(5)
+    tasks = Tasks(rng.uniform(0, 20, size=(300, 2)), np.full(300, 300.0), np.arange(300))
+    q = PlusParams(horizon=300.0, capacity=5.0)
+    d0 = np.hypot(tasks.x - 10, tasks.y - 10)
+
+    def fleet(m):
+        return Robots(np.full((m, 2), 10.0), np.zeros(m), np.full(m, 140.0), 5, 2 / 3, [10, 10])
+
+    assert dp._settled_gate(fleet(60), tasks, d0, 0.0, q) == 1.0
+    assert dp._gate(dp._load(fleet(60), tasks, d0, 0.0, q), q) > 0.99
+    # 10 robots for the same tasks: not settled, the exact load decides
+    assert dp._settled_gate(fleet(10), tasks, d0, 0.0, q) is None
