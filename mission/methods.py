@@ -110,9 +110,14 @@ class DecPlus(Method):
 
         self.plus = PlusParams(**options)
 
-    def start(self, scenario: Scenario, robots: int, seed: int) -> None:
+    def start(self, scenario: Scenario | None, robots: int, seed: int) -> None:
         from dataclasses import replace
 
+        if scenario is None:
+            # A live agent (uav_bridge.agent) has no Scenario: decide_plus then
+            # takes the horizon from the open deadlines (capped at the horizon)
+            # and the sortie size from the fullest payload in the swarm's state.
+            return
         # the mission's horizon and sortie size, which a robot knows before it starts
         if self.plus.horizon is None:
             self.plus = replace(self.plus, horizon=float(scenario.horizon))

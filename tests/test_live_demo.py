@@ -119,3 +119,15 @@ def test_vehicle_refusing_uploads_is_reported_and_others_fly_its_tasks():
     assert by[1]["delivered"] + by[3]["delivered"] == d["tasks_done"]
     two = simulate(generate(20, 0), "dec", robots=2)
     assert d["completion_rate"] >= two.completion_rate - 0.05
+
+
+def test_dec_plus_flies_live_as_it_simulates(capsys):
+    # dec-plus was a simulator method only: `run`, `demo` and `agent` refused it.
+    args = ["--seed", "1", "--json", "--method", "dec-plus"]
+    assert main(["simulate", "--generate", "10", "--robots", "2", *args, "--no-routes"]) == 0
+    sim = json.loads(capsys.readouterr().out)
+    code = main(["demo", "--vehicles", "2", "--tasks", "10", "--speedup", "500", *args, "--quiet"])
+    demo = json.loads(capsys.readouterr().out)
+    assert code == 0 and demo["method"] == sim["method"] == "dec-plus"
+    assert abs(demo["tasks_done"] - sim["tasks_done"]) <= 1  # of 10
+    _every_task_settled(demo)

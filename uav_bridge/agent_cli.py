@@ -310,9 +310,10 @@ def _add_agent(sub) -> None:
     )
     p.add_argument(
         "--method",
-        choices=[m for m in sorted(METHODS) if m in ("dec", "rnd")],
+        choices=[m for m in sorted(METHODS) if m in ("dec", "dec-plus", "rnd")],
         default="dec",
-        help="dec: Dec-MRTA; rnd: random feasible task (default: dec)",
+        help="dec: Dec-MRTA (the paper); dec-plus: Dec-MRTA with load-gated deadline urgency "
+        "(see README); rnd: random feasible task (default: dec)",
     )
     p.add_argument("--seed", type=seed, default=0, help="seed of random choices (default: 0)")
     p.add_argument(

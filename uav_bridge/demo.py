@@ -66,6 +66,8 @@ class DemoOptions:
     silent_margin_min : float
         Mission minutes a silent vehicle keeps its task after its expected
         arrival there (:mod:`uav_bridge.silent`).
+    method : str
+        The agents' decentralized method (``dec``, ``dec-plus`` or ``rnd``).
     """
 
     vehicles: int = 10
@@ -78,6 +80,7 @@ class DemoOptions:
     returns: dict | None = None
     refuse: tuple[int, ...] = ()
     reserve_km: float = 14.0
+    method: str = "dec"
     lost_timeout_s: float = 5.0
     peer_latency_s: float = 0.0
     timeout_s: float | None = None
@@ -164,6 +167,7 @@ def run_demo(
                 LiveOptions(
                     speedup=o.speedup,
                     reserve_km=o.reserve_km,
+                    method=o.method,
                     seed=o.seed,
                     peer_latency_s=o.peer_latency_s,
                     timeout_s=o.timeout_s,

@@ -298,7 +298,6 @@ _wait_for_fix, _vehicle_home = wait_for_fix, vehicle_home
 
 
 def _add_run(sub) -> None:
-    from mission.methods import METHODS
 
     p = sub.add_parser(
         "run",
@@ -379,12 +378,7 @@ def _add_run(sub) -> None:
         help="the vehicles' clock runs K times real time: SITL's or the stub's speedup; a "
         "vehicle clock that runs otherwise is warned about (default: 1)",
     )
-    p.add_argument(
-        "--method",
-        choices=[m for m in sorted(METHODS) if m in ("dec", "rnd")],
-        default="dec",
-        help="dec: Dec-MRTA; rnd: random feasible task (default: dec)",
-    )
+    add_method_option(p)
     p.add_argument("--seed", type=seed, default=0, help="seed of random choices (default: 0)")
     _add_lead(p, 0.0)
     _add_confirm(p)
@@ -461,11 +455,25 @@ def _demo(args, journal, table, every, on_state=None):
             journal=journal,
             signing_key=key_from_args(args),
             silent_margin_min=args.silent_margin,
+            method=args.method,
             warn=_warn,
             on_state=on_state,
         ),
         progress=table,
         progress_s=every,
+    )
+
+
+def add_method_option(p: argparse.ArgumentParser) -> None:
+    """``--method``: the decentralized methods an agent can fly."""
+    from mission.methods import METHODS
+
+    p.add_argument(
+        "--method",
+        choices=[m for m in sorted(METHODS) if m in ("dec", "dec-plus", "rnd")],
+        default="dec",
+        help="dec: Dec-MRTA (the paper); dec-plus: Dec-MRTA with load-gated deadline urgency "
+        "(see README); rnd: random feasible task (default: dec)",
     )
 
 
@@ -515,8 +523,12 @@ def _add_demo(sub) -> None:
         help="simulated time runs K times real time, 1..1000 (default: 200)",
     )
     p.add_argument(
-        "--seed", type=seed, default=0, help="seed of the scenario generator (default: 0)"
+        "--seed",
+        type=seed,
+        default=0,
+        help="seed of the scenario generator and of the methods' random choices (default: 0)",
     )
+    add_method_option(p)
     p.add_argument(
         "--autopilot",
         choices=("px4", "ardupilot"),
