@@ -75,7 +75,10 @@ def _check(out: dict, observers: list[Observer], vehicles, victims) -> None:
     assert live["ended"] == "complete"
     assert out["tasks_done"] == len(victims), live
     # A real autopilot's telemetry is never taken for impossible (uav_bridge.telemetry_check).
-    assert live["dropped"]["insane"] == 0, live["dropped"]
+    assert live["dropped"]["insane"] == 0, (
+        live["dropped"],
+        [(row["vehicle"], row.get("last_insane")) for row in live["vehicles"]],
+    )
     where = {i: (lat, lon) for i, lat, lon in victims}
     by_sysid = {o.sysid: o for o in observers}
     kind = {v.sysid: v.autopilot for v in vehicles}

@@ -228,6 +228,7 @@ def _add_gone(result: LiveResult, ground: PeerView, lost_claims: dict) -> None:
                 "point_to_ack_ms_p95": 0.0,
                 "uploads": 0,
                 "dropped": {},
+                "last_insane": None,
                 "events": [
                     "agent process gone, no summary; its last state: "
                     f"{len(s.delivered)} deliveries, claims held {held}"

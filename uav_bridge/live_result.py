@@ -110,6 +110,11 @@ def _drops(agent: Agent) -> DropCounts:
     return getattr(agent.vehicle, "drops", None) or DropCounts()
 
 
+def _last_insane(agent: Agent) -> str | None:
+    why = getattr(agent.vehicle, "last_insane", None)
+    return why if isinstance(why, str) else None
+
+
 def _dropped(agents) -> dict[str, int]:
     total = DropCounts()
     for a in agents:
@@ -206,6 +211,9 @@ def live_result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, no
                 "point_to_ack_ms_p95": _percentile(a.point_to_ack_ms, 95),
                 "uploads": len(a.point_to_ack_ms),
                 "dropped": _drops(a).as_dict(),
+                # Which field of which message was last taken for impossible: a real
+                # autopilot's never should be, and a count alone does not say what.
+                "last_insane": _last_insane(a),
                 "events": a.events,
             }
             for a in agents
