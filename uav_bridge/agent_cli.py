@@ -7,8 +7,11 @@ books (:func:`uav_bridge.live.run_live`), but its peers are other processes
 a file (every agent with the file announces them; a task is known once), or
 from its peers' notices. A restarted agent asks its peers first: it gets the
 swarm's mission clock, the tasks, its peers' states and its own last state
-(what it delivered), and goes on from there; its vehicle, whose mission it no
-longer knows, is brought home (RTL) and rejoins after a refill.
+(what it claimed and delivered), and goes on from there: what its vehicle did
+meanwhile is read from its MISSION_CURRENT (a release past is booked once) and
+the flight it is still on is taken over (:mod:`uav_bridge.rejoin`); a vehicle
+whose flight is not its own any more is brought home (RTL) and rejoins after a
+refill.
 
 ``mrta watch`` only listens: a live table of any swarm it can reach (states
 heard directly, and every peer's view of the others by asking it, since Zenoh
@@ -111,10 +114,12 @@ def _await_start(bus, seconds: float) -> None:
 
 
 def _restorer(bus, kept: list):
-    """``before_start``: the agent goes on from its previous process's last state.
+    """``before_start``: the agent goes on from its previous process's last state,
+    and takes over the flight its vehicle is on (:mod:`uav_bridge.rejoin`).
 
     The agent is put in `kept` (for :func:`_samples`).
     """
+    from uav_bridge.rejoin import take_over_flight
 
     def before_start(agents) -> None:
         a = agents[0]
@@ -131,6 +136,8 @@ def _restorer(bus, kept: list):
             )
         elif own is not None:
             a._log("rejoins the swarm")
+        # What its vehicle did meanwhile, and the flight it is still on.
+        take_over_flight(a, own)
 
     return before_start
 
@@ -258,8 +265,10 @@ def _add_agent(sub) -> None:
             "sharing states, claims and deliveries with the agents of other processes or "
             "machines over Zenoh, on the endpoints given only. Tasks come from --tasks (every "
             "agent given the file announces them) or from the peers' notices. A restarted "
-            "agent catches up from its peers (mission clock, tasks, its own deliveries); its "
-            "vehicle is brought home and rejoins after a refill. Peers see an agent's process "
+            "agent catches up from its peers (mission clock, tasks, its own claims and "
+            "deliveries), "
+            "books the releases its vehicle made meanwhile (MISSION_CURRENT) and takes over the "
+            "flight it is still on (else brings it home). Peers see an agent's process "
             "leave at once (Zenoh liveliness) and hold its claims as a silent vehicle's "
             "(--silent-margin) before re-serving them."
         ),

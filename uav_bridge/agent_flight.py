@@ -220,19 +220,31 @@ class FlightMixin:
             in_flight=airborne,
         )
 
-    def adopt_flight(self, items, releases: dict[int, int], task: int, next_task, notice) -> None:
-        """Take over the flight the vehicle is on (``run --resume``), before the agent starts.
+    def adopt_flight(
+        self,
+        items,
+        releases: dict[int, int],
+        task: int,
+        next_task,
+        notice,
+        *,
+        stamps: tuple[int, int] = (0, 0),
+        source: str = "the journal",
+    ) -> None:
+        """Take over the flight the vehicle is on (``run --resume``, a restarted
+        ``mrta agent``), before the agent starts.
 
         `items` is the mission on board, `releases` its release items (seq -> task)
         still ahead; `task` is claimed at once (and `next_task`, if on board), so
         no peer deciding after this takes them. `notice` is the task's notice.
+        `stamps` are the claims' stamps when they were made before (0: new claims).
         """
         now = self.clock.now_min()
         mission = Mission(tuple(items), dict(releases), self._autopilot())
         since = time.perf_counter()
         with self._pub_lock:
-            self.task, self.claim_stamp = task, 0
-            self.next_task, self.next_stamp = next_task, 0
+            self.task, self.claim_stamp = task, stamps[0]
+            self.next_task, self.next_stamp = next_task, stamps[1] if next_task is not None else 0
             self.flight = _Flight(mission, task, now, since, next_task=next_task)
             self.flight.watch_task(since, self.cfg.confirm_by_progress)
             self.flight.airborne_seen = True
@@ -244,7 +256,7 @@ class FlightMixin:
             if pos is not None and rng is not None and notice is not None:
                 self._next_free = self._after((pos, now, float(rng), self.payload), notice)
             self._publish()
-        self._log(f"flies on to task {task} (flight adopted from the journal)")
+        self._log(f"flies on to task {task} (flight adopted from {source})")
 
     def _autopilot(self) -> str:
         return self.vehicle.autopilot if self.vehicle.autopilot in ("px4", "ardupilot") else "px4"
