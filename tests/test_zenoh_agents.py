@@ -25,6 +25,7 @@ import pytest
 
 from mission.geodesy import LocalFrame
 from sim_stub import Swarm, VehicleConfig
+from tests.sitl_observer import metres
 from uav_bridge.cli import main
 from uav_bridge.peers import ACTIVE, LOST, PeerView, TaskNotice
 
@@ -206,7 +207,7 @@ def test_run_with_processes_says_when_an_agent_was_killed_and_its_task_re_served
     assert gone["vehicle"] == 1 and gone["state"] == "agent process gone"
 
 
-def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_path):
+def test_kill_9_agent_task_reserved_after_the_margin_then_restart_books_its_kit_once(tmp_path):
     # Task 1 is far (5 km), task 2 near: whoever flies to 1 is killed on the way.
     # Task 3, known at minute 45, keeps the mission going until the restart is done.
     tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80), (2, -1.0, 0.5, 80),
@@ -257,15 +258,28 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_pa
                 if p.poll() is None:
                     p.kill()
                     p.communicate()
+        kits = {v.sysid: list(v.releases) for v in swarm.states()}
     later = [(a, t) for m, a, t in ground.claims if m > taken and t == 1 and a != other]
     assert later == []  # no double claim after the restart
-    assert _delivered(survivor).count(1) == 1 and 1 not in _delivered(back)
+    # The killed agent's vehicle flew on and dropped its kit at task 1 before the hold
+    # ran out; the survivor dropped a second one there after. The restarted agent
+    # reads the first from MISSION_CURRENT: task 1 counts once, the other kit is a
+    # duplicate, reported with both vehicles.
+    where = LocalFrame(*DEPOT).to_wgs84(5.0, 0.0)
+    for a in (victim, other):
+        assert any(metres(k.lat, k.lon, *where) <= 25.0 for k in kits[a]), (a, kits)
+    events = "\n".join(back["live"]["vehicles"][0]["events"])
+    assert "task 1 released while no agent listened" in events, events
+    assert (_delivered(survivor) + _delivered(back)).count(1) == 1
+    dups = survivor["live"]["duplicates"] + back["live"]["duplicates"]
+    assert [(d["task"], {d["vehicle"], d["first_vehicle"]}) for d in dups] == [
+        (1, {victim, other})
+    ], dups
     notes = " ".join(survivor["live"]["notes"])
     assert f"agent {victim}'s process left the swarm" in notes and "claims [1] held" in notes
     # Tasks 1 and 2 were someone else's by then: it claims neither; task 3 is flown once.
     assert {t for m, a, t in ground.claims if a == victim and m > restart_min} <= {3}
     assert (_delivered(survivor) + _delivered(back)).count(3) == 1
-    assert survivor["live"]["duplicates"] == back["live"]["duplicates"] == []
     assert any("rejoins the swarm" in e for e in back["live"]["vehicles"][0]["events"])
 
 
