@@ -138,11 +138,14 @@ def test_run_with_agent_processes_flies_as_with_threads(tmp_path):
     tasks = _csv(tmp_path / "t.csv", [(1, 2.0, 1.0, 60), (2, -1.5, 2.0, 60), (3, 1.0, -2.0, 60),
                                       (4, -2.0, -1.0, 60)])  # fmt: skip
     docs = {}
+    journal = tmp_path / "run.journal"
     for mode in ("thread", "process"):
         with Swarm(2, speedup=300, home=DEPOT, config=FAST) as swarm:
             argv = ["run", "--tasks", str(tasks), "--depot", f"{DEPOT[0]},{DEPOT[1]}"]
             argv += ["--speedup", "300", "--horizon", "60", "--json", "--quiet", "--timeout"]
-            argv += ["60", "--agents", mode, "--no-journal"]
+            argv += ["60", "--agents", mode]
+            # Threads: no journal; processes: one per agent, beside the run's.
+            argv += ["--no-journal"] if mode == "thread" else ["--journal", str(journal)]
             for _, url in swarm.endpoints:
                 argv += ["--connect", url]
             buf = io.StringIO()
@@ -156,6 +159,19 @@ def test_run_with_agent_processes_flies_as_with_threads(tmp_path):
     assert [p["exit"] for p in process["live"]["processes"]] == [0, 0]
     assert sorted(_delivered(process)) == [1, 2, 3, 4]  # each once, nothing twice
     assert process["live"]["duplicates"] == [] and process["robot_ids"] == [1, 2]
+    # Each agent's journal gives back its own part of the run ('mrta report').
+    paths = [p["journal"] for p in process["live"]["processes"]]
+    assert paths == [str(tmp_path / f"run-agent{k}.journal") for k in (1, 2)]
+    own = {}
+    for k, path in enumerate(paths, start=1):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["report", path, "--json"]) == 0
+        report = json.loads(buf.getvalue())
+        assert report["robot_ids"] == [k] and report["tasks_done"] == 4  # peers' heard too
+        own[k] = sorted(_delivered(report))
+    merged = dict(zip(process["robot_ids"], process["routes"], strict=True))
+    assert own == {k: sorted(s["task"] for s in merged[k] if s["delivered"]) for k in (1, 2)}
 
 
 def _agent_children(url: str) -> list[int]:
@@ -371,3 +387,13 @@ def test_a_partition_healed_in_flight_leaves_one_vehicle_on_the_task(tmp_path):
     assert yields >= 1  # the conflict, counted
     assert delivered == [1]  # resolved: one kit, not two
     assert all(d["live"]["duplicates"] == [] for d in docs)
+
+
+def test_resume_with_agent_processes_is_refused_in_one_line(tmp_path, capsys):
+    argv = ["run", "--agents", "process", "--resume", str(tmp_path / "x.journal")]
+    assert main([*argv, "--connect", "udpin:127.0.0.1:14999"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "mrta run: error: --resume goes on with threads: with --agents process start the "
+        "agent again ('mrta agent'), it catches up from its peers"
+    ]

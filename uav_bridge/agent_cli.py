@@ -21,6 +21,7 @@ peers do not forward for each other).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -159,6 +160,12 @@ def _samples(kept: list):
     return before_end
 
 
+def _journal_name() -> str:
+    # Agents of one ground station start within the same second: the pid keeps
+    # their default journals apart.
+    return f"agent-{os.getpid()}"
+
+
 def _stop_on_term(stop: threading.Event) -> None:
     """SIGTERM ends the run as a stop does (vehicles in the air sent home, summary printed)."""
     if threading.current_thread() is threading.main_thread():
@@ -172,8 +179,16 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from mission.geodesy import LocalFrame
     from mission.geoinput import load_tasks
     from uav_bridge.connection import Connection
+    from uav_bridge.journal_cli import open_journal
     from uav_bridge.live import LiveOptions, run_live
-    from uav_bridge.live_cli import _check_outputs, _finish, _progress, _vehicle_home, _wait_for_fix
+    from uav_bridge.live_cli import (
+        _check_outputs,
+        _closing,
+        _finish,
+        _progress,
+        _vehicle_home,
+        _wait_for_fix,
+    )
     from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
     from uav_bridge.signing import key_from_args, start_signing
 
@@ -192,7 +207,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 raise
     stop = threading.Event()
     _stop_on_term(stop)
-    with Connection([args.connect], lost_timeout=args.lost_timeout, signing_key=key) as conn:
+    journal = open_journal(args, _journal_name())
+    with (
+        _closing(journal),
+        Connection([args.connect], lost_timeout=args.lost_timeout, signing_key=key) as conn,
+    ):
         if not args.quiet:
             print(f"waiting for the vehicle on {args.connect} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(1, timeout=args.wait)
@@ -241,6 +260,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                     tasks_from_peers=args.tasks is None,
                     before_start=_restorer(bus, kept),
                     before_end=_samples(kept),
+                    journal=journal,
                 ),
                 bus=bus,
                 stop_event=stop,
@@ -255,6 +275,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 def _add_agent(sub) -> None:
     from mission.methods import METHODS
+    from uav_bridge.journal_cli import add_journal_options
     from uav_bridge.live_cli import _add_confirm, _add_fleet, _add_lead, _add_output
 
     p = sub.add_parser(
@@ -342,6 +363,7 @@ def _add_agent(sub) -> None:
     _add_confirm(p)
     _add_fleet(p)
     _add_output(p, None)
+    add_journal_options(p, "agent-<pid>")
     add_peer_options(p, required=False)
     p.set_defaults(func=_cmd_agent)
 

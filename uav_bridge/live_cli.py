@@ -204,6 +204,11 @@ def _run(args: argparse.Namespace, key, web) -> int:
     from uav_bridge.live import LiveOptions, run_live
     from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
 
+    if args.resume is not None and args.agents == "process":
+        raise ValueError(
+            "--resume goes on with threads: with --agents process start the agent again "
+            "('mrta agent'), it catches up from its peers"
+        )
     if args.resume is not None:
         from uav_bridge.resume_cli import run_resumed
 
@@ -427,8 +432,9 @@ def _add_run(sub) -> None:
         choices=("thread", "process"),
         default="thread",
         help="'thread': every agent in this process, peers on an in-process bus; 'process': "
-        "one 'mrta agent' process per vehicle, peers over Zenoh on loopback TCP (needs a task "
-        "file and --depot; no --watch, --resume or journal) (default: thread)",
+        "one 'mrta agent' process per vehicle, peers over Zenoh on loopback TCP, each with "
+        "its own journal, <journal>-agentK.journal (needs a task file and --depot; no --watch "
+        "or --resume: an agent started again takes its vehicle over) (default: thread)",
     )
     p.add_argument(
         "--peer-config",

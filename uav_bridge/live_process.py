@@ -8,8 +8,15 @@ It connects to no vehicle itself: each agent process does, as it would on a
 companion computer. It only listens (a ground :class:`~uav_bridge.peers.PeerView`
 for the live table and the books) and, at the end, merges the agents' JSON
 summaries into one, as ``mrta run`` with threads gives: the same keys, plus
-``live["processes"]`` (each agent's exit) and notes on agents whose process left
-(their claims held, then re-served by a peer).
+``live["processes"]`` (each agent's exit and journal) and notes on agents whose
+process left (their claims held, then re-served by a peer).
+
+Each agent keeps its own journal (``<run journal>-agentK.journal``, K in
+``--connect`` order; none with ``--no-journal``): its events and what it heard
+from its peers, for ``mrta report``. There is no ``--resume`` in this mode: an
+agent started again catches up from its peers and takes its vehicle's flight
+over (:mod:`uav_bridge.rejoin`). Zenoh peers do not forward each other's
+messages, so the agents form a full mesh (each connects to every earlier one).
 """
 
 from __future__ import annotations
@@ -32,6 +39,7 @@ from uav_bridge.peers import PeerView
 
 __all__ = [
     "agent_argv",
+    "agent_journals",
     "deliveries",
     "merge_summaries",
     "run_agent_processes",
@@ -67,7 +75,21 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def agent_argv(args, url: str, listen: str, peers: list[str], swarm: str) -> list:
+def agent_journals(args, count: int) -> list[Path | None]:
+    """Each agent's own journal: ``<run journal's stem>-agentK.journal`` (K from 1, in
+    ``--connect`` order) beside where ``mrta run`` would keep its own; None with
+    ``--no-journal``."""
+    from uav_bridge.journal import default_journal_path
+
+    if getattr(args, "no_journal", False):
+        return [None] * count
+    base = Path(args.journal) if args.journal else default_journal_path("run")
+    return [base.with_name(f"{base.stem}-agent{k + 1}.journal") for k in range(count)]
+
+
+def agent_argv(
+    args, url: str, listen: str, peers: list[str], swarm: str, journal: Path | None = None
+) -> list:
     """The command line of the ``mrta agent`` of vehicle link `url`."""
     argv = [sys.executable, "-m", "uav_bridge.cli", "agent", "--connect", url]
     argv += ["--tasks", str(args.tasks), "--depot", f"{args.depot[0]!r},{args.depot[1]!r}"]
@@ -76,6 +98,7 @@ def agent_argv(args, url: str, listen: str, peers: list[str], swarm: str) -> lis
         if value is not None:
             argv += [flag, str(value)]
     argv += ["--json", "--quiet", "--listen", listen, "--swarm", swarm]
+    argv += ["--no-journal"] if journal is None else ["--journal", str(journal)]
     # The clock starts once every agent is up (see run_agent_processes).
     argv += ["--await-start", f"{args.wait + args.fix_timeout + 30:g}"]
     for p in peers:
@@ -85,14 +108,19 @@ def agent_argv(args, url: str, listen: str, peers: list[str], swarm: str) -> lis
     return argv
 
 
-def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) -> LiveResult:
+def run_agent_processes(
+    args, scenario, progress=None, progress_s: float = 1.0, journals: list | None = None
+) -> LiveResult:
     """Fly `scenario` (loaded from ``args.tasks``, depot ``args.depot``) with one agent
-    process per ``args.connect`` link; the merged :class:`LiveResult`."""
+    process per ``args.connect`` link; the merged :class:`LiveResult`. `journals`: each
+    agent's (default :func:`agent_journals`)."""
     from uav_bridge.zenoh_bus import ZenohBus
 
     if args.depot is None:
         raise ValueError("--agents process needs --depot (the agents must share one frame)")
     urls = list(args.connect)
+    if journals is None:
+        journals = agent_journals(args, len(urls))
     ground_ep = f"tcp/127.0.0.1:{_free_port()}"
     own = [f"tcp/127.0.0.1:{_free_port()}" for _ in urls]
     swarm = f"run{os.getpid()}"
@@ -125,7 +153,7 @@ def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) 
         bus.on_peer_lost(gone)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [_root(), _pp()])))
         for k, url in enumerate(urls):
-            argv = agent_argv(args, url, own[k], [ground_ep, *own[:k]], swarm)
+            argv = agent_argv(args, url, own[k], [ground_ep, *own[:k]], swarm, journals[k])
             procs.append(
                 subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
             )
@@ -149,14 +177,21 @@ def run_agent_processes(args, scenario, progress=None, progress_s: float = 1.0) 
             outs[k] = p.communicate()
         books = ground.delivered()
     docs, processes = [], []
-    for url, p, (out, err) in zip(urls, procs, outs, strict=True):
+    for url, p, (out, err), jpath in zip(urls, procs, outs, journals, strict=True):
         doc = None
         try:
             doc = json.loads(out) if out.strip() else None
         except json.JSONDecodeError:
             doc = None
         last = err.decode(errors="replace").strip().splitlines()[-1:] if err else []
-        processes.append({"connect": url, "exit": p.returncode, "stderr": last})
+        processes.append(
+            {
+                "connect": url,
+                "exit": p.returncode,
+                "stderr": last,
+                "journal": None if jpath is None else str(jpath),
+            }
+        )
         if doc is not None:
             docs.append(doc)
     result = merge_summaries(
@@ -195,12 +230,14 @@ def run_processes_cli(args, finish, progress_of) -> int:
     fleet = fleet_from_args(args, len(args.connect))
     sc = load_tasks(args.tasks, depot_latlon=args.depot, fleet=fleet, **extra)
     table, every = progress_of(args)
+    journals = agent_journals(args, len(args.connect))
     if not args.quiet:
+        kept = "" if journals[0] is None else f"; their journals: {journals[0]} and on"
         print(
-            f"mrta run: {len(args.connect)} agent processes, peers over Zenoh on loopback",
+            f"mrta run: {len(args.connect)} agent processes, peers over Zenoh on loopback{kept}",
             file=sys.stderr,
         )
-    return finish(args, run_agent_processes(args, sc, table, every))
+    return finish(args, run_agent_processes(args, sc, table, every, journals))
 
 
 def _add_gone(result: LiveResult, ground: PeerView, lost_claims: dict) -> None:
