@@ -153,9 +153,17 @@ class TelemetryOut:
         else:
             state = mavlink.MISSION_STATE_PAUSED
         in_mission = 1 if f.behaviour is Behaviour.MISSION else 2
-        # At the end the current item stays the last one, as on PX4 and ArduPilot.
-        seq = min(f.current, max(self.flavour.first_item, total - 1)) if total else 0
-        wire_total = total or self.flavour.no_mission_total
+        if self.flavour.home_in_mission and total:
+            # ArduPilot: its home (item 0) is not counted, and the index is its own,
+            # kept through the upload of a shorter mission (ArduCopter SITL: seq 6 of
+            # a total of 2 until the current item is set).
+            # Past the last item it stays there (seq == total).
+            wire_total = total - 1
+            seq = wire_total if f.current == total else f.current
+        else:
+            # At the end the current item stays the last one, as on PX4.
+            seq = min(f.current, max(self.flavour.first_item, total - 1)) if total else 0
+            wire_total = total or self.flavour.no_mission_total
         self.send(self.mav.mission_current_encode(seq, wire_total, state, in_mission))
 
     def send_battery(self) -> None:

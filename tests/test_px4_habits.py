@@ -276,6 +276,20 @@ def test_mission_current_total_65535_is_no_mission():
     assert (t.snapshot().mission_total, t.snapshot().mission_current) == (3, 2)
 
 
+def test_an_index_beyond_the_total_is_no_item_of_the_mission_on_board():
+    # ArduCopter SITL, current item 6 of an 8-item mission, then a 3-item mission
+    # uploaded: MISSION_CURRENT says seq 6, total 2 until the current item is set.
+    t = _tracker()
+    t.update(mavlink.MAVLink_mission_current_message(6, 7, mavlink.MISSION_STATE_ACTIVE))
+    reports = t.current_reports
+    t.update(mavlink.MAVLink_mission_current_message(6, 2, mavlink.MISSION_STATE_ACTIVE))
+    s = t.snapshot()
+    assert (s.mission_total, s.mission_current) == (2, None)  # not "past item 2"
+    assert t.current_reports == reports
+    t.update(mavlink.MAVLink_mission_current_message(1, 2, mavlink.MISSION_STATE_ACTIVE))
+    assert (t.snapshot().mission_total, t.snapshot().mission_current) == (2, 1)
+
+
 def test_stub_px4_battery_rounds_like_px4_and_the_bridge_keeps_one_source():
     with Swarm(1, autopilot="px4", speedup=1) as swarm, Connection(_stub_url(swarm)) as conn:
         v = conn.wait_vehicle(1, timeout=3)

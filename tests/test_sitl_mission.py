@@ -440,6 +440,33 @@ def test_set_current_by_command_as_the_autopilot_answers(backend):
             vehicle.set_current_item(2)
 
 
+@pytest.mark.parametrize("kind", ["sitl", "stub"])
+def test_arducopter_keeps_its_index_through_a_shorter_upload(kind, request):
+    # Seen on ArduCopter SITL: current item 6 of an 8-item mission, then a 3-item
+    # mission uploaded: MISSION_CURRENT says seq 6, total 2 (home not counted) until
+    # the current item is set, from the upload's MISSION_COUNT on. A real report:
+    # never dropped as impossible (one in six SITL runs with agent processes was),
+    # and not an item of the new mission (dropped as out of it once it is up).
+    vehicle = request.getfixturevalue(f"{kind}_ardupilot").vehicle
+    long = build_mission(_targets(3), autopilot="ardupilot", depot=DEPOT)
+    vehicle.upload_mission(long)
+    since = vehicle.tracker.current_reports
+    vehicle.set_current_item(len(long) - 2)
+    assert vehicle.wait_mission_current(len(long) - 2, 5.0, since=since)
+    insane, out_of_it = vehicle.drops.insane, vehicle.drops.seq
+    short = build_mission([], autopilot="ardupilot", depot=DEPOT, on_ground=False)
+    vehicle.upload_mission(short, verify=False)
+    deadline = time.monotonic() + 5.0
+    while vehicle.drops.seq == out_of_it:  # the kept index, from the next report on
+        assert time.monotonic() < deadline, vehicle.drops
+        time.sleep(0.05)
+    assert vehicle.drops.insane == insane
+    since = vehicle.tracker.current_reports
+    vehicle.set_current_item(1)
+    assert vehicle.wait_mission_current(1, 5.0, since=since)
+    assert vehicle.drops.insane == insane
+
+
 # ------------------------------------------------------------------------ mrta upload / download
 
 

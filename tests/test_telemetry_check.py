@@ -54,7 +54,6 @@ def _gps(fix, lat=47.3977, lon=8.5456):
             ),
             "HOME_POSITION.longitude 190",
         ),
-        (mavlink.MAVLink_mission_current_message(12, 5, 3, 0), "MISSION_CURRENT.seq 12 of 5"),
     ],
 )
 def test_impossible_fields_are_named(msg, why):
@@ -72,6 +71,8 @@ def test_impossible_fields_are_named(msg, why):
         _gps(mavlink.GPS_FIX_TYPE_NO_FIX, lat=0, lon=0),  # placeholders before a fix
         mavlink.MAVLink_mission_current_message(0, 65535, 1, 0),  # PX4 without a mission
         mavlink.MAVLink_mission_current_message(5, 5, 3, 0),  # ArduPilot past its last item
+        # ArduCopter SITL after a shorter mission went up: its old index (seen, seq 6 of 2)
+        mavlink.MAVLink_mission_current_message(6, 2, 3, 0),
         mavlink.MAVLink_sys_status_message(0, 0, 0, 0, 16000, -1, -1, 0, 0, 0, 0, 0, 0),
         mavlink.MAVLink_heartbeat_message(2, 12, 0, 0, 4, 3),  # not checked
     ],

@@ -435,6 +435,12 @@ def _mission_current(t: TelemetryTracker, msg, now: float) -> None:
         t._state["mission_total"] = 0
         t._state["mission_current"] = None
         return
+    if 0 < total < NO_MISSION_TOTAL and msg.seq > total:
+        # ArduPilot's index of an earlier, longer mission (kept through the upload of
+        # a shorter one until the current item is set): no item of this one.
+        t._state["mission_total"] = total
+        t._state["mission_current"] = None
+        return
     t._state["mission_current"] = msg.seq
     t.current_reports += 1
     if total:

@@ -19,8 +19,12 @@ GPS_GLOBAL_ORIGIN,   latitude/longitude out of range
 HOME_POSITION
 BATTERY_STATUS,      battery_remaining beyond -1 .. 100 (-1: unknown)
 SYS_STATUS
-MISSION_CURRENT      total beyond 65535 or seq beyond total (a mission has at
-                     most 65535 items; PX4 without a mission says 65535)
+MISSION_CURRENT      total beyond 65535 (a mission has at most 65535 items; PX4
+                     without a mission says 65535). A seq beyond the total is
+                     not impossible: ArduCopter SITL keeps its index when a
+                     shorter mission is uploaded (seq 6 of 2 seen) and says so
+                     until the current item is set; the telemetry takes it for
+                     no position in the mission on board
 ===================  ============================================================
 
 Fields are integers on the wire, so none is NaN; the bounds are the message
@@ -74,8 +78,6 @@ def _mission_current(msg) -> str | None:
     total = getattr(msg, "total", 0)  # 0: a MAVLink 1 message, without the field
     if total > 65535:
         return f"total {total}"
-    if 0 < total < 65535 and msg.seq > total:
-        return f"seq {msg.seq} of {total}"
     return None
 
 
