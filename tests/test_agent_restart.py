@@ -85,14 +85,21 @@ def test_restarted_agents_fly_on_with_their_vehicles_and_book_what_they_did_once
 
         procs = {a: agent(a, ports[a], [ports[b] for b in urls if b < a]) for a in urls}
         try:
-            holder = {}
-            assert until(lambda: holder.update({
-                t: a for a in urls if (t := ground.claim_of(a)) is not None
-            }) or {1, 2} <= set(holder), 20), holder  # fmt: skip
+
+            def holders() -> dict[int, int]:  # task -> agent, as the ground hears now
+                return {t: a for a in urls if (t := ground.claim_of(a)) is not None}
+
+            # Settled: the far tasks' holders in the air (a start-up race yields in a beat).
+            state = {a: (lambda a=a: swarm.states()[a - 1]) for a in urls}
+
+            def settled() -> bool:
+                h = holders()
+                return {1, 2} <= set(h) and min(state[h[t]]().alt_m for t in (1, 2)) > 5.0
+
+            assert until(settled, 20), holders()
+            holder = holders()
             ahead, past = holder[1], holder[2]
             (other,) = set(urls) - {ahead, past}
-            state = {a: (lambda a=a: swarm.states()[a - 1]) for a in urls}
-            assert until(lambda: min(state[a]().alt_m for a in (ahead, past)) > 5.0, 20)
             before = {k for k in witness.keys if k[1] in (1, 2)}  # start-up races too
             for a in (ahead, past):
                 procs[a].send_signal(signal.SIGKILL)

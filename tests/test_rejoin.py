@@ -87,14 +87,14 @@ def test_a_task_a_live_peer_claimed_since_is_not_adopted():
                for e in agent.events), agent.events  # fmt: skip
 
 
-def test_a_vehicle_not_flying_its_mission_is_not_adopted_but_its_past_release_counts():
+def test_a_vehicle_out_of_its_mission_mode_is_not_reconciled():
+    # Diverted (a take-over the kill cut short) or in RTL: its index says nothing.
     _, _, vehicle, agent = _agent(current=0)
     r1, _ = sorted(vehicle.mission.release_seq)
-    vehicle.telemetry = replace(vehicle.telemetry, mode="RTL", mission_current=r1 + 1)
+    vehicle.telemetry = replace(vehicle.telemetry, mode="GUIDED", mission_current=r1 + 1)
     take_over_flight(agent, _own())
-    assert [t for t, _ in agent.delivered] == [1]
-    assert agent.task is None and agent.flight is None
-    assert any("task 2 still ahead on board, not adopted (in RTL)" in e for e in agent.events)
+    assert agent.delivered == [] and agent.task is None and agent.flight is None
+    assert any("its vehicle in GUIDED, not flying a mission" in e for e in agent.events)
 
 
 def test_nothing_to_reconcile_without_a_last_state_or_claims():

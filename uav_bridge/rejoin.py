@@ -16,11 +16,14 @@ vehicle back from silence (:mod:`uav_bridge.silent`) are:
   unless the last state already counted it. If a peer re-served the task
   meanwhile, the books keep the earlier kit and the later is a duplicate
   (:mod:`uav_bridge.duplicates`);
-- releases still ahead, while the vehicle flies the mission (AUTO / MISSION),
-  stay with it: the agent adopts the flight with the claims' own stamps, so
-  peers that held them see the same claims, not new ones (no double claim). A
-  task a live peer has claimed since (its hold ran out) is not adopted; the
-  vehicle is then brought home (RTL) and rejoins after a refill, as before.
+- all this only while the vehicle is in its mission mode (AUTO / MISSION, in
+  the air or landed at the mission's end); diverted (GUIDED), in RTL or a
+  failsafe its index says nothing of releases, and its tasks are open again;
+- releases still ahead, while the vehicle flies the mission, stay with it: the
+  agent adopts the flight with the claims' own stamps, so peers that held them
+  see the same claims, not new ones (no double claim). A task a live peer has
+  claimed since (its hold ran out) is not adopted; the vehicle is then brought
+  home (RTL) and rejoins after a refill, as before.
 """
 
 from __future__ import annotations
@@ -81,6 +84,12 @@ def take_over_flight(agent, own: PeerState | None) -> None:
     if not claims:
         return
     v = agent.vehicle
+    mode = v.telemetry.mode
+    if mode not in FLYING_A_MISSION:
+        # Diverted (GUIDED: a take-over the kill cut short, its upload perhaps half
+        # done on ArduPilot), in RTL or a failsafe: its index says nothing of releases.
+        agent._log(f"rejoins: its vehicle in {mode}, not flying a mission; tasks {claims} open")
+        return
     tasks = {}
     for tid in claims:
         n = agent._notice(tid)
@@ -110,7 +119,7 @@ def take_over_flight(agent, own: PeerState | None) -> None:
         else:
             ahead.append((seq, tid))
     t = v.telemetry
-    flying = t.mode in FLYING_A_MISSION and t.airborne
+    flying = t.mode in FLYING_A_MISSION and t.airborne  # not landed meanwhile
     taken = {}
     for p in agent.view.snapshot()[0]:
         if p.status == ACTIVE:
@@ -118,7 +127,7 @@ def take_over_flight(agent, own: PeerState | None) -> None:
     keep = [(s, tid) for s, tid in ahead if flying and tid not in taken]
     for _, tid in ahead:
         if all(k != tid for _, k in keep):
-            why = f"claimed by vehicle {taken[tid]} since" if tid in taken else f"in {t.mode}"
+            why = f"claimed by vehicle {taken[tid]} since" if tid in taken else "landed"
             agent._log(f"rejoins: task {tid} still ahead on board, not adopted ({why})")
     # Kits on board: its last state's count after serving its claims, plus those still ahead.
     agent.payload = max(0, min(agent.cfg.capacity, own.payload + len(keep)))
