@@ -25,6 +25,7 @@ import pytest
 
 from mission.geodesy import LocalFrame
 from sim_stub import Swarm, VehicleConfig
+from tests.sitl_observer import metres
 from uav_bridge.cli import main
 from uav_bridge.peers import ACTIVE, LOST, PeerView, TaskNotice
 
@@ -137,11 +138,14 @@ def test_run_with_agent_processes_flies_as_with_threads(tmp_path):
     tasks = _csv(tmp_path / "t.csv", [(1, 2.0, 1.0, 60), (2, -1.5, 2.0, 60), (3, 1.0, -2.0, 60),
                                       (4, -2.0, -1.0, 60)])  # fmt: skip
     docs = {}
+    journal = tmp_path / "run.journal"
     for mode in ("thread", "process"):
         with Swarm(2, speedup=300, home=DEPOT, config=FAST) as swarm:
             argv = ["run", "--tasks", str(tasks), "--depot", f"{DEPOT[0]},{DEPOT[1]}"]
             argv += ["--speedup", "300", "--horizon", "60", "--json", "--quiet", "--timeout"]
-            argv += ["60", "--agents", mode, "--no-journal"]
+            argv += ["60", "--agents", mode]
+            # Threads: no journal; processes: one per agent, beside the run's.
+            argv += ["--no-journal"] if mode == "thread" else ["--journal", str(journal)]
             for _, url in swarm.endpoints:
                 argv += ["--connect", url]
             buf = io.StringIO()
@@ -155,6 +159,19 @@ def test_run_with_agent_processes_flies_as_with_threads(tmp_path):
     assert [p["exit"] for p in process["live"]["processes"]] == [0, 0]
     assert sorted(_delivered(process)) == [1, 2, 3, 4]  # each once, nothing twice
     assert process["live"]["duplicates"] == [] and process["robot_ids"] == [1, 2]
+    # Each agent's journal gives back its own part of the run ('mrta report').
+    paths = [p["journal"] for p in process["live"]["processes"]]
+    assert paths == [str(tmp_path / f"run-agent{k}.journal") for k in (1, 2)]
+    own = {}
+    for k, path in enumerate(paths, start=1):
+        buf = io.StringIO()
+        with contextlib.redirect_stdout(buf):
+            assert main(["report", path, "--json"]) == 0
+        report = json.loads(buf.getvalue())
+        assert report["robot_ids"] == [k] and report["tasks_done"] == 4  # peers' heard too
+        own[k] = sorted(_delivered(report))
+    merged = dict(zip(process["robot_ids"], process["routes"], strict=True))
+    assert own == {k: sorted(s["task"] for s in merged[k] if s["delivered"]) for k in (1, 2)}
 
 
 def _agent_children(url: str) -> list[int]:
@@ -206,7 +223,7 @@ def test_run_with_processes_says_when_an_agent_was_killed_and_its_task_re_served
     assert gone["vehicle"] == 1 and gone["state"] == "agent process gone"
 
 
-def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_path):
+def test_kill_9_agent_task_reserved_after_the_margin_then_restart_books_its_kit_once(tmp_path):
     # Task 1 is far (5 km), task 2 near: whoever flies to 1 is killed on the way.
     # Task 3, known at minute 45, keeps the mission going until the restart is done.
     tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80), (2, -1.0, 0.5, 80),
@@ -257,15 +274,28 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_rejoins(tmp_pa
                 if p.poll() is None:
                     p.kill()
                     p.communicate()
+        kits = {v.sysid: list(v.releases) for v in swarm.states()}
     later = [(a, t) for m, a, t in ground.claims if m > taken and t == 1 and a != other]
     assert later == []  # no double claim after the restart
-    assert _delivered(survivor).count(1) == 1 and 1 not in _delivered(back)
+    # The killed agent's vehicle flew on and dropped its kit at task 1 before the hold
+    # ran out; the survivor dropped a second one there after. The restarted agent
+    # reads the first from MISSION_CURRENT: task 1 counts once, the other kit is a
+    # duplicate, reported with both vehicles.
+    where = LocalFrame(*DEPOT).to_wgs84(5.0, 0.0)
+    for a in (victim, other):
+        assert any(metres(k.lat, k.lon, *where) <= 25.0 for k in kits[a]), (a, kits)
+    events = "\n".join(back["live"]["vehicles"][0]["events"])
+    assert "task 1 released while no agent listened" in events, events
+    assert (_delivered(survivor) + _delivered(back)).count(1) == 1
+    dups = survivor["live"]["duplicates"] + back["live"]["duplicates"]
+    assert [(d["task"], {d["vehicle"], d["first_vehicle"]}) for d in dups] == [
+        (1, {victim, other})
+    ], dups
     notes = " ".join(survivor["live"]["notes"])
     assert f"agent {victim}'s process left the swarm" in notes and "claims [1] held" in notes
     # Tasks 1 and 2 were someone else's by then: it claims neither; task 3 is flown once.
     assert {t for m, a, t in ground.claims if a == victim and m > restart_min} <= {3}
     assert (_delivered(survivor) + _delivered(back)).count(3) == 1
-    assert survivor["live"]["duplicates"] == back["live"]["duplicates"] == []
     assert any("rejoins the swarm" in e for e in back["live"]["vehicles"][0]["events"])
 
 
@@ -357,3 +387,13 @@ def test_a_partition_healed_in_flight_leaves_one_vehicle_on_the_task(tmp_path):
     assert yields >= 1  # the conflict, counted
     assert delivered == [1]  # resolved: one kit, not two
     assert all(d["live"]["duplicates"] == [] for d in docs)
+
+
+def test_resume_with_agent_processes_is_refused_in_one_line(tmp_path, capsys):
+    argv = ["run", "--agents", "process", "--resume", str(tmp_path / "x.journal")]
+    assert main([*argv, "--connect", "udpin:127.0.0.1:14999"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err == [
+        "mrta run: error: --resume goes on with threads: with --agents process start the "
+        "agent again ('mrta agent'), it catches up from its peers"
+    ]

@@ -7,8 +7,11 @@ books (:func:`uav_bridge.live.run_live`), but its peers are other processes
 a file (every agent with the file announces them; a task is known once), or
 from its peers' notices. A restarted agent asks its peers first: it gets the
 swarm's mission clock, the tasks, its peers' states and its own last state
-(what it delivered), and goes on from there; its vehicle, whose mission it no
-longer knows, is brought home (RTL) and rejoins after a refill.
+(what it claimed and delivered), and goes on from there: what its vehicle did
+meanwhile is read from its MISSION_CURRENT (a release past is booked once) and
+the flight it is still on is taken over (:mod:`uav_bridge.rejoin`); a vehicle
+whose flight is not its own any more is brought home (RTL) and rejoins after a
+refill.
 
 ``mrta watch`` only listens: a live table of any swarm it can reach (states
 heard directly, and every peer's view of the others by asking it, since Zenoh
@@ -18,6 +21,7 @@ peers do not forward for each other).
 from __future__ import annotations
 
 import argparse
+import os
 import signal
 import sys
 import threading
@@ -111,10 +115,12 @@ def _await_start(bus, seconds: float) -> None:
 
 
 def _restorer(bus, kept: list):
-    """``before_start``: the agent goes on from its previous process's last state.
+    """``before_start``: the agent goes on from its previous process's last state,
+    and takes over the flight its vehicle is on (:mod:`uav_bridge.rejoin`).
 
     The agent is put in `kept` (for :func:`_samples`).
     """
+    from uav_bridge.rejoin import take_over_flight
 
     def before_start(agents) -> None:
         a = agents[0]
@@ -131,6 +137,8 @@ def _restorer(bus, kept: list):
             )
         elif own is not None:
             a._log("rejoins the swarm")
+        # What its vehicle did meanwhile, and the flight it is still on.
+        take_over_flight(a, own)
 
     return before_start
 
@@ -152,6 +160,12 @@ def _samples(kept: list):
     return before_end
 
 
+def _journal_name() -> str:
+    # Agents of one ground station start within the same second: the pid keeps
+    # their default journals apart.
+    return f"agent-{os.getpid()}"
+
+
 def _stop_on_term(stop: threading.Event) -> None:
     """SIGTERM ends the run as a stop does (vehicles in the air sent home, summary printed)."""
     if threading.current_thread() is threading.main_thread():
@@ -165,8 +179,16 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from mission.geodesy import LocalFrame
     from mission.geoinput import load_tasks
     from uav_bridge.connection import Connection
+    from uav_bridge.journal_cli import open_journal
     from uav_bridge.live import LiveOptions, run_live
-    from uav_bridge.live_cli import _check_outputs, _finish, _progress, _vehicle_home, _wait_for_fix
+    from uav_bridge.live_cli import (
+        _check_outputs,
+        _closing,
+        _finish,
+        _progress,
+        _vehicle_home,
+        _wait_for_fix,
+    )
     from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
     from uav_bridge.signing import key_from_args, start_signing
 
@@ -185,7 +207,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 raise
     stop = threading.Event()
     _stop_on_term(stop)
-    with Connection([args.connect], lost_timeout=args.lost_timeout, signing_key=key) as conn:
+    journal = open_journal(args, _journal_name())
+    with (
+        _closing(journal),
+        Connection([args.connect], lost_timeout=args.lost_timeout, signing_key=key) as conn,
+    ):
         if not args.quiet:
             print(f"waiting for the vehicle on {args.connect} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(1, timeout=args.wait)
@@ -234,6 +260,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                     tasks_from_peers=args.tasks is None,
                     before_start=_restorer(bus, kept),
                     before_end=_samples(kept),
+                    journal=journal,
                 ),
                 bus=bus,
                 stop_event=stop,
@@ -248,6 +275,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 def _add_agent(sub) -> None:
     from mission.methods import METHODS
+    from uav_bridge.journal_cli import add_journal_options
     from uav_bridge.live_cli import _add_confirm, _add_fleet, _add_lead, _add_output
 
     p = sub.add_parser(
@@ -258,8 +286,10 @@ def _add_agent(sub) -> None:
             "sharing states, claims and deliveries with the agents of other processes or "
             "machines over Zenoh, on the endpoints given only. Tasks come from --tasks (every "
             "agent given the file announces them) or from the peers' notices. A restarted "
-            "agent catches up from its peers (mission clock, tasks, its own deliveries); its "
-            "vehicle is brought home and rejoins after a refill. Peers see an agent's process "
+            "agent catches up from its peers (mission clock, tasks, its own claims and "
+            "deliveries), "
+            "books the releases its vehicle made meanwhile (MISSION_CURRENT) and takes over the "
+            "flight it is still on (else brings it home). Peers see an agent's process "
             "leave at once (Zenoh liveliness) and hold its claims as a silent vehicle's "
             "(--silent-margin) before re-serving them."
         ),
@@ -334,6 +364,7 @@ def _add_agent(sub) -> None:
     _add_confirm(p)
     _add_fleet(p)
     _add_output(p, None)
+    add_journal_options(p, "agent-<pid>")
     add_peer_options(p, required=False)
     p.set_defaults(func=_cmd_agent)
 
