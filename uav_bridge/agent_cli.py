@@ -178,19 +178,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from mission.domain import Scenario, TaskSet
     from mission.geodesy import LocalFrame
     from mission.geoinput import load_tasks
-    from uav_bridge.connection import Connection
+    from uav_bridge.fleet_link import connect_fleet, vehicle_home
     from uav_bridge.journal_cli import open_journal
     from uav_bridge.live import LiveOptions, run_live
-    from uav_bridge.live_cli import (
-        _check_outputs,
-        _closing,
-        _finish,
-        _progress,
-        _vehicle_home,
-        _wait_for_fix,
-    )
-    from uav_bridge.mission_check import DEFAULT_LIMITS, MissionLimits
-    from uav_bridge.signing import key_from_args, start_signing
+    from uav_bridge.live_cli import _check_outputs, _closing, _finish, _progress, fleet_link_options
+    from uav_bridge.signing import key_from_args
 
     _check_outputs(args)
     key = key_from_args(args)
@@ -208,20 +200,11 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     stop = threading.Event()
     _stop_on_term(stop)
     journal = open_journal(args, _journal_name())
-    with (
-        _closing(journal),
-        Connection([args.connect], lost_timeout=args.lost_timeout, signing_key=key) as conn,
-    ):
-        if not args.quiet:
-            print(f"waiting for the vehicle on {args.connect} ...", file=sys.stderr)
-        vehicles = conn.wait_vehicles(1, timeout=args.wait)
-        start_signing(vehicles, key)
-        _wait_for_fix(conn, vehicles, args.fix_timeout)
-        limits = MissionLimits(max_distance_km=max(DEFAULT_LIMITS.max_distance_km, args.range))
-        vehicles[0].mission_limits = limits
+    link = dict(fleet_link_options(args, key), quiet=args.quiet, check_ids=False)
+    with _closing(journal), connect_fleet([args.connect], 1, **link) as (_, vehicles):
         depot = args.depot
         if sc is None:
-            depot = depot or _vehicle_home(vehicles)
+            depot = depot or vehicle_home(vehicles)
             if args.tasks is not None:
                 sc = load_tasks(args.tasks, depot_latlon=depot, fleet=fleet, **extra)
             else:

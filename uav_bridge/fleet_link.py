@@ -27,6 +27,7 @@ def connect_fleet(
     fix_timeout_s: float,
     lost_timeout_s: float,
     quiet: bool = False,
+    check_ids: bool = True,
 ) -> Iterator[tuple[object, list]]:
     """``with connect_fleet(...) as (conn, vehicles):`` the run's vehicles, ready to fly.
 
@@ -45,6 +46,9 @@ def connect_fleet(
         ``--wait``, ``--fix-timeout`` and ``--lost-timeout``.
     quiet : bool
         No "waiting for ..." line.
+    check_ids : bool
+        Listen a moment longer for two vehicles with one system id (a fleet's
+        links; one agent's single link need not wait).
     """
     from uav_bridge.commands import SETTLE_S
     from uav_bridge.connection import Connection
@@ -55,7 +59,8 @@ def connect_fleet(
         if not quiet:
             print(f"waiting for {want} vehicle(s) on {', '.join(urls)} ...", file=sys.stderr)
         vehicles = conn.wait_vehicles(want, timeout=wait_s)
-        conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
+        if check_ids:
+            conn.check_system_ids(settle_s=SETTLE_S)  # two vehicles with one id show by then
         start_signing(vehicles, key)
         wait_for_fix(conn, vehicles, fix_timeout_s)
         # No task beyond a full battery's range is ever planned; the check's default

@@ -11,7 +11,7 @@ from mission.argtypes import lat_lon, non_negative, positive, positive_int, seed
 from mission.cli import add_fleet_options, fleet_from_args
 from mission.outputs import check_output_file, print_summary, write_or_report
 from mission.size_limits import DEFAULT_MAX_TASKS, check_scenario_size
-from uav_bridge.fleet_link import connect_fleet, vehicle_home, wait_for_fix
+from uav_bridge.fleet_link import connect_fleet, vehicle_home
 from uav_bridge.journal_cli import add_journal_options, open_journal
 from uav_bridge.signing import add_key_option, key_from_args
 from uav_bridge.silent import SILENT_MARGIN_MIN
@@ -239,7 +239,7 @@ def _run(args: argparse.Namespace, key, web) -> int:
         fleet = fleet_from_args(args, len(vehicles))
         if sc is None:
             if depot is None:
-                depot = _vehicle_home(vehicles)
+                depot = vehicle_home(vehicles)
             if tasks_path.is_file():
                 sc = load_tasks(tasks_path, depot_latlon=depot, fleet=fleet, **extra)
             else:
@@ -298,8 +298,6 @@ def _confirmations(args):
     return OperatorConfirmations(sys.stdin, sys.stderr).confirmed
 
 
-# Kept under their old names for the commands that import them from here.
-_wait_for_fix, _vehicle_home = wait_for_fix, vehicle_home
 
 
 def _add_run(sub) -> None:
