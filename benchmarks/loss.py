@@ -9,9 +9,12 @@
    20 % loss: the agents' count of releases reported over a task already
    delivered, and the stubs' own count of kits released over a victim that
    had had one (``stub_kits.wasted``: also those whose report was lost).
-   With ``--demo-baseline`` the same demo at 0 % loss too.
+   With ``--demo-baseline`` the same demo at 0 % loss too; with ``--demo-seeds
+   0,1,2`` the demo once per seed and the wasted kits summed (a double kit is a
+   race of a few hundred ms: one run says little).
 
 Run: python benchmarks/loss.py [--uploads 50] [--items 10] [--autopilot px4] [--no-demo]
+     [--demo-seeds 0,1,2] [--uploads 0: the demo only]
 """
 
 from __future__ import annotations
@@ -110,13 +113,16 @@ def main() -> None:
     parser.add_argument("--seed", type=int, default=0, help="seed of the loss (0)")
     parser.add_argument("--no-demo", action="store_true", help="skip the demo at 20 %% loss")
     parser.add_argument("--demo-baseline", action="store_true", help="also the demo at 0 %% loss")
+    parser.add_argument(
+        "--demo-seeds", default=None, help="seeds of the demo at 20 %% loss, e.g. 0,1,2 (--seed)"
+    )
     args = parser.parse_args()
     levels = []
-    for loss in LEVELS:
+    for loss in LEVELS if args.uploads > 0 else ():
         level = bench_uploads(loss, args.uploads, args.items, args.autopilot, args.seed)
         print(f"uploads: {level}", file=sys.stderr)
         levels.append(level)
-    base = levels[0]
+    base = levels[0] if levels else {}
     for level in levels:
         for key in ("median_ms", "p95_ms"):
             ok = level[key] is not None and base[key]
@@ -125,13 +131,27 @@ def main() -> None:
         "benchmark": "loss",
         "autopilot": args.autopilot,
         "uploads": levels,
-        "all_verified_at_30": levels[-1]["succeeded_verified"] == levels[-1]["tried"],
+        "all_verified_at_30": bool(levels)
+        and levels[-1]["succeeded_verified"] == levels[-1]["tried"],
     }
     if not args.no_demo:
-        demos = [bench_demo(0.2, args.seed)]
+        seeds = [args.seed]
+        if args.demo_seeds:
+            seeds = [int(s) for s in args.demo_seeds.split(",")]
+        demos = []
+        for s in seeds:
+            demos.append(bench_demo(0.2, s))
+            print(f"demo: seed {s}: {demos[-1]}", file=sys.stderr)
         if args.demo_baseline:
             demos.insert(0, bench_demo(0.0, args.seed))
         out["demo"] = demos
+        lossy = [d for d in demos if d["loss_each_way"] > 0]
+        out["wasted_kits_at_20"] = {
+            "runs": len(lossy),
+            "tasks": sum(d["tasks"] for d in lossy),
+            "released": sum((d["stub_kits"] or {}).get("released", 0) for d in lossy),
+            "wasted": sum((d["stub_kits"] or {}).get("wasted", 0) for d in lossy),
+        }
     print(json.dumps(out))
 
 
