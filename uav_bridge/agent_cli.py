@@ -199,7 +199,13 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 raise
     stop = threading.Event()
     _stop_on_term(stop)
-    journal = open_journal(args, _journal_name())
+    if args.append_journal and args.journal and Path(args.journal).exists():
+        from uav_bridge.journal import Journal
+
+        # Restarted by `mrta run --agents process --resume`: its journal goes on.
+        journal = Journal(args.journal, append=True)
+    else:
+        journal = open_journal(args, _journal_name())
     link = dict(fleet_link_options(args, key), quiet=args.quiet, check_ids=False)
     with _closing(journal), connect_fleet([args.connect], 1, **link) as (_, vehicles):
         depot = args.depot
@@ -348,6 +354,12 @@ def _add_agent(sub) -> None:
     _add_fleet(p)
     _add_output(p, None)
     add_journal_options(p, "agent-<pid>")
+    p.add_argument(
+        "--append-journal",
+        action="store_true",
+        help="if the --journal file exists, append to it (an agent restarted by 'mrta run "
+        "--agents process --resume'); without it an existing file is refused",
+    )
     add_peer_options(p, required=False)
     p.set_defaults(func=_cmd_agent)
 

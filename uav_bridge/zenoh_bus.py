@@ -298,6 +298,18 @@ class ZenohBus(PeerBus):
         with self._lock:
             self._blocked.clear()
 
+    def remember(
+        self, states: Iterable[PeerState], stamp: int = 0, tasks: Sequence[TaskNotice] = ()
+    ) -> None:
+        """Keep `states` and `tasks` as if heard, and move the Lamport clock past
+        `stamp`: a ground station that restarts a whole swarm answers its agents'
+        catch-up with their last states (from the journals), as a surviving peer would."""
+        self.clock.see(int(stamp))
+        for s in states:
+            self._keep(s)
+        if tasks:
+            self._keep(list(tasks))
+
     def latest(self, agent: int) -> PeerState | None:
         """The newest state of `agent` seen on this session (published or received)."""
         with self._lock:
