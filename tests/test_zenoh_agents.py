@@ -387,13 +387,3 @@ def test_a_partition_healed_in_flight_leaves_one_vehicle_on_the_task(tmp_path):
     assert yields >= 1  # the conflict, counted
     assert delivered == [1]  # resolved: one kit, not two
     assert all(d["live"]["duplicates"] == [] for d in docs)
-
-
-def test_resume_with_agent_processes_is_refused_in_one_line(tmp_path, capsys):
-    argv = ["run", "--agents", "process", "--resume", str(tmp_path / "x.journal")]
-    assert main([*argv, "--connect", "udpin:127.0.0.1:14999"]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert err == [
-        "mrta run: error: --resume goes on with threads: with --agents process start the "
-        "agent again ('mrta agent'), it catches up from its peers"
-    ]

@@ -203,10 +203,9 @@ def _run(args: argparse.Namespace, key, web) -> int:
     from uav_bridge.live import LiveOptions, run_live
 
     if args.resume is not None and args.agents == "process":
-        raise ValueError(
-            "--resume goes on with threads: with --agents process start the agent again "
-            "('mrta agent'), it catches up from its peers"
-        )
+        from uav_bridge.live_process import run_processes_cli
+
+        return run_processes_cli(args, _finish, _progress)
     if args.resume is not None:
         from uav_bridge.resume_cli import run_resumed
 
@@ -393,8 +392,8 @@ def _add_run(sub) -> None:
         default="thread",
         help="'thread': every agent in this process, peers on an in-process bus; 'process': "
         "one 'mrta agent' process per vehicle, peers over Zenoh on loopback TCP, each with "
-        "its own journal, <journal>-agentK.journal (needs a task file and --depot; no --watch "
-        "or --resume: an agent started again takes its vehicle over) (default: thread)",
+        "its own journal, <journal>-agentK.journal (needs a task file and --depot; no --watch; "
+        "with --resume JOURNAL every agent goes on from its own) (default: thread)",
     )
     p.add_argument(
         "--peer-config",

@@ -88,9 +88,16 @@ def agent_journals(args, count: int) -> list[Path | None]:
 
 
 def agent_argv(
-    args, url: str, listen: str, peers: list[str], swarm: str, journal: Path | None = None
+    args,
+    url: str,
+    listen: str,
+    peers: list[str],
+    swarm: str,
+    journal: Path | None = None,
+    append: bool = False,
 ) -> list:
-    """The command line of the ``mrta agent`` of vehicle link `url`."""
+    """The command line of the ``mrta agent`` of vehicle link `url` (`append`: to its
+    journal, restarted by a resume)."""
     argv = [sys.executable, "-m", "uav_bridge.cli", "agent", "--connect", url]
     argv += ["--tasks", str(args.tasks), "--depot", f"{args.depot[0]!r},{args.depot[1]!r}"]
     for name, flag in _PASSED:
@@ -99,6 +106,8 @@ def agent_argv(
             argv += [flag, str(value)]
     argv += ["--json", "--quiet", "--listen", listen, "--swarm", swarm]
     argv += ["--no-journal"] if journal is None else ["--journal", str(journal)]
+    if append and journal is not None:
+        argv += ["--append-journal"]
     # The clock starts once every agent is up (see run_agent_processes).
     argv += ["--await-start", f"{args.wait + args.fix_timeout + 30:g}"]
     for p in peers:
@@ -109,11 +118,18 @@ def agent_argv(
 
 
 def run_agent_processes(
-    args, scenario, progress=None, progress_s: float = 1.0, journals: list | None = None
+    args,
+    scenario,
+    progress=None,
+    progress_s: float = 1.0,
+    journals: list | None = None,
+    resume=None,
 ) -> LiveResult:
     """Fly `scenario` (loaded from ``args.tasks``, depot ``args.depot``) with one agent
     process per ``args.connect`` link; the merged :class:`LiveResult`. `journals`: each
-    agent's (default :func:`agent_journals`)."""
+    agent's (default :func:`agent_journals`). `resume`: a
+    :class:`~uav_bridge.process_resume.SwarmResume` to go on from (the agents catch
+    up from it, append to their journals, and the mission clock goes on)."""
     from uav_bridge.zenoh_bus import ZenohBus
 
     if args.depot is None:
@@ -131,6 +147,16 @@ def run_agent_processes(
         # No mission start yet: it is told (catch-up) once every agent is up, as a
         # run with threads starts its clock once every vehicle is connected.
         bus.speedup = args.speedup
+        if resume is not None:
+            # No peer survived to tell the agents their last states: this session
+            # does, from the journals, and the first run's clock goes on.
+            from uav_bridge.task_feed import TaskFeed
+
+            # The tasks too: an agent reconciles its vehicle before it announces any.
+            now = (time.time() - resume.mission_start) * args.speedup / 60.0
+            known = [n for n in TaskFeed(scenario, None).notices if n.release_min <= now]
+            bus.remember(resume.states.values(), resume.stamp, known)
+            bus.mission_start = resume.mission_start
         ground = PeerView(0, peer_timeout_s=math.inf)
         bus.subscribe(ground.receive)
         margin = args.silent_margin
@@ -153,7 +179,9 @@ def run_agent_processes(
         bus.on_peer_lost(gone)
         env = dict(os.environ, PYTHONPATH=os.pathsep.join(filter(None, [_root(), _pp()])))
         for k, url in enumerate(urls):
-            argv = agent_argv(args, url, own[k], [ground_ep, *own[:k]], swarm, journals[k])
+            argv = agent_argv(
+                args, url, own[k], [ground_ep, *own[:k]], swarm, journals[k], resume is not None
+            )
             procs.append(
                 subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
             )
@@ -220,6 +248,16 @@ def run_processes_cli(args, finish, progress_of) -> int:
     from mission.cli import fleet_from_args
     from mission.geoinput import load_tasks
 
+    resume = None
+    if args.resume is not None:
+        from uav_bridge.process_resume import fill_args, find_agent_journals, plan_swarm_resume
+
+        if args.no_journal:
+            raise ValueError("--resume with --agents process appends to the agents' journals: "
+                             "no --no-journal")  # fmt: skip
+        resume = plan_swarm_resume(find_agent_journals(args.resume))
+        fill_args(args, resume)
+        args.journal = args.resume
     if Path(args.tasks).is_dir() or args.watch:
         raise ValueError("--agents process flies a task file: no folder, no --watch")
     if args.depot is None:
@@ -237,7 +275,12 @@ def run_processes_cli(args, finish, progress_of) -> int:
             f"mrta run: {len(args.connect)} agent processes, peers over Zenoh on loopback{kept}",
             file=sys.stderr,
         )
-    return finish(args, run_agent_processes(args, sc, table, every, journals))
+        for note in resume.notes if resume is not None else ():
+            print(f"resume: {note}", file=sys.stderr)
+    result = run_agent_processes(args, sc, table, every, journals, resume)
+    if resume is not None:
+        result.live["notes"] = resume.notes + result.live["notes"]
+    return finish(args, result)
 
 
 def _add_gone(result: LiveResult, ground: PeerView, lost_claims: dict) -> None:
