@@ -36,6 +36,7 @@ def _delivered(paths) -> bool:
     return False
 
 
+@pytest.mark.slow
 def test_whole_swarm_killed_after_a_delivery_then_resumed_serves_every_victim_once(tmp_path):
     tasks = tmp_path / "victims.csv"
     where = _victims_csv(tasks)
