@@ -6,7 +6,11 @@
 - the whole scalability sweep (1..100 robots, dec and rnd), target <= 60 s;
 - a 200-task, 20-robot run with the matching done by networkx's
   max_weight_matching instead of the allocator's, in the same process: the ratio
-  of the two wall times, and whether they complete the same tasks.
+  of the two wall times, and whether they complete the same tasks;
+- a fixed reference computation, timed in the same run as the static one (best of
+  --repeat): 200 raw ``linear_sum_assignment`` solves of seeded 100 x 500 uniform
+  weights, about what the static run hands the solver. ``static_over_reference``
+  compares runs made under different load (other work on the cores slows both).
 
 Uses the paper's 1000-task set when present, else the generator's (seed 0).
 Run: python benchmarks/simulate.py [--repeat K]
@@ -88,14 +92,24 @@ def _assignment_time(fn) -> tuple[float, int, float]:
     return spent[0], calls[0], total
 
 
+def _reference() -> None:
+    """The fixed computation the static run is compared with (seeded)."""
+    from scipy.optimize import linear_sum_assignment
+
+    rng = np.random.default_rng(0)
+    for _ in range(200):
+        linear_sum_assignment(rng.random((100, 500)), maximize=True)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--repeat", type=int, default=3, help="best of K runs (default 3)")
+    ap.add_argument("--repeat", type=int, default=3, help="best of K runs (default: 3)")
     args = ap.parse_args()
     path = flood_set(1000, 1)
     big = load_mat(path) if path.exists() else generate(1000, 0)
 
     static_s, res = _best(lambda: simulate(big, "dec", robots=100), args.repeat)
+    reference_s, _ = _best(_reference, args.repeat)
     lsa_cpu, lsa_calls, run_cpu = _assignment_time(lambda: simulate(big, "dec", robots=100))
 
     t0 = time.perf_counter()
@@ -116,6 +130,8 @@ def main() -> None:
                     "wall_s": round(static_s, 3),
                     "target_s": 1.0,
                     "ok": static_s <= 1.0,
+                    "reference_s": round(reference_s, 3),
+                    "static_over_reference": round(static_s / reference_s, 3),
                     "cpu_s": round(run_cpu, 3),
                     "linear_sum_assignment_cpu_s": round(lsa_cpu, 3),
                     "linear_sum_assignment_calls": lsa_calls,
