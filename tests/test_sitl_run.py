@@ -111,23 +111,23 @@ def test_two_arducopters_deliver_every_victim_and_each_delivery_is_a_real_releas
     assert out["live"]["confirmed"]["gripper"] == len(victims)
 
 
-def test_two_px4_deliver_every_victim_reached(tmp_path):
-    victims = _victims()[:4]
-    with sitl("px4", 2, speedup=PX4_SPEEDUP) as vehicles:
-        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
-    _check(out, observers, vehicles, victims)
-    assert out["live"]["confirmed"]["item_reached"] == len(victims)
-
-
-def test_a_mixed_fleet_of_arducopter_and_px4_delivers_every_victim(tmp_path):
-    victims = _victims()[:4]
+def test_a_mixed_fleet_of_arducopter_and_two_px4_delivers_every_victim(tmp_path):
+    # Two PX4 instances side by side (their own ports and system ids) and an
+    # ArduCopter, in one run: what a two-PX4 run and a mixed run each flew apart
+    # before (about 45 s of CI each).
+    victims = _victims()[:5]
     with (
         sitl("ardupilot", 1, speedup=PX4_SPEEDUP, first_sysid=11) as ap,
-        sitl("px4", 1, speedup=PX4_SPEEDUP) as px4,
+        sitl("px4", 2, speedup=PX4_SPEEDUP) as px4,
     ):
         vehicles = ap + px4
         out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
     _check(out, observers, vehicles, victims)
-    by_kind = {v.autopilot: v.sysid for v in vehicles}
+    kind = {v.sysid: v.autopilot for v in vehicles}
     served = {row["vehicle"]: row["delivered"] for row in out["live"]["vehicles"]}
-    assert served[by_kind["ardupilot"]] > 0 and served[by_kind["px4"]] > 0
+    by_kind = {k: sum(n for v, n in served.items() if kind[v] == k) for k in ("ardupilot", "px4")}
+    assert by_kind["ardupilot"] > 0 and by_kind["px4"] > 0, served
+    # PX4 reports its release items reached; ArduPilot only its gripper text.
+    confirmed = out["live"]["confirmed"]
+    assert confirmed["item_reached"] == by_kind["px4"], (confirmed, served)
+    assert confirmed["gripper"] == by_kind["ardupilot"], (confirmed, served)
