@@ -278,19 +278,23 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_books_its_kit_
     later = [(a, t) for m, a, t in ground.claims if m > taken and t == 1 and a != other]
     assert later == []  # no double claim after the restart
     # The killed agent's vehicle flew on and dropped its kit at task 1 before the hold
-    # ran out; the survivor dropped a second one there after. The restarted agent
-    # reads the first from MISSION_CURRENT: task 1 counts once, the other kit is a
-    # duplicate, reported with both vehicles.
+    # ran out. The restarted agent reads it from MISSION_CURRENT: task 1 counts once.
+    # The survivor, sent there after the hold, either dropped a second kit first (a
+    # duplicate, reported with both vehicles) or heard of the first before it got
+    # there (5 km out) and turned back: which one is a race of the restart's timing
+    # (seen both ways in CI).
     where = LocalFrame(*DEPOT).to_wgs84(5.0, 0.0)
-    for a in (victim, other):
-        assert any(metres(k.lat, k.lon, *where) <= 25.0 for k in kits[a]), (a, kits)
+    at_1 = {a: any(metres(k.lat, k.lon, *where) <= 25.0 for k in kits[a]) for a in kits}
+    assert at_1[victim], kits
     events = "\n".join(back["live"]["vehicles"][0]["events"])
     assert "task 1 released while no agent listened" in events, events
     assert (_delivered(survivor) + _delivered(back)).count(1) == 1
     dups = survivor["live"]["duplicates"] + back["live"]["duplicates"]
-    assert [(d["task"], {d["vehicle"], d["first_vehicle"]}) for d in dups] == [
-        (1, {victim, other})
-    ], dups
+    expected = [(1, {victim, other})] if at_1[other] else []
+    assert [(d["task"], {d["vehicle"], d["first_vehicle"]}) for d in dups] == expected, (
+        dups,
+        kits,
+    )
     notes = " ".join(survivor["live"]["notes"])
     assert f"agent {victim}'s process left the swarm" in notes and "claims [1] held" in notes
     # Tasks 1 and 2 were someone else's by then: it claims neither; task 3 is flown once.
