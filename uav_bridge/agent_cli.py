@@ -263,9 +263,14 @@ def _cmd_agent(args: argparse.Namespace) -> int:
 
 
 def _add_agent(sub) -> None:
-    from mission.methods import METHODS
     from uav_bridge.journal_cli import add_journal_options
-    from uav_bridge.live_cli import _add_confirm, _add_fleet, _add_lead, _add_output
+    from uav_bridge.live_cli import (
+        _add_confirm,
+        _add_fleet,
+        _add_lead,
+        _add_output,
+        add_method_option,
+    )
 
     p = sub.add_parser(
         "agent",
@@ -327,13 +332,7 @@ def _add_agent(sub) -> None:
         metavar="K",
         help="the vehicle's clock runs K times real time (default: 1)",
     )
-    p.add_argument(
-        "--method",
-        choices=[m for m in sorted(METHODS) if m in ("dec", "dec-plus", "rnd")],
-        default="dec",
-        help="dec: Dec-MRTA (the paper); dec-plus: Dec-MRTA with load-gated deadline urgency "
-        "(see README); rnd: random feasible task (default: dec)",
-    )
+    add_method_option(p)
     p.add_argument("--seed", type=seed, default=0, help="seed of random choices (default: 0)")
     p.add_argument(
         "--wait",

@@ -297,10 +297,7 @@ def _confirmations(args):
     return OperatorConfirmations(sys.stdin, sys.stderr).confirmed
 
 
-
-
 def _add_run(sub) -> None:
-
     p = sub.add_parser(
         "run",
         help="fly a swarm: one Dec-MRTA agent per vehicle, telemetry-driven replanning",
