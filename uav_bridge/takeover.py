@@ -26,10 +26,8 @@ way (upload, then start) is wrong on ArduPilot:
   So PX4 is diverted too: DO_REPOSITION with the change-mode flag (AUTO.LOITER,
   the mission pauses; no altitude, as PX4 reads it AMSL), then upload, verify,
   and MISSION_START with the first item to fly.
-- **PX4, on the ground.** It arms in any mode; arming in AUTO.MISSION (where a
-  finished mission leaves it) starts the mission at once, and a MISSION_START
-  that comes late sends a vehicle flown on back to its first item. So: upload,
-  verify, AUTO.LOITER, arm, MISSION_START at the first item.
+- **PX4, on the ground.** It arms in any mode; arming in AUTO.MISSION starts the
+  mission at once. So: upload, verify, arm, MISSION_START.
 
 The report says when the old mission stopped running items
 (:attr:`TakeoverReport.old_stopped`): a report of an item reached that arrived
