@@ -37,11 +37,10 @@ no mission                 MISSION_CURRENT total 65535, mission_state   :data:`N
                                                                         ``mission_current`` None.
 version 0.0.0              AUTOPILOT_VERSION.flight_sw_version 0xff     unused by the bridge.
                            (0.0.0, official) from an untagged build.
-arm starts the mission     arming in AUTO.MISSION takes off at once;    ``start_mission`` puts it
-                           after a last waypoint it hovers, armed, in   in AUTO.LOITER, arms, then
-                           AUTO.LOITER ("Mission finished,              MISSION_START(first): a
-                           loitering").                                 late start sent a vehicle
-                                                                        flown on back to item 0.
+arm starts the mission     arming in AUTO.MISSION takes off at once;    ``start_mission`` arms,
+                           after a last waypoint it hovers, armed, in   then MISSION_START(0)
+                           AUTO.LOITER ("Mission finished,              (harmless: item 0 is the
+                           loitering").                                 one being flown).
 =========================  ===========================================  ==========================
 
 MISSION_ITEM_REACHED is sent when the item reached *changes*, and that survives a

@@ -223,9 +223,7 @@ class CommandsMixin:
         """Start the uploaded mission with MAV_CMD_MISSION_START and check its ACK.
 
         With `arm`, a disarmed vehicle is armed first (ArduPilot in GUIDED,
-        as it will not arm in AUTO; PX4 in AUTO.LOITER, so that only
-        MISSION_START starts the mission, at `first`), retrying for up to
-        `arm_timeout` seconds.
+        as it will not arm in AUTO), retrying for up to `arm_timeout` seconds.
         """
         if arm and not self.telemetry.armed:
             deadline = time.monotonic() + arm_timeout
@@ -233,16 +231,6 @@ class CommandsMixin:
                 # ArduPilot refuses GUIDED, too, until it has a position estimate.
                 self._until_accepted(
                     "switch to GUIDED", lambda: self.set_mode("GUIDED"), arm_timeout, 0.5
-                )
-            elif self.autopilot == "px4":
-                # PX4 armed in AUTO.MISSION flies the mission from its current item
-                # at once. Over a lossy link the MISSION_START that follows can come
-                # seconds later, and it sends a vehicle that has flown on back to
-                # `first` (seen at speedup 200 and 20 % loss: a release, and the same
-                # release again). In AUTO.LOITER arming only arms. Asked whatever the
-                # last heartbeat said: it may be a sortie old.
-                self._until_accepted(
-                    "switch to LOITER", lambda: self.set_mode("LOITER"), arm_timeout, 0.5
                 )
             self.arm(timeout=max(0.0, deadline - time.monotonic()), retry_interval=0.5)
         self._start_once(first, last)
