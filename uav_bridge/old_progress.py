@@ -98,10 +98,3 @@ def _remember(vehicle, seq: int | None) -> None:
         _after_divert[vehicle] = seq
     except TypeError:
         pass
-
-
-def _forget(vehicle) -> None:
-    try:
-        _after_divert.pop(vehicle, None)
-    except TypeError:
-        pass
