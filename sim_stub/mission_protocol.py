@@ -38,7 +38,9 @@ Follows https://mavlink.io/en/services/mission.html as an autopilot does:
 - During an upload the vehicle serves no download and no clear: ArduPilot
   answers MISSION_REQUEST_LIST and MISSION_REQUEST_INT with DENIED and
   MISSION_CLEAR_ALL with ERROR, PX4 ignores them; the upload goes on. A
-  MISSION_ACK with MAV_MISSION_OPERATION_CANCELLED from the client ends it.
+  MISSION_ACK with MAV_MISSION_OPERATION_CANCELLED from the client ends it (on
+  PX4 from the uploader only). This is how an uploader that restarted ends the
+  upload it left (PX4 answers its MISSION_COUNT with ERROR meanwhile).
 """
 
 from __future__ import annotations
@@ -184,8 +186,11 @@ class MissionServer:
         elif kind == "MISSION_CLEAR_ALL":
             self._on_clear(msg, client)
         elif kind == "MISSION_ACK":
-            if self._upload and msg.type == mavlink.MAV_MISSION_OPERATION_CANCELLED:
-                self._fail()
+            up = self._upload
+            if up and msg.type == mavlink.MAV_MISSION_OPERATION_CANCELLED:
+                # PX4 takes a cancel from its transfer partner only (handle_mission_ack).
+                if self._ardupilot or client == up.client:
+                    self._fail()
 
     def tick(self, now: float) -> None:
         up = self._upload

@@ -62,6 +62,20 @@ class Witness:
         self._stop.set()
 
 
+def _steady(look, hold_s: float, timeout_s: float):
+    """What `look()` returns once it has returned the same, not None, for `hold_s`."""
+    end = time.monotonic() + timeout_s
+    seen, since = None, time.monotonic()
+    while time.monotonic() < end:
+        now = look()
+        if now is None or now != seen:
+            seen, since = now, time.monotonic()
+        elif time.monotonic() - since >= hold_s:
+            return seen
+        time.sleep(0.02)
+    return None
+
+
 def _events(doc: dict) -> str:
     return "\n".join(e for v in doc["live"]["vehicles"] for e in v["events"])
 
@@ -92,12 +106,19 @@ def test_restarted_agents_fly_on_with_their_vehicles_and_book_what_they_did_once
             # Settled: the far tasks' holders in the air (a start-up race yields in a beat).
             state = {a: (lambda a=a: swarm.states()[a - 1]) for a in urls}
 
-            def settled() -> bool:
+            def settled() -> dict[int, int] | None:
                 h = holders()
-                return {1, 2} <= set(h) and min(state[h[t]]().alt_m for t in (1, 2)) > 5.0
+                if not {1, 2} <= set(h):
+                    return None
+                flying = [state[h[t]]() for t in (1, 2)]
+                ok = all(s.alt_m > 5.0 and s.mode == "AUTO.MISSION" for s in flying)
+                return h if ok else None
 
-            assert until(settled, 20), holders()
-            holder = holders()
+            # A start-up race ends in a take-over in flight (the vehicle paused in
+            # AUTO.LOITER while its new mission goes up): the kill comes once both
+            # far vehicles have flown their missions with the same holders a while.
+            holder = _steady(settled, 0.5, 20)
+            assert holder is not None, holders()
             ahead, past = holder[1], holder[2]
             (other,) = set(urls) - {ahead, past}
             before = {k for k in witness.keys if k[1] in (1, 2)}  # start-up races too

@@ -128,7 +128,7 @@ def test_legacy_mission_request_and_download(conn):
 
 
 def test_out_of_order_requests(conn):
-    order = [2, 0, 1, 4, 3, 6, 5, 8, 7, 9]
+    order = [0, 2, 1, 4, 3, 6, 5, 8, 7, 9]  # the first is 0, as the spec says
     with ScriptedVehicle(conn.port, request_order=order) as peer:
         vehicle = conn.wait_vehicle(timeout=10)
         items = [
@@ -340,25 +340,50 @@ def test_ardupilot_nacks_of_duplicates_do_not_end_an_upload():
     up.handle(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0))
     assert up.done.is_set() and up.error is None
     assert isinstance(up.unconfirmed, MissionGenericError)
-    # The same error before any re-send is the vehicle's verdict.
-    other = Upload(_Sink(), [MissionItem(0, 6, 16)], retries=3)
+    # The same error before any re-send may be PX4 busy with an upload our ids
+    # left: cancelled and started afresh, once; the second is the vehicle's verdict.
+    sink = _Sink()
+    other = Upload(sink, [MissionItem(0, 6, 16)], retries=3)
     other.begin()
-    other.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0))
-    other.handle(mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0))
+    error = mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ERROR, 0)
+    for _ in range(2):
+        other.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0))
+        other.handle(error)
+        if not other.done.is_set():
+            sent = [m.get_type() for m in sink.sent[-2:]]
+            assert sent == ["MISSION_ACK", "MISSION_COUNT"], sent
+            assert sink.sent[-2].type == mavlink.MAV_MISSION_OPERATION_CANCELLED
     assert isinstance(other.error, MissionGenericError)
 
 
+def test_a_request_beyond_item_0_before_item_0_is_another_uploads_and_unanswered():
+    # PX4 re-asks every 250 ms for the items of an upload a killed ground station
+    # with our ids left; answered, it took our items into that one (PX4 SITL).
+    sink = _Sink()
+    up = Upload(sink, [MissionItem(k, 6, 16) for k in range(3)], retries=3)
+    up.begin()
+    up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 1, 0))
+    assert [m.get_type() for m in sink.sent] == ["MISSION_COUNT"]
+    up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0))
+    up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 1, 0))
+    assert [getattr(m, "seq", None) for m in sink.sent[1:]] == [0, 1]
+
+
 def test_any_request_order_gives_the_exact_mission(conn):
-    """Property: whatever order the vehicle asks for the items in (duplicates of
-    the transfer's own retries included), it ends up holding exactly ours."""
+    """Property: whatever order the vehicle asks for the items in after item 0
+    (duplicates of the transfer's own retries included), it ends up holding
+    exactly ours."""
     from hypothesis import HealthCheck, given, settings
     from hypothesis import strategies as st
 
     with ScriptedVehicle(conn.port) as peer:
         vehicle = conn.wait_vehicle(timeout=10)
 
+        # Item 0 first (the spec; a request for another first is not ours), then any.
+        orders = st.permutations(range(1, 8)).map(lambda rest: [0, *rest])
+
         @settings(max_examples=15, deadline=None, suppress_health_check=list(HealthCheck))
-        @given(order=st.permutations(range(8)), lat0=st.integers(-900_000_000, 899_999_000))
+        @given(order=orders, lat0=st.integers(-900_000_000, 899_999_000))
         def check(order, lat0):
             peer.order = list(order)
             items = [MissionItem(k, 6, 16, x=lat0 + k, y=-k, z=float(k)) for k in range(8)]

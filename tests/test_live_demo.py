@@ -21,8 +21,9 @@ def _every_task_settled(d: dict) -> None:
     # Done counts the ground's books; the routes are the agents' own stops.
     delivered = [s["task"] for route in d["routes"] for s in route if s["delivered"]]
     assert len(delivered) == len(set(delivered)) == d["tasks_done"]
-    assert d["tasks_open"] == 0
-    assert d["live"]["ended"] == "complete"
+    why = "\n".join(e for v in d["live"]["vehicles"] for e in v["events"][-12:])
+    assert d["tasks_open"] == 0, why
+    assert d["live"]["ended"] == "complete", why
     assert d["live"]["errors"] == []
 
 

@@ -467,6 +467,48 @@ def test_arducopter_keeps_its_index_through_a_shorter_upload(kind, request):
     assert vehicle.drops.insane == insane
 
 
+def _abandon_an_upload(url: str, sysid: int, items: list[MissionItem]) -> None:
+    """A ground station with the bridge's ids that starts an upload, sends one item
+    and dies (an ``mrta agent`` killed mid-upload, on the same link)."""
+    from pymavlink import mavutil
+
+    from uav_bridge.connection import GCS_COMPONENT_ID, GCS_SYSTEM_ID
+
+    gcs = mavutil.mavlink_connection(
+        url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="ardupilotmega"
+    )
+    try:
+        gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+        deadline = time.monotonic() + 10.0
+        sent: set[int] = set()
+        while len(sent) < 2 and time.monotonic() < deadline:
+            if not sent:
+                gcs.mav.mission_count_send(sysid, 1, len(items), 0)
+            msg = gcs.recv_match(type=["MISSION_REQUEST_INT", "MISSION_REQUEST"], timeout=0.3)
+            if msg is None or msg.get_srcSystem() != sysid:
+                continue
+            if msg.seq == 0:
+                gcs.mav.send(items[0].to_message(sysid, 1))
+            sent.add(msg.seq)  # the request for item 1: the vehicle holds item 0
+        assert sent == {0, 1}, f"the vehicle did not take the first item ({sent})"
+    finally:
+        gcs.close()
+
+
+@pytest.mark.parametrize("kind", ["sitl", "stub"])
+def test_px4_busy_with_an_upload_left_by_a_dead_ground_station_takes_the_next_one(kind, request):
+    # PX4 answers MISSION_COUNT with MAV_MISSION_ERROR ("busy, already receiving")
+    # while an upload from the same ids is unfinished, and each COUNT renews its
+    # 5 s timeout. Seen in CI: an agent restarted after kill -9 retired its vehicle.
+    backend = request.getfixturevalue(f"{kind}_px4")
+    vehicle = backend.vehicle
+    mission = build_mission(_targets(3), autopilot="px4", depot=DEPOT)
+    _abandon_an_upload(backend.cli_url, vehicle.sysid, list(mission.items))
+    t0 = time.monotonic()
+    vehicle.upload_mission(mission)  # verified by read-back
+    assert time.monotonic() - t0 < 4.0  # not by waiting out PX4's 5 s timeout
+
+
 # ------------------------------------------------------------------------ mrta upload / download
 
 

@@ -67,9 +67,10 @@ def test_no_guess_before_the_first_request_nor_past_the_last_item():
     up.begin()
     up.handle(_ack(INVALID))  # nothing asked for yet: no item sent on a guess
     assert _seqs(peer) == ["count"]
+    up.handle(_request(0))
     up.handle(_request(1))
     up.handle(_ack(INVALID))
-    assert _seqs(peer) == ["count", 1]  # item 1 is the last: nothing beyond it
+    assert _seqs(peer) == ["count", 0, 1]  # item 1 is the last: nothing beyond it
     assert not up.done.is_set()
 
 

@@ -126,8 +126,18 @@ class Ground:
 
 def _summary(proc: subprocess.Popen) -> dict:
     out, err = proc.communicate(timeout=90)
-    assert proc.returncode == 0, err[-2000:]
+    assert proc.returncode == 0, f"{err[-2000:]}\n{_why(out)}"
     return json.loads(out)
+
+
+def _why(out: str) -> str:
+    """How an agent's run ended and what its vehicle did, for a failed test's message."""
+    try:
+        live = json.loads(out)["live"]
+    except (ValueError, KeyError, TypeError):
+        return out[-2000:]
+    events = [e for v in live.get("vehicles", []) for e in v.get("events", [])]
+    return f"ended: {live.get('ended')}\n" + "\n".join(events[-30:])
 
 
 def _delivered(doc: dict) -> list[int]:

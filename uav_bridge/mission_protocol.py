@@ -31,7 +31,10 @@ tolerate: ArduPilot answers a duplicate item with MISSION_ACK
 MAV_MISSION_INVALID_SEQUENCE and goes on (the spec: out-of-sequence messages are
 recoverable, not errors), and the last item re-sent after its final ACK was lost
 with MAV_MISSION_ERROR ("not receiving"; :attr:`Upload.unconfirmed`: only a
-read-back can tell). Any other MISSION_ACK
+read-back can tell). A MAV_MISSION_ERROR to
+MISSION_COUNT is PX4 busy with an upload from our ids that nobody finishes (a
+ground station restarted mid-upload): the upload cancels it, as its transfer
+partner, and starts again, once. Any other MISSION_ACK
 with an error ends the transfer with the :class:`MissionAckError` subclass that
 names it (e.g. :class:`MissionNoSpaceError` for MAV_MISSION_NO_SPACE).
 
@@ -360,6 +363,7 @@ class Upload(Transfer):
         self._resent_last = False
         self._nack: MissionAckError | None = None
         self._guess: int | None = None  # item sent unasked after INVALID_SEQUENCE
+        self._cancelled_busy = False
         #: The MISSION_ACK error that ended an upload whose final ACK was lost:
         #: the vehicle may hold the mission or not (read it back to know).
         self.unconfirmed: MissionAckError | None = None
@@ -387,6 +391,11 @@ class Upload(Transfer):
             return
         seq = msg.seq
         if not 0 <= seq < len(self.items):
+            return
+        if self.highest < 0 and seq != 0:
+            # Not ours: our items are asked for from 0, and item 1 only once item 0
+            # is in. PX4 re-asks every 250 ms for an upload that a killed ground
+            # station with our ids left; answered, it took our item 1 for that one.
             return
         if seq > self.highest:
             # The vehicle drives an upload: when its request for the next item
@@ -464,6 +473,20 @@ class Upload(Transfer):
             # re-sent after the vehicle had finished and its final ACK was lost.
             self.unconfirmed = ack_error(result, self.operation, self.peer.sysid)
             self.finish(self.resends)
+        elif result == mavlink.MAV_MISSION_ERROR and not self._cancelled_busy:
+            # PX4's "busy, already receiving": an upload from our ids that nobody
+            # finishes (a ground station or agent killed mid-upload and restarted).
+            # Each MISSION_COUNT renews its 5 s timeout, so waiting and re-sending
+            # never gets through; the transfer partner's OPERATION_CANCELLED ends
+            # it at once (mavlink_mission.cpp, handle_mission_ack). Its re-requests
+            # may have drawn some of our items into it meanwhile: start afresh.
+            # Once: another ground station's upload is not ours to cancel.
+            self._cancelled_busy = True
+            self._cancel_ack()
+            self.highest, self.all_sent, self._guess, self._nack = -1, False, None, None
+            self._sent_seqs.clear()
+            self.progressed()
+            self.begin()
         else:
             self.fail(ack_error(result, self.operation, self.peer.sysid))
 
