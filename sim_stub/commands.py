@@ -5,8 +5,9 @@ arming with an empty battery, in a mode that cannot be armed (ArduPilot: AUTO,
 RTL, LAND) or before the position estimate exists (ArduPilot, GUIDED and the
 other position modes; STATUSTEXT "PreArm: Need Position Estimate"),
 disarming in flight, taking off disarmed, MISSION_START with no mission (and,
-on ArduPilot, while disarmed), releasing a kit with none left, unknown modes,
-and commands the stub does not implement (MAV_RESULT_UNSUPPORTED).
+on ArduPilot, while disarmed; PX4 arms for it, as PX4 SITL does), releasing a
+kit with none left, unknown modes, and commands the stub does not implement
+(MAV_RESULT_UNSUPPORTED).
 A PX4 DO_GRIPPER that moves the gripper is answered IN_PROGRESS, then ACCEPTED
 ``Flavour.gripper_delay_s`` simulated seconds later, and a DO_GRIPPER in
 between TEMPORARILY_REJECTED, as PX4 SITL does.
@@ -169,6 +170,14 @@ def _mission_start(v: Vehicle, c: Command, now: float):
         return _refuse(v, "Mission start denied: no mission")
     if v.flavour.mission_start_needs_arm and not f.armed:
         return _refuse(v, "Mission start denied: disarmed")
+    if not f.armed:
+        # PX4 (commander): "switch to AUTO_MISSION and ARM"; refused as an arm is.
+        if f.battery.empty:
+            return _refuse(v, "Arming denied: battery empty")
+        if Behaviour.MISSION in v.flavour.needs_position_to_arm and not v.position_ready(now):
+            return _refuse(v, "Arming denied: no position estimate")
+        f.arm()
+        v.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
     first = _int(c.params[0])
     if first >= v.flavour.first_item and f.set_current(first):
         pass

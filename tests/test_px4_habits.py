@@ -397,3 +397,50 @@ def test_sitl_mission_reached_once_each_battery_from_one_source(px4):
         # Clamped at SIM_BAT_MIN_PCT: 50 vs 51, and the range follows BATTERY_STATUS.
         assert len(clamped) > 5
         assert all(math.isclose(f, 0.50) for f in clamped), set(clamped)
+
+
+def _sortie(v: Vehicle, east_m: float) -> list[MissionItem]:
+    """Take off where the vehicle is, fly `east_m` east, land there."""
+    x, y = round(v.telemetry.lat * 1e7), round(v.telemetry.lon * 1e7)
+    e = round(east_m / 111_320 / math.cos(math.radians(v.telemetry.lat)) * 1e7)
+    return [
+        MissionItem(0, FRAME, mavlink.MAV_CMD_NAV_TAKEOFF, x=x, y=y, z=10),
+        MissionItem(1, FRAME, mavlink.MAV_CMD_NAV_WAYPOINT, x=x, y=y + e, z=10),
+        MissionItem(2, FRAME, mavlink.MAV_CMD_NAV_LAND, x=x, y=y + e, z=0),
+    ]
+
+
+@pytest.mark.parametrize("kind", ["sitl", "stub"])
+def test_px4_ground_start_is_one_mission_start_that_arms_and_flies_from_item_0(kind, request):
+    # A sortie that ends with a landing leaves PX4 disarmed in AUTO.MISSION, and
+    # PX4 SITL keeps the current item (the landing) through the next upload. Armed
+    # there it flew at once from that item, and the MISSION_START that followed
+    # (late when the arm's ACK was lost) sent it back to item 0 past its release:
+    # a second kit at 20 % loss (issue 13). PX4 arms for MISSION_START itself.
+    swarm = None
+    if kind == "sitl":
+        sitl_v = request.getfixturevalue("px4")
+        url, sysid = sitl_v.url, sitl_v.sysid
+    else:
+        swarm = Swarm(1, autopilot="px4", speedup=20)
+        url, sysid = _stub_url(swarm.__enter__()), 1
+    try:
+        with Connection(url) as conn:
+            v = conn.wait_vehicle(sysid, timeout=10)
+            assert _wait(lambda: v.telemetry.position_ready and not v.telemetry.armed, 30)
+            v.upload_mission(_sortie(v, 30))
+            v.start_mission(arm_timeout=20)
+            assert _wait(lambda: 2 in v.telemetry.items_reached, 40), v.telemetry.items_reached
+            assert _wait(lambda: not v.telemetry.armed and v.telemetry.mode == "MISSION", 30)
+            v.upload_mission(_sortie(v, 30))
+            arms = _count_commands(v, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+            starts = _count_commands(v, mavlink.MAV_CMD_MISSION_START)
+            while not v.reached.empty():
+                v.reached.get_nowait()
+            v.start_mission(arm_timeout=20)
+            assert _wait(lambda: v.reached.qsize() >= 2, 40), v.telemetry.items_reached
+            assert [v.reached.get_nowait() for _ in range(2)] == [0, 1]  # from item 0
+            assert (arms, starts) == ([], [0])
+    finally:
+        if swarm is not None:
+            swarm.__exit__(None, None, None)

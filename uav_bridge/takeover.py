@@ -26,8 +26,11 @@ way (upload, then start) is wrong on ArduPilot:
   So PX4 is diverted too: DO_REPOSITION with the change-mode flag (AUTO.LOITER,
   the mission pauses; no altitude, as PX4 reads it AMSL), then upload, verify,
   and MISSION_START with the first item to fly.
-- **PX4, on the ground.** It arms in any mode; arming in AUTO.MISSION starts the
-  mission at once. So: upload, verify, arm, MISSION_START.
+- **PX4, on the ground.** Armed in AUTO.MISSION (where a mission that ended with
+  a landing leaves it) it flies at once, from the item current before the upload
+  (PX4 SITL keeps it through an upload), and a MISSION_START that comes after
+  sends it back to item 0. PX4 arms for MISSION_START itself, in any mode (PX4
+  SITL). So: upload, verify, MISSION_START.
 
 The report says when the old mission stopped running items
 (:attr:`TakeoverReport.old_stopped`): a report of an item reached that arrived

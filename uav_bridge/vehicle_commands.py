@@ -223,8 +223,19 @@ class CommandsMixin:
         """Start the uploaded mission with MAV_CMD_MISSION_START and check its ACK.
 
         With `arm`, a disarmed vehicle is armed first (ArduPilot in GUIDED,
-        as it will not arm in AUTO), retrying for up to `arm_timeout` seconds.
+        as it will not arm in AUTO; PX4 by the MISSION_START itself), retrying
+        for up to `arm_timeout` seconds while the vehicle refuses.
         """
+        if arm and not self.telemetry.armed and self.autopilot == "px4":
+            # PX4 arms for MISSION_START itself (PX4 SITL: accepted disarmed, in
+            # any mode). Armed first in AUTO.MISSION (where a mission that ended
+            # with a landing leaves it), it flew at once, from the item current
+            # before the upload, and a start that came late (the arm's ACK lost)
+            # sent it back to item 0 past its release: a second kit at 20 % loss.
+            self._until_accepted(
+                "start the mission", lambda: self._start_once(first, last), arm_timeout, 0.5
+            )
+            return
         if arm and not self.telemetry.armed:
             deadline = time.monotonic() + arm_timeout
             if self.autopilot == "ardupilot" and self.telemetry.mode != "GUIDED":
