@@ -37,10 +37,13 @@ no mission                 MISSION_CURRENT total 65535, mission_state   :data:`N
                                                                         ``mission_current`` None.
 version 0.0.0              AUTOPILOT_VERSION.flight_sw_version 0xff     unused by the bridge.
                            (0.0.0, official) from an untagged build.
-arm starts the mission     arming in AUTO.MISSION takes off at once;    ``start_mission`` arms,
-                           after a last waypoint it hovers, armed, in   then MISSION_START(0)
-                           AUTO.LOITER ("Mission finished,              (harmless: item 0 is the
-                           loitering").                                 one being flown).
+arm starts the mission     arming in AUTO.MISSION takes off at once,    ``start_mission`` sends
+                           from the current item, which an upload       one MISSION_START(first)
+                           keeps (a landed sortie: its LAND item);      and no arm: a start
+                           after a last waypoint it hovers, armed, in   after the arm came late
+                           AUTO.LOITER ("Mission finished,              on a lossy link and sent
+                           loitering"). MISSION_START disarmed arms     the vehicle back to item
+                           it, in any mode, and flies from `first`.     0 (a kit twice).
 =========================  ===========================================  ==========================
 
 MISSION_ITEM_REACHED is sent when the item reached *changes*, and that survives a
