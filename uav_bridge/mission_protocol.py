@@ -31,12 +31,13 @@ tolerate: ArduPilot answers a duplicate item with MISSION_ACK
 MAV_MISSION_INVALID_SEQUENCE and goes on (the spec: out-of-sequence messages are
 recoverable, not errors), and the last item re-sent after its final ACK was lost
 with MAV_MISSION_ERROR ("not receiving"; :attr:`Upload.unconfirmed`: only a
-read-back can tell). A MAV_MISSION_ERROR to
-MISSION_COUNT is PX4 busy with an upload from our ids that nobody finishes (a
-ground station restarted mid-upload): the upload cancels it, as its transfer
-partner, and starts again, once. Any other MISSION_ACK
-with an error ends the transfer with the :class:`MissionAckError` subclass that
-names it (e.g. :class:`MissionNoSpaceError` for MAV_MISSION_NO_SPACE).
+read-back can tell). Another MAV_MISSION_ERROR during an upload may be PX4 busy
+with an upload from our ids that nobody finishes (a ground station restarted
+mid-upload; its re-requests are not answered before ours for item 0): the
+upload cancels it, as its transfer partner, and starts again, once. Any other
+MISSION_ACK with an error ends the transfer with the :class:`MissionAckError`
+subclass that names it (e.g. :class:`MissionNoSpaceError` for
+MAV_MISSION_NO_SPACE).
 
 The state machines below run on the link's reader thread, so the answer to a
 request leaves within microseconds of its arrival; the calling thread only
