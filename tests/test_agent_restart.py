@@ -29,8 +29,8 @@ from tests.test_zenoh_agents import (
 )
 from uav_bridge.peers import ACTIVE, PeerState, decode
 
-SPEED = 60  # the far task is ~6 wall seconds away: time to kill and restart on the way
-TASK1 = tuple(float(v) for v in LocalFrame(*DEPOT).to_wgs84(3.0, 0.0))
+SPEED = 60  # the far task is ~10 wall seconds away: time to kill and restart on the way
+TASK1 = tuple(float(v) for v in LocalFrame(*DEPOT).to_wgs84(5.0, 0.0))
 
 
 class Witness:
@@ -81,10 +81,10 @@ def _events(doc: dict) -> str:
 
 
 def test_restarted_agents_fly_on_with_their_vehicles_and_book_what_they_did_once(tmp_path):
-    # Tasks 1 and 2 are far (3 km), 3 near. The agent flying to 1 is killed on the
+    # Tasks 1 and 2 are far (5 and 3 km), 3 near. The agent flying to 1 is killed on the
     # way and restarted at once (its release still ahead); the one flying to 2 is
     # restarted only after its vehicle has released there.
-    tasks = _csv(tmp_path / "t.csv", [(1, 3.0, 0.0, 80), (2, -3.0, 0.5, 80), (3, 0.8, 0.3, 80)])
+    tasks = _csv(tmp_path / "t.csv", [(1, 5.0, 0.0, 80), (2, -3.0, 0.5, 80), (3, 0.8, 0.3, 80)])
     ground = Ground("restart", SPEED, 3)
     extra = ["--silent-margin", "30"]  # the claims hold through the restarts
     with Swarm(3, speedup=SPEED, home=DEPOT, config=FAST) as swarm, ground.bus:

@@ -53,8 +53,11 @@ def test_upload_verified_and_started(capsys, plan):
         assert [(m.seq, m.command, m.x) for m in peer.mission] == [
             (i.seq, i.command, i.x) for i in items
         ]
+        # PX4 (the scripted vehicle's autopilot) arms for MISSION_START itself: no ARM
+        # first, which in AUTO.MISSION would fly before the start (PX4 SITL).
         sent = [c.command for c in peer.commands]
-        assert sent[-2:] == [mavlink.MAV_CMD_COMPONENT_ARM_DISARM, mavlink.MAV_CMD_MISSION_START]
+        assert mavlink.MAV_CMD_COMPONENT_ARM_DISARM not in sent
+        assert sent[-1:] == [mavlink.MAV_CMD_MISSION_START]
 
 
 def test_upload_to_ardupilot_adds_home_and_download_writes_wpl(capsys, plan, tmp_path):

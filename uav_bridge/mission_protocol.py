@@ -474,14 +474,20 @@ class Upload(Transfer):
             # re-sent after the vehicle had finished and its final ACK was lost.
             self.unconfirmed = ack_error(result, self.operation, self.peer.sysid)
             self.finish(self.resends)
-        elif result == mavlink.MAV_MISSION_ERROR and not self._cancelled_busy:
+        elif (
+            result == mavlink.MAV_MISSION_ERROR
+            and not self._cancelled_busy
+            and getattr(self.peer, "autopilot", None) != "ardupilot"
+        ):
             # PX4's "busy, already receiving": an upload from our ids that nobody
             # finishes (a ground station or agent killed mid-upload and restarted).
             # Each MISSION_COUNT renews its 5 s timeout, so waiting and re-sending
             # never gets through; the transfer partner's OPERATION_CANCELLED ends
             # it at once (mavlink_mission.cpp, handle_mission_ack). Its re-requests
             # may have drawn some of our items into it meanwhile: start afresh.
-            # Once: another ground station's upload is not ours to cancel.
+            # Once: another ground station's upload is not ours to cancel. Not on
+            # ArduPilot, which restarts an upload on a new MISSION_COUNT and writes
+            # items in place: a restart in AUTO re-runs the current command.
             self._cancelled_busy = True
             self._cancel_ack()
             self.highest, self.all_sent, self._guess, self._nack = -1, False, None, None
