@@ -119,22 +119,28 @@ def _refuse(v: Vehicle, text: str) -> tuple[int, None]:
     return v.flavour.refusal_result, None
 
 
+def _arm(v: Vehicle, behaviour: Behaviour, now: float, *, force: bool = False):
+    """Arm to fly in `behaviour`; None, or the refusal a disarmed vehicle gives."""
+    f = v.flight
+    if not force:
+        if f.battery.empty:
+            return _refuse(v, "Arming denied: battery empty")
+        if behaviour not in v.flavour.armable:
+            return _refuse(v, "Arm: Mode not armable")
+        if behaviour in v.flavour.needs_position_to_arm and not v.position_ready(now):
+            return _refuse(v, "PreArm: Need Position Estimate")
+    f.arm()
+    v.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
+    return None
+
+
 def _arm_disarm(v: Vehicle, c: Command, now: float):
     f = v.flight
     force = _int(c.params[1]) == _FORCE
     if c.params[0] >= 0.5:
         if f.armed:
             return ACCEPTED, None
-        if not force:
-            if f.battery.empty:
-                return _refuse(v, "Arming denied: battery empty")
-            if f.behaviour not in v.flavour.armable:
-                return _refuse(v, "Arm: Mode not armable")
-            if f.behaviour in v.flavour.needs_position_to_arm and not v.position_ready(now):
-                return _refuse(v, "PreArm: Need Position Estimate")
-        f.arm()
-        v.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
-        return ACCEPTED, None
+        return _arm(v, f.behaviour, now, force=force) or (ACCEPTED, None)
     if not f.armed:
         return ACCEPTED, None
     if not f.landed and not force:
@@ -170,14 +176,10 @@ def _mission_start(v: Vehicle, c: Command, now: float):
         return _refuse(v, "Mission start denied: no mission")
     if v.flavour.mission_start_needs_arm and not f.armed:
         return _refuse(v, "Mission start denied: disarmed")
-    if not f.armed:
-        # PX4 (commander): "switch to AUTO_MISSION and ARM"; refused as an arm is.
-        if f.battery.empty:
-            return _refuse(v, "Arming denied: battery empty")
-        if Behaviour.MISSION in v.flavour.needs_position_to_arm and not v.position_ready(now):
-            return _refuse(v, "Arming denied: no position estimate")
-        f.arm()
-        v.statustext(mavlink.MAV_SEVERITY_INFO, "Armed")
+    # PX4 (commander): "switch to AUTO_MISSION and ARM"; refused as an arm is.
+    refused = None if f.armed else _arm(v, Behaviour.MISSION, now)
+    if refused:
+        return refused
     first = _int(c.params[0])
     if first >= v.flavour.first_item and f.set_current(first):
         pass

@@ -172,3 +172,38 @@ def test_mission_start_is_not_sent_again_to_a_vehicle_flying_it_when_its_reports
         kits = [r.seq for r in swarm.state(1).releases]
         assert kits.count(release) == 1, kits
         assert len(starts) == 1  # asked, found flying, not sent again
+
+
+def test_a_px4_left_in_mission_mode_starts_only_with_mission_start_whenever_it_comes():
+    # Seen in `mrta demo` at 20 % loss and speedup 200: armed in AUTO.MISSION (the
+    # mode a finished mission leaves it in), a PX4 flies at once; the
+    # MISSION_START that followed came a second later and sent it back to item 0,
+    # past its release by then: the same kit twice. PX4 arms for MISSION_START
+    # itself, so the start, however late, is what starts the mission.
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    lat, lon = DEFAULT_HOME
+    victim = (lat + 0.00135, lon)  # 150 m: served about 25 mission s after take-off
+    with (
+        Swarm(n=1, autopilot="px4", speedup=50, seed=3) as swarm,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        mission = build_mission([victim], autopilot="px4", depot=DEFAULT_HOME)
+        vehicle.upload_mission(mission)
+        vehicle.set_mode("MISSION")
+        assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.MISSION", timeout=5)
+        command = vehicle.command
+
+        def late_start(cmd, *params, **kw):
+            if cmd == mavlink.MAV_CMD_MISSION_START:
+                time.sleep(0.7)  # 35 mission s: served, on its way home
+            return command(cmd, *params, **kw)
+
+        vehicle.command = late_start
+        vehicle.start_mission(first=0, arm=True, arm_timeout=20)
+        release, last = mission.release_of(0), len(mission.items) - 1
+        assert swarm.wait_until(lambda s: last in s.states()[0].reached, timeout=20)
+        time.sleep(0.5)  # and a replay, if the late start sent it round again
+        kits = [r.seq for r in swarm.state(1).releases]
+        assert kits.count(release) == 1, kits

@@ -8,6 +8,7 @@ ACCEPTED, battery percentages that round differently, MISSION_CURRENT total
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import os
@@ -417,30 +418,26 @@ def test_px4_ground_start_is_one_mission_start_that_arms_and_flies_from_item_0(k
     # there it flew at once from that item, and the MISSION_START that followed
     # (late when the arm's ACK was lost) sent it back to item 0 past its release:
     # a second kit at 20 % loss (issue 13). PX4 arms for MISSION_START itself.
-    swarm = None
-    if kind == "sitl":
-        sitl_v = request.getfixturevalue("px4")
-        url, sysid = sitl_v.url, sitl_v.sysid
-    else:
-        swarm = Swarm(1, autopilot="px4", speedup=20)
-        url, sysid = _stub_url(swarm.__enter__()), 1
-    try:
-        with Connection(url) as conn:
-            v = conn.wait_vehicle(sysid, timeout=10)
-            assert _wait(lambda: v.telemetry.position_ready and not v.telemetry.armed, 30)
-            v.upload_mission(_sortie(v, 30))
-            v.start_mission(arm_timeout=20)
-            assert _wait(lambda: 2 in v.telemetry.items_reached, 40), v.telemetry.items_reached
-            assert _wait(lambda: not v.telemetry.armed and v.telemetry.mode == "MISSION", 30)
-            v.upload_mission(_sortie(v, 30))
-            arms = _count_commands(v, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
-            starts = _count_commands(v, mavlink.MAV_CMD_MISSION_START)
-            while not v.reached.empty():
-                v.reached.get_nowait()
-            v.start_mission(arm_timeout=20)
-            assert _wait(lambda: v.reached.qsize() >= 2, 40), v.telemetry.items_reached
-            assert [v.reached.get_nowait() for _ in range(2)] == [0, 1]  # from item 0
-            assert (arms, starts) == ([], [0])
-    finally:
-        if swarm is not None:
-            swarm.__exit__(None, None, None)
+    with contextlib.ExitStack() as stack:
+        if kind == "sitl":
+            sitl_v = request.getfixturevalue("px4")
+            url, sysid = sitl_v.url, sitl_v.sysid
+        else:
+            swarm = stack.enter_context(Swarm(1, autopilot="px4", speedup=20))
+            url, sysid = _stub_url(swarm), 1
+        conn = stack.enter_context(Connection(url))
+        v = conn.wait_vehicle(sysid, timeout=10)
+        assert _wait(lambda: v.telemetry.position_ready and not v.telemetry.armed, 30)
+        v.upload_mission(_sortie(v, 30))
+        v.start_mission(arm_timeout=20)
+        assert _wait(lambda: 2 in v.telemetry.items_reached, 40), v.telemetry.items_reached
+        assert _wait(lambda: not v.telemetry.armed and v.telemetry.mode == "MISSION", 30)
+        v.upload_mission(_sortie(v, 30))
+        arms = _count_commands(v, mavlink.MAV_CMD_COMPONENT_ARM_DISARM)
+        starts = _count_commands(v, mavlink.MAV_CMD_MISSION_START)
+        while not v.reached.empty():
+            v.reached.get_nowait()
+        v.start_mission(arm_timeout=20)
+        assert _wait(lambda: v.reached.qsize() >= 2, 40), v.telemetry.items_reached
+        assert [v.reached.get_nowait() for _ in range(2)] == [0, 1]  # from item 0
+        assert (arms, starts) == ([], [0])
