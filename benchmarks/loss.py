@@ -8,7 +8,11 @@
 2. Double releases: ``mrta demo`` (10 vehicles, 300 tasks, lead time 1 min) at
    20 % loss: the agents' count of releases reported over a task already
    delivered, and the stubs' own count of kits released over a victim that
-   had had one (``stub_kits.wasted``: also those whose report was lost).
+   had had one (``stub_kits.wasted``: also those whose report was lost). Every
+   kit the stubs released is sorted: first over a victim booked done, first
+   over a victim reached after its deadline (``late``), wasted, off target, or
+   first over a victim with no booking and no late report (``unbooked``: a
+   delivery lost from the books; listed).
    With ``--demo-baseline`` the same demo at 0 % loss too; with ``--demo-seeds
    0,1,2`` the demo once per seed and the wasted kits summed (a double kit is a
    race of a few hundred ms: one run says little).
@@ -146,11 +150,16 @@ def main() -> None:
             demos.insert(0, bench_demo(0.0, args.seed))
         out["demo"] = demos
         lossy = [d for d in demos if d["loss_each_way"] > 0]
+        kits = [d["stub_kits"] or {} for d in lossy]
         out["wasted_kits_at_20"] = {
             "runs": len(lossy),
             "tasks": sum(d["tasks"] for d in lossy),
-            "released": sum((d["stub_kits"] or {}).get("released", 0) for d in lossy),
-            "wasted": sum((d["stub_kits"] or {}).get("wasted", 0) for d in lossy),
+            "tasks_done": sum(d["tasks_done"] for d in lossy),
+            **{
+                key: sum(k.get(key, 0) for k in kits)
+                for key in ("released", "booked", "late", "wasted", "off_target")
+            },
+            "unbooked": [u for k in kits for u in k.get("unbooked", [])],
         }
     print(json.dumps(out))
 

@@ -97,6 +97,14 @@ def test_packet_loss_20_percent_mission_completes():
     assert d["completion_rate"] >= 0.8
     confirmed = d["live"]["confirmed"]
     assert sum(confirmed.values()) >= d["tasks_done"]
+    # The stubs' kits against the books: each task booked done had its kit fall
+    # over the victim, and no first kit over a victim is missing from the books.
+    kits = d["live"]["stub_kits"]
+    assert kits["booked"] == d["tasks_done"]
+    assert kits["unbooked"] == [] and kits["off_target"] == 0
+    assert kits["late"] == len(d["live"]["late_releases"])
+    parts = kits["booked"] + kits["late"] + kits["wasted"] + kits["off_target"]
+    assert kits["released"] == parts
 
 
 def test_strict_confirmation_counts_only_item_reached_reports(capsys):

@@ -102,6 +102,9 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         Releases reached while the mission with the next task was uploaded.
     double_releases : int
         Release items reported over a task already delivered by this vehicle.
+    late : list of (task, minute)
+        Releases confirmed after the task's deadline: a kit fell, and the task
+        is not counted as done.
     holds : dict
         While its vehicle is silent: task -> :class:`~uav_bridge.silent.Hold`
         (the claims it keeps until its expected arrival plus the margin).
@@ -168,6 +171,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.release_gaps_s: list[float] = []
         self.lead_races = 0
         self.double_releases = 0
+        self.late: list[tuple[int, float]] = []
         self.telemetry = None
         self._seq = 0
         self._next_free = (self.depot.copy(), 0.0, 0.0, config.capacity)

@@ -114,6 +114,7 @@ class DeliveryMixin:
         elif on_time:
             self.delivered.append((tid, now))
         else:
+            self.late.append((tid, now))
             self._log(f"reached task {tid} after its deadline ({now:.1f} > {deadline:g} min)")
         self._record(
             "release_confirmed",

@@ -183,30 +183,52 @@ def run_demo(
                     on_state=o.on_state,
                     # The stubs' own count of kits, in the summary and so in the journal.
                     before_end=lambda r: r.live.__setitem__(
-                        "stub_kits", stub_kits(swarm.states(), frame, r.task_xy)
+                        "stub_kits", stub_kits(swarm.states(), frame, r)
                     ),
                 ),
                 stop_event=stop_event,
             )
 
 
-def stub_kits(states, frame, task_xy, radius_km: float = 0.05) -> dict:
-    """What the stubs did, not what the agents booked: kits released, and kits
-    released over a victim that had had one already (``wasted``: double releases
-    whose report was lost are counted too)."""
-    released, wasted = 0, 0
+def stub_kits(states, frame, r, radius_km: float = 0.05) -> dict:
+    """What the stubs did, not what the agents booked, reconciled with the books.
+
+    Every kit a stub released is one of: the first over a victim whose task is
+    booked done (``booked``), the first over a victim whose release was confirmed
+    after the deadline (``late``), another over a victim that had had one
+    (``wasted``: double releases whose report was lost are counted too), away
+    from every victim (``off_target``), or the first over a victim with neither
+    a booking nor a late report (``unbooked``: a delivery lost from the books,
+    listed by task id with the vehicle and its simulated second).
+    """
+    task_xy = r.task_xy
+    status = dict(zip(r.task_ids, r.task_status, strict=True))
+    late = set(r.live.get("late_releases", ()))
+    out = {"released": 0, "booked": 0, "late": 0, "wasted": 0, "off_target": 0}
+    unbooked: list[dict] = []
     served: set[int] = set()
     for st in states:
         for rel in st.releases:
-            released += 1
+            out["released"] += 1
             if len(task_xy) == 0:
+                out["off_target"] += 1
                 continue
             x, y = frame.to_local(rel.lat, rel.lon)
             d = np.hypot(task_xy[:, 0] - float(x), task_xy[:, 1] - float(y))
             k = int(np.argmin(d))
             if d[k] > radius_km:
-                continue  # not over a victim
+                out["off_target"] += 1
+                continue
             if k in served:
-                wasted += 1
+                out["wasted"] += 1
+                continue
             served.add(k)
-    return {"released": released, "wasted": wasted}
+            tid = r.task_ids[k]
+            if status[tid] == "done":
+                out["booked"] += 1
+            elif tid in late:
+                out["late"] += 1
+            else:
+                unbooked.append({"task": tid, "vehicle": st.sysid, "sim_s": rel.sim_time_s})
+    out["unbooked"] = unbooked
+    return out

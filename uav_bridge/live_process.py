@@ -467,6 +467,7 @@ def merge_summaries(
         "lead_decisions": total("lead_decisions"),
         "lead_races": total("lead_races"),
         "double_releases": total("double_releases"),
+        "late_releases": sorted(t for d in docs for t in d["live"].get("late_releases", [])),
         "release_to_next_start_s": {
             "median": _pct(gaps, 50),
             "max": float(max(gaps)) if gaps else 0.0,

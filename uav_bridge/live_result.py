@@ -34,6 +34,7 @@ class LiveResult:
     tracks: dict[int, list[tuple[float, float, float]]] = field(default_factory=dict)
     task_xy: np.ndarray = field(default_factory=lambda: np.empty((0, 2)))
     task_status: list[str] = field(default_factory=list)
+    task_ids: list[int] = field(default_factory=list)
     depot_km: tuple[float, float] = (0.0, 0.0)
 
     def to_dict(self, *, routes: bool = True) -> dict[str, Any]:
@@ -72,6 +73,12 @@ class LiveResult:
             lines.append(
                 f"    releases during the upload of the next mission: {lv['lead_races']}; "
                 f"double releases: {lv['double_releases']}"
+            )
+        late = lv.get("late_releases", [])
+        if late:
+            lines.append(
+                f"    kits released after the task's deadline (not counted as done): {len(late)} "
+                f"(tasks {', '.join(map(str, late))})"
             )
         dropped = lv.get("dropped", {})
         if any(dropped.values()):
@@ -239,6 +246,8 @@ def live_result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, no
         "lead_decisions": sum(a.lead_decisions for a in agents),
         "lead_races": sum(a.lead_races for a in agents),
         "double_releases": sum(a.double_releases for a in agents),
+        # Kits that fell after their task's deadline (not done): task ids.
+        "late_releases": sorted(tid for a in agents for tid, _ in a.late),
         "release_to_next_start_s": {
             "median": _percentile(gaps, 50),
             "max": float(max(gaps)) if gaps else 0.0,
@@ -262,5 +271,6 @@ def live_result(agents, feed: TaskFeed, ground: PeerView, sc: Scenario, opts, no
         tracks={a.id: list(a.track) for a in agents},
         task_xy=np.array([[t.x_km, t.y_km] for t in notices]).reshape(-1, 2),
         task_status=status,
+        task_ids=ids,
         depot_km=tuple(map(float, feed.frame.origin_km)),
     )
