@@ -27,16 +27,25 @@ The ``peers`` section (issue 14) compares the carriers in the same run:
   and ``--agents process``: CPU seconds (user + system) of the run and all its
   agent processes, per agent per wall second.
 
+The ``split`` section (``--split``) flies the same number of vehicles with the
+stubs in a process of their own (``mrta stub``) and the agents in another
+(``mrta run``), each pinned to one core with ``taskset`` where it exists: as
+with real vehicles, whose autopilots are not the ground station's CPU. It gives
+the decision -> ACK median and p95 and the run's CPU seconds, beside the
+in-process figures of the same run.
+
     python benchmarks/live.py [--vehicles 20] [--tasks 500] [--seconds 25] [--lead 1]
-        [--peers-only] [--claims 300] [--cpu-vehicles 5] [--cpu-seconds 15]
+        [--peers-only] [--claims 300] [--cpu-vehicles 5] [--cpu-seconds 15] [--split]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
 import queue
 import resource
+import shutil
 import signal
 import socket
 import subprocess
@@ -66,6 +75,7 @@ def main() -> None:
     p.add_argument("--claims", type=int, default=300, help="claims timed per carrier")
     p.add_argument("--cpu-vehicles", type=int, default=5, help="vehicles of the CPU runs")
     p.add_argument("--cpu-seconds", type=float, default=15.0, help="wall seconds of each")
+    p.add_argument("--split", action="store_true", help="also stubs and agents in two processes")
     args = p.parse_args()
     if args.peers_only:
         print(json.dumps({"peers": peers_section(args)}))
@@ -94,6 +104,8 @@ def main() -> None:
         "per_vehicle_median_p95_ms": per_vehicle,
         "lead": _compare(r, with_lead, args.lead),
     }
+    if args.split:
+        out["split"] = split_section(args)
     if not args.no_peers:
         out["peers"] = peers_section(args)
     print(json.dumps(out))
@@ -279,6 +291,65 @@ def cpu_per_agent(mode: str, vehicles: int, seconds: float) -> dict:
         "startup_cpu_s_per_process": round(start, 2),
         "cpu_s_per_agent_per_wall_s_without_startup": round(flying / vehicles / wall, 4),
         "tasks_done": done,
+    }
+
+
+def _victims_csv(path: Path, n: int, seed: int = 0) -> tuple[float, float]:
+    from mission.geodesy import LocalFrame
+
+    depot = (47.3977, 8.5456)
+    frame = LocalFrame(*depot)
+    rng = np.random.default_rng(seed)
+    rows = ["id,lat,lon,deadline_min"]
+    for tid in range(1, n + 1):
+        x, y = rng.uniform(-6, 6, 2)
+        lat, lon = frame.to_wgs84(x, y)
+        rows.append(f"{tid},{float(lat):.7f},{float(lon):.7f},{int(rng.uniform(20, 120))}")
+    path.write_text("\n".join(rows) + "\n")
+    return depot
+
+
+def split_section(args) -> dict:
+    """`mrta stub` and `mrta run` in two processes, one core each (see the module docs)."""
+    pinned = shutil.which("taskset") is not None and (os.cpu_count() or 1) > 1
+    core = {k: ["taskset", "-c", k] if pinned else [] for k in ("0", "1")}
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "tasks.csv"
+        depot = _victims_csv(path, args.tasks)
+        stub = subprocess.Popen(
+            [*core["0"], sys.executable, "-m", "uav_bridge.cli", "stub",
+             "--vehicles", str(args.vehicles), "--base-port", "0", "--speedup", str(args.speedup),
+             "--json", "--status-every", "0", "--home", f"{depot[0]},{depot[1]}"],
+            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+        )  # fmt: skip
+        try:
+            urls = [v["pymavlink"] for v in json.loads(stub.stdout.readline())["vehicles"]]
+            argv = [*core["1"], sys.executable, "-m", "uav_bridge.cli", "run"]
+            argv += ["--tasks", str(path), "--depot", f"{depot[0]},{depot[1]}", "--quiet"]
+            argv += ["--speedup", str(args.speedup), "--json", "--no-journal"]
+            argv += ["--timeout", str(args.seconds)]
+            for u in urls:
+                argv += ["--connect", u]
+            before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            run = subprocess.run(argv, capture_output=True, text=True, timeout=args.seconds + 120)
+            after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        finally:
+            stub.send_signal(signal.SIGTERM)
+            stub.wait(10)
+    d = json.loads(run.stdout)
+    ack = d["live"]["point_to_ack_ms"]
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {
+        "vehicles": args.vehicles,
+        "tasks": args.tasks,
+        "pinned": pinned,
+        "uploads": ack["count"],
+        "decision_to_ack_ms_median": round(ack["median"], 2),
+        "decision_to_ack_ms_p95": round(ack["p95"], 2),
+        "meets_target": ack["median"] <= 50.0,
+        "decision_compute_ms_median": round(d["decision_time_ms_median"], 3),
+        "tasks_done": d["tasks_done"],
+        "run_cpu_s": round(cpu, 1),
     }
 
 

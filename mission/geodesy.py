@@ -8,6 +8,7 @@ of a percent over a flood area of a few tens of kilometres.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -17,6 +18,8 @@ from pyproj import CRS, Geod, Transformer
 __all__ = ["LocalFrame", "check_lat_lon", "metres_between"]
 
 _WGS84 = Geod(ellps="WGS84")
+_SCALAR = (float, int, np.floating, np.integer)
+_POLAR = 89.99  # origin latitude (degrees) from which the projection is PROJ's polar aeqd
 
 
 def metres_between(lat1: float, lon1: float, lat2: float, lon2: float) -> float:
@@ -48,11 +51,15 @@ class LocalFrame:
     lat: float
     lon: float
     origin_km: tuple[float, float] = (0.0, 0.0)
-    _fwd: Transformer = field(init=False, repr=False, compare=False)
-    _inv: Transformer = field(init=False, repr=False, compare=False)
+    _fwd: Transformer | None = field(init=False, repr=False, compare=False, default=None)
+    _inv: Transformer | None = field(init=False, repr=False, compare=False, default=None)
 
     def __post_init__(self) -> None:
         check_lat_lon(self.lat, self.lon, "frame origin")
+        if abs(self.lat) < _POLAR:
+            return
+        # At a pole every azimuth from the origin is the same direction: PROJ's
+        # polar aeqd, not the geodesic below.
         aeqd = CRS.from_proj4(
             f"+proj=aeqd +lat_0={self.lat} +lon_0={self.lon} +x_0=0 +y_0=0 +datum=WGS84 +units=m"
         )
@@ -61,13 +68,35 @@ class LocalFrame:
 
     def to_local(self, lat: ArrayLike, lon: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """WGS84 degrees -> local (x, y) km."""
-        x, y = self._fwd.transform(np.asarray(lon, float), np.asarray(lat, float))
         x0, y0 = self.origin_km
+        if self._fwd is None and isinstance(lat, _SCALAR) and isinstance(lon, _SCALAR):
+            # one position (telemetry): floats, without the arrays' overhead
+            az, _, s = _WGS84.inv(self.lon, self.lat, float(lon), float(lat))
+            a = math.radians(az)
+            x, y = s * math.sin(a) / 1000.0 + x0, s * math.cos(a) / 1000.0 + y0
+            return np.float64(x), np.float64(y)
+        lat, lon = np.asarray(lat, float), np.asarray(lon, float)
+        if self._fwd is not None:
+            x, y = self._fwd.transform(lon, lat)
+        else:
+            # The ellipsoidal aeqd is the geodesic from the origin: x = s sin(azimuth),
+            # y = s cos(azimuth), as PROJ computes it (aeqd.cpp, geod_inverse). The
+            # geodesic alone is thread-safe: a pyproj Transformer builds one PROJ
+            # object per thread, milliseconds for each of a hundred agents' threads.
+            lat0, lon0 = np.broadcast_to(self.lat, lat.shape), np.broadcast_to(self.lon, lon.shape)
+            az, _, s = _WGS84.inv(lon0, lat0, lon, lat)
+            a = np.radians(az)
+            x, y = s * np.sin(a), s * np.cos(a)
         return np.asarray(x) / 1000.0 + x0, np.asarray(y) / 1000.0 + y0
 
     def to_wgs84(self, x_km: ArrayLike, y_km: ArrayLike) -> tuple[np.ndarray, np.ndarray]:
         """Local (x, y) km -> WGS84 (lat, lon) degrees."""
         x = (np.asarray(x_km, float) - self.origin_km[0]) * 1000.0
         y = (np.asarray(y_km, float) - self.origin_km[1]) * 1000.0
-        lon, lat = self._inv.transform(x, y)
+        if self._inv is not None:
+            lon, lat = self._inv.transform(x, y)
+        else:
+            x, y = np.broadcast_arrays(x, y)
+            lat0, lon0 = np.broadcast_to(self.lat, x.shape), np.broadcast_to(self.lon, x.shape)
+            lon, lat, _ = _WGS84.fwd(lon0, lat0, np.degrees(np.arctan2(x, y)), np.hypot(x, y))
         return np.asarray(lat), np.asarray(lon)

@@ -70,21 +70,20 @@ class ClaimsMixin:
 
     def _view_now(
         self, t, now: float, own: tuple, exclude: set[int] = frozenset()
-    ) -> tuple[Robots, Tasks, list]:
+    ) -> tuple[Robots, Tasks, dict]:
         """The allocator's input from this agent's view; `own` is its own row
-        (position, free time, range, payload), `exclude` tasks it may not take."""
+        (position, free time, range, payload), `exclude` tasks it may not take.
+        Also the notices known, by id."""
         active, gone, notices = self.view.snapshot()
-        taken = set(self.view.delivered()) | {tid for tid, _ in self.delivered} | self._excluded
+        taken = set(self.view.delivered_map()) | {tid for tid, _ in self.delivered} | self._excluded
         taken |= {tid for p in active for tid in p.claims()}
         taken |= {tid for p in gone if p.holds_at(now) for tid in p.claims()}
         taken |= set(exclude)
-        open_ = [
-            n
-            for n in notices.values()
-            if n.id not in taken
-            and n.release_min <= now
-            and min(n.deadline_min, self.cfg.horizon_min) >= now
-        ]
+        known = self.view.task_arrays()
+        deadline = np.minimum(known.deadline_min, self.cfg.horizon_min)
+        open_ = (known.release_min <= now) & (deadline >= now)
+        if taken:
+            open_ &= ~np.isin(known.ids, np.fromiter(taken, dtype=np.int64, count=len(taken)))
         rows = [(*own, self.id)]
         rows += [
             ((p.x_km, p.y_km), max(p.free_min, now), p.range_km, p.payload, p.agent) for p in active
@@ -98,21 +97,17 @@ class ClaimsMixin:
             self.depot,
             np.array([r[4] for r in rows], dtype=np.int64),
         )
-        tasks = Tasks(
-            np.array([[n.x_km, n.y_km] for n in open_], dtype=float).reshape(-1, 2),
-            np.array([min(n.deadline_min, self.cfg.horizon_min) for n in open_], dtype=float),
-            np.array([n.id for n in open_], dtype=np.int64),
-        )
-        return robots, tasks, open_
+        tasks = Tasks(known.xy[open_], deadline[open_], known.ids[open_])
+        return robots, tasks, notices
 
     def _choose(self, t, now: float, own: tuple, exclude: set[int] = frozenset()):
-        robots, tasks, open_ = self._view_now(t, now, own, exclude)
+        robots, tasks, notices = self._view_now(t, now, own, exclude)
         c0 = time.perf_counter()
         choice = None
         if len(tasks) and feasible_row(robots, 0, tasks, self.cfg.params).any():
             choice = self.method.decide(self.id, robots, tasks, self.cfg.params)
         self.decision_ms.append((time.perf_counter() - c0) * 1e3)
-        notice = next((n for n in open_ if n.id == choice), None)
+        notice = None if choice is None else notices.get(int(choice))
         self._record(
             "decision",
             task=None if choice is None else int(choice),
@@ -157,7 +152,9 @@ class ClaimsMixin:
         return None
 
     def _beaten(self, task: int, stamp: int, active) -> bool:
-        return task in self.view.delivered() or beaten(task, (stamp, self.id), active) is not None
+        if task in self.view.delivered_map():
+            return True
+        return beaten(task, (stamp, self.id), active) is not None
 
     def _check_yield(self, t, now: float) -> None:
         f = self.flight

@@ -34,12 +34,16 @@ reaches a task already delivered counts a conflict, as in the simulator.
 
 from __future__ import annotations
 
+import functools
 import json
 import random
 import threading
 import time
-from collections.abc import Callable, Iterable, Sequence
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import asdict, dataclass, field, replace
+from types import MappingProxyType
+
+import numpy as np
 
 __all__ = [
     "ACTIVE",
@@ -186,6 +190,26 @@ def decode(data: bytes) -> PeerState | list[TaskNotice]:
     raise ValueError(f"peer message of unknown kind {doc.get('kind')!r}")
 
 
+@functools.lru_cache(maxsize=1024)
+def _decode_shared(data: bytes) -> PeerState | tuple[TaskNotice, ...]:
+    # An in-process bus hands the same bytes to every agent: with N agents each
+    # message was decoded N times, most of the live loop's time at 100 vehicles.
+    # The decoded message is immutable (frozen dataclasses in a tuple), so every
+    # view may hold the same one. (Errors are not cached: each receiver raises.)
+    msg = decode(data)
+    return msg if isinstance(msg, PeerState) else tuple(msg)
+
+
+@dataclass(frozen=True)
+class TaskArrays:
+    """The known tasks as arrays, in the order they became known (hot-loop form)."""
+
+    ids: np.ndarray
+    xy: np.ndarray
+    deadline_min: np.ndarray
+    release_min: np.ndarray
+
+
 @dataclass
 class PeerView:
     """One agent's knowledge of its peers and of the tasks, from messages received.
@@ -206,6 +230,8 @@ class PeerView:
     version: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
     _listeners: list[Callable[[], None]] = field(default_factory=list, repr=False)
+    _arrays: TaskArrays | None = field(default=None, repr=False)
+    _delivered: tuple[int, Mapping[int, tuple[int, float]]] | None = field(default=None, repr=False)
 
     def on_change(self, callback: Callable[[], None]) -> None:
         """Call `callback()` (on the sender's thread) when the view changes in substance."""
@@ -213,7 +239,7 @@ class PeerView:
 
     def receive(self, data: bytes) -> None:
         """Fold one message from the bus into the view."""
-        msg = decode(data)
+        msg = _decode_shared(data)
         changed = False
         with self._lock:
             if isinstance(msg, PeerState):
@@ -230,10 +256,12 @@ class PeerView:
                     != (msg.status, msg.claim, msg.next_claim, msg.delivered, msg.payload)
                 )
             else:
-                for t in msg:
-                    if t.id not in self.tasks:
-                        self.tasks[t.id] = t
-                        changed = True
+                new = [t for t in msg if t.id not in self.tasks]
+                if new:
+                    # Copied on write: snapshot() hands out the dict itself.
+                    self.tasks = {**self.tasks, **{t.id: t for t in new}}
+                    self._arrays = None
+                    changed = True
             if changed:
                 self.version += 1
         if changed:
@@ -241,14 +269,31 @@ class PeerView:
                 callback()
 
     def snapshot(self) -> tuple[list[PeerState], list[PeerState], dict[int, TaskNotice]]:
-        """(active peers, peers lost/retired/silent, tasks known), at this instant."""
+        """(active peers, peers lost/retired/silent, tasks known), at this instant.
+
+        The tasks dict is the view's own, replaced (never changed) when tasks are
+        added: read it, do not modify it.
+        """
         now = time.monotonic()
         with self._lock:
             active, gone = [], []
             for agent, s in sorted(self.states.items()):
                 silent = now - self.heard_at.get(agent, now) > self.peer_timeout_s
                 (active if s.status == ACTIVE and not silent else gone).append(s)
-            return active, gone, dict(self.tasks)
+            return active, gone, self.tasks
+
+    def task_arrays(self) -> TaskArrays:
+        """The tasks of :meth:`snapshot` as arrays, built once per change."""
+        with self._lock:
+            if self._arrays is None:
+                ts = list(self.tasks.values())
+                self._arrays = TaskArrays(
+                    np.array([t.id for t in ts], dtype=np.int64),
+                    np.array([(t.x_km, t.y_km) for t in ts], dtype=float).reshape(-1, 2),
+                    np.array([t.deadline_min for t in ts], dtype=float),
+                    np.array([t.release_min for t in ts], dtype=float),
+                )
+            return self._arrays
 
     def lose(self, agent: int, margin_min: float) -> None:
         """`agent`'s process is gone (the carrier saw it leave, e.g. a Zenoh liveliness token).
@@ -273,13 +318,20 @@ class PeerView:
 
     def delivered(self) -> dict[int, tuple[int, float]]:
         """Task id -> (agent, mission minute) for every delivery heard of (lost peers too)."""
+        return dict(self.delivered_map())
+
+    def delivered_map(self) -> Mapping[int, tuple[int, float]]:
+        """:meth:`delivered` read-only and not copied (the agents' hot path)."""
         with self._lock:
-            out: dict[int, tuple[int, float]] = {}
-            for s in self.states.values():
-                for tid, at in s.delivered:
-                    if tid not in out or at < out[tid][1]:
-                        out[tid] = (s.agent, at)
-            return out
+            # Deliveries change only with the version (receive and lose bump it).
+            if self._delivered is None or self._delivered[0] != self.version:
+                out: dict[int, tuple[int, float]] = {}
+                for s in self.states.values():
+                    for tid, at in s.delivered:
+                        if tid not in out or at < out[tid][1]:
+                            out[tid] = (s.agent, at)
+                self._delivered = (self.version, MappingProxyType(out))
+            return self._delivered[1]
 
 
 def stamped(
