@@ -89,3 +89,30 @@ def test_cached_books_equal_a_fresh_count(messages):
 def test_task_arrays_of_an_empty_view():
     a = PeerView(1).task_arrays()
     assert a.ids.shape == (0,) and a.xy.shape == (0, 2) and a.ids.dtype == np.int64
+
+
+def test_a_listener_is_woken_only_for_the_news_it_wants_and_always_for_a_lost_peer():
+    view = PeerView(1)
+    calls: list[str] = []
+    view.on_change(lambda: calls.append("all"))
+    view.on_change(lambda: calls.append("mine"), wants=lambda m: 4 in getattr(m, "claims", dict)())
+    view.receive(encode(_state(2, 1, claim=3)))
+    view.receive(encode(_state(3, 1, claim=4)))
+    assert calls == ["all", "all", "mine"]
+    calls.clear()
+    view.lose(2, 1.0)
+    assert sorted(calls) == ["all", "mine"]
+
+
+def test_an_agent_flying_to_a_task_wants_only_news_of_its_tasks():
+    from types import SimpleNamespace
+
+    from uav_bridge.agent import Agent
+
+    flying = SimpleNamespace(state="to_task", task=3, next_task=8)
+    assert Agent._news_for_me(flying, _state(2, 1, claim=3))
+    assert Agent._news_for_me(flying, _state(2, 1, delivered=((8, 5.0),)))
+    assert not Agent._news_for_me(flying, _state(2, 1, claim=5, delivered=((6, 1.0),)))
+    assert Agent._news_for_me(flying, (TaskNotice(9, 1.0, 1.0, 50.0),))  # new tasks: always
+    idle = SimpleNamespace(state="idle", task=None, next_task=None)
+    assert Agent._news_for_me(idle, _state(2, 1, claim=5))  # may free or take its options

@@ -50,7 +50,7 @@ from uav_bridge.agent_delivery import DeliveryMixin
 from uav_bridge.agent_flight import FlightMixin, _Flight
 from uav_bridge.journal import JournalError
 from uav_bridge.naming import error_text
-from uav_bridge.peers import ACTIVE, RETIRED, PeerBus, PeerView
+from uav_bridge.peers import ACTIVE, RETIRED, PeerBus, PeerState, PeerView
 from uav_bridge.silent import SilentMixin
 from uav_bridge.turnaround import turn_around
 
@@ -126,7 +126,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         bus.subscribe(self.view.receive)
         bus.on_peer_lost(self._peer_lost)
         self._wake = threading.Event()
-        self.view.on_change(self._wake.set)
+        self.view.on_change(self._wake.set, wants=self._news_for_me)
         # (kind, value, perf time): "reached" seq, "text" STATUSTEXT
         self._reached: queue.Queue[tuple[str, object, float]] = queue.Queue()
         self._inbox: list[tuple[str, object, float]] = []
@@ -240,6 +240,17 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             if not self._journal_failed:
                 self._journal_failed = True
                 self._log(f"journal not written any more ({exc})")
+
+    def _news_for_me(self, msg) -> bool:
+        """Whether a peer's news may change what this agent does now (on the
+        sender's thread). Flying to a task, only a claim or a delivery of one of
+        its tasks can (a yield); anything else waits for the next poll of the loop."""
+        if self.state != "to_task" or not isinstance(msg, PeerState):
+            return True
+        mine = {self.task, self.next_task}
+        return any(tid in mine for tid in msg.claims()) or any(
+            tid in mine for tid, _ in msg.delivered
+        )
 
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:
@@ -402,8 +413,8 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             self._stop_here(t, now, None, delivered=False, conflict=False)
             self._log(f"refilled at the depot: {what}")
             self._idle_version = None
-        _, gone, tasks = self.view.snapshot()
-        released = sum(1 for n in tasks.values() if n.release_min <= now)
+        _, gone, _ = self.view.snapshot()
+        released = int(np.count_nonzero(self.view.task_arrays().release_min <= now))
         # A lost peer's hold running out is news too: a peer whose process is gone
         # says nothing when it does.
         held = tuple(sorted(k for p in gone if p.holds_at(now) for k in p.claims()))

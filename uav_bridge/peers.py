@@ -229,13 +229,24 @@ class PeerView:
     tasks: dict[int, TaskNotice] = field(default_factory=dict)
     version: int = 0
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
-    _listeners: list[Callable[[], None]] = field(default_factory=list, repr=False)
+    _listeners: list[tuple[Callable[[], None], Callable | None]] = field(
+        default_factory=list, repr=False
+    )
     _arrays: TaskArrays | None = field(default=None, repr=False)
     _delivered: tuple[int, Mapping[int, tuple[int, float]]] | None = field(default=None, repr=False)
 
-    def on_change(self, callback: Callable[[], None]) -> None:
-        """Call `callback()` (on the sender's thread) when the view changes in substance."""
-        self._listeners.append(callback)
+    def on_change(
+        self,
+        callback: Callable[[], None],
+        *,
+        wants: Callable[[PeerState | tuple[TaskNotice, ...]], bool] | None = None,
+    ) -> None:
+        """Call `callback()` (on the sender's thread) when the view changes in substance.
+
+        With `wants`, only for the messages it accepts (a peer lost always counts):
+        in a swarm of N, each change would otherwise wake all N agents.
+        """
+        self._listeners.append((callback, wants))
 
     def receive(self, data: bytes) -> None:
         """Fold one message from the bus into the view."""
@@ -265,8 +276,9 @@ class PeerView:
             if changed:
                 self.version += 1
         if changed:
-            for callback in list(self._listeners):
-                callback()
+            for callback, wants in list(self._listeners):
+                if wants is None or wants(msg):
+                    callback()
 
     def snapshot(self) -> tuple[list[PeerState], list[PeerState], dict[int, TaskNotice]]:
         """(active peers, peers lost/retired/silent, tasks known), at this instant.
@@ -313,7 +325,7 @@ class PeerView:
                 old, status=LOST, hold_until_min=old.free_min + margin_min if held else None
             )
             self.version += 1
-        for callback in list(self._listeners):
+        for callback, _ in list(self._listeners):
             callback()
 
     def delivered(self) -> dict[int, tuple[int, float]]:
