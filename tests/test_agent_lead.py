@@ -526,3 +526,27 @@ def test_ardupilot_is_diverted_before_the_upload_and_resumed_at_the_new_item():
     a_wp = mission.items[release[1] - 1]
     diverted = ("reposition", a_wp.x, a_wp.y, len(vehicle.uploads) - 1)
     assert vehicle.starts[-3:] == [diverted, ("current", a_wp.seq), ("mode", "AUTO")]
+
+
+def test_an_idle_agent_with_nothing_feasible_decides_again_only_when_a_task_opens():
+    # Tasks 1-3 are 80 km out: beyond the 100 km of range there and back. A peer's
+    # claims and deliveries only take tasks away, so they leave it idle without a
+    # decision; a task that opens (handed back, or new) is decided on.
+    bus, _, vehicle, agent = _setup([(1, 80.0, 0.0), (2, 81.0, 0.0), (3, 82.0, 0.0)])
+    peer = PeerState(7, 1, ACTIVE, 0.0, 0.0, 0.0, 50.0, 3, claim=2)
+    bus.publish(peer)
+    agent._step()
+    assert agent.state == "idle" and agent.task is None
+    decided = len(agent.decision_ms)
+    assert decided >= 1
+    bus.publish(replace(peer, seq=2, next_claim=3))
+    agent._step()
+    bus.publish(replace(peer, seq=3, delivered=((3, 2.0),)))  # 3 delivered, 2 still held
+    agent._step()
+    assert len(agent.decision_ms) == decided and vehicle.uploads == []
+    bus.publish(replace(peer, seq=4, claim=None, delivered=((3, 2.0),)))  # 2 handed back
+    agent._step()
+    assert len(agent.decision_ms) == decided + 1 and vehicle.uploads == []  # still too far
+    bus.publish([_notice(4, 2.0, 0.0)])
+    agent._step()
+    assert agent.task == 4 and len(vehicle.uploads) == 1

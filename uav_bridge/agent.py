@@ -177,6 +177,11 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self._next_free = (self.depot.copy(), 0.0, 0.0, config.capacity)
         self._last_beat = 0.0
         self._idle_version: tuple | None = None
+        # (open-task ids, anything feasible) of the last decision; and, after an
+        # idle decision that found nothing feasible, (its version but the view's,
+        # those ids): see _idle
+        self._seen: tuple[np.ndarray, bool] | None = None
+        self._idle_nothing: tuple[tuple, np.ndarray] | None = None
         self._ground_since: float | None = None
         self._grounded_since: float | None = None
         self._upload_s: collections.deque[float] = collections.deque(maxlen=5)
@@ -412,7 +417,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             t = self.telemetry = self.vehicle.telemetry
             self._stop_here(t, now, None, delivered=False, conflict=False)
             self._log(f"refilled at the depot: {what}")
-            self._idle_version = None
+            self._idle_version = self._idle_nothing = None
         _, gone, _ = self.view.snapshot()
         released = int(np.count_nonzero(self.view.task_arrays().release_min <= now))
         # A lost peer's hold running out is news too: a peer whose process is gone
@@ -421,5 +426,19 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         version = (self.view.version, released, t.battery_fraction, held)
         if version == self._idle_version:
             return
+        nothing = self._idle_nothing
+        if nothing is not None and nothing[0] == (*version[1:], self.payload):
+            # Nothing was feasible from here. A peer's news (a claim, a delivery)
+            # only takes tasks away; the agent's own state is the same and time
+            # only brings deadlines nearer. So only a task open now that was not
+            # then can change that: in a swarm of N, each claim had every idle
+            # agent decide again.
+            if self._no_new_open_task(nothing[1], now):
+                self._idle_version = version
+                return
         self._idle_version = version
+        self._seen = None
         self._decide_and_fly(t, now, airborne=False, trigger=time.perf_counter())
+        seen = self._seen
+        found_nothing = seen is not None and not seen[1] and self.task is None
+        self._idle_nothing = ((*version[1:], self.payload), seen[0]) if found_nothing else None

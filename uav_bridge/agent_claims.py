@@ -68,14 +68,12 @@ class ClaimsMixin:
         if time.monotonic() - self._last_beat >= self.cfg.beat_s:
             self._publish()
 
-    def _view_now(
-        self, t, now: float, own: tuple, exclude: set[int] = frozenset()
-    ) -> tuple[Robots, Tasks, dict]:
-        """The allocator's input from this agent's view; `own` is its own row
-        (position, free time, range, payload), `exclude` tasks it may not take.
-        Also the notices known, by id."""
+    def _open_tasks(self, now: float, exclude: set[int] = frozenset()):
+        """(active peers, notices by id, the view's task arrays, their deadlines
+        within the horizon, the mask of those open to this agent now)."""
         active, gone, notices = self.view.snapshot()
-        taken = set(self.view.delivered_map()) | {tid for tid, _ in self.delivered} | self._excluded
+        taken = set(self.view.delivered_map()) | {tid for tid, _ in self.delivered}
+        taken |= self._excluded
         taken |= {tid for p in active for tid in p.claims()}
         taken |= {tid for p in gone if p.holds_at(now) for tid in p.claims()}
         taken |= set(exclude)
@@ -84,6 +82,15 @@ class ClaimsMixin:
         open_ = (known.release_min <= now) & (deadline >= now)
         if taken:
             open_ &= ~np.isin(known.ids, np.fromiter(taken, dtype=np.int64, count=len(taken)))
+        return active, notices, known, deadline, open_
+
+    def _view_now(
+        self, t, now: float, own: tuple, exclude: set[int] = frozenset()
+    ) -> tuple[Robots, Tasks, dict]:
+        """The allocator's input from this agent's view; `own` is its own row
+        (position, free time, range, payload), `exclude` tasks it may not take.
+        Also the notices known, by id."""
+        active, notices, known, deadline, open_ = self._open_tasks(now, exclude)
         rows = [(*own, self.id)]
         rows += [
             ((p.x_km, p.y_km), max(p.free_min, now), p.range_km, p.payload, p.agent) for p in active
@@ -100,11 +107,18 @@ class ClaimsMixin:
         tasks = Tasks(known.xy[open_], deadline[open_], known.ids[open_])
         return robots, tasks, notices
 
+    def _no_new_open_task(self, seen: np.ndarray, now: float) -> bool:
+        """Every task open to this agent now was open at the decision that saw `seen`."""
+        *_, known, _, open_ = self._open_tasks(now)
+        return bool(np.isin(known.ids[open_], seen).all())
+
     def _choose(self, t, now: float, own: tuple, exclude: set[int] = frozenset()):
         robots, tasks, notices = self._view_now(t, now, own, exclude)
         c0 = time.perf_counter()
         choice = None
-        if len(tasks) and feasible_row(robots, 0, tasks, self.cfg.params).any():
+        feasible = bool(len(tasks) and feasible_row(robots, 0, tasks, self.cfg.params).any())
+        self._seen = (tasks.ids, feasible)
+        if feasible:
             choice = self.method.decide(self.id, robots, tasks, self.cfg.params)
         self.decision_ms.append((time.perf_counter() - c0) * 1e3)
         notice = None if choice is None else notices.get(int(choice))

@@ -347,7 +347,7 @@ class FlightMixin:
                 self._log(f"not ready to fly ({reason}); task(s) {back} handed back; will retry")
                 self.state = "idle"
                 self._retry_at = time.monotonic() + ARM_RETRY_S
-                self._idle_version = None
+                self._idle_version = self._idle_nothing = None
                 self._publish()
                 return
             self.rejections.append(about_vehicle(self.id, str(exc)))
@@ -400,7 +400,7 @@ class FlightMixin:
             elif task is not None:
                 self.task = None
             self.flight = old
-            self._idle_version = None
+            self._idle_version = self._idle_nothing = None
             self._publish()
         self._log(
             "landed before the next mission could take over"
