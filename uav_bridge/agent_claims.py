@@ -71,13 +71,15 @@ class ClaimsMixin:
     def _open_tasks(self, now: float, exclude: set[int] = frozenset()):
         """(active peers, notices by id, the view's task arrays, their deadlines
         within the horizon, the mask of those open to this agent now)."""
+        # The arrays first: tasks are only ever added, so the notices taken after
+        # them hold every task they do (a chosen task always has its notice).
+        known = self.view.task_arrays()
         active, gone, notices = self.view.snapshot()
         taken = set(self.view.delivered_map()) | {tid for tid, _ in self.delivered}
         taken |= self._excluded
         taken |= {tid for p in active for tid in p.claims()}
         taken |= {tid for p in gone if p.holds_at(now) for tid in p.claims()}
         taken |= set(exclude)
-        known = self.view.task_arrays()
         deadline = np.minimum(known.deadline_min, self.cfg.horizon_min)
         open_ = (known.release_min <= now) & (deadline >= now)
         if taken:
