@@ -331,7 +331,9 @@ def split_section(args) -> dict:
             for u in urls:
                 argv += ["--connect", u]
             before = resource.getrusage(resource.RUSAGE_CHILDREN)
+            t0 = time.perf_counter()
             run = subprocess.run(argv, capture_output=True, text=True, timeout=args.seconds + 120)
+            wall = time.perf_counter() - t0
             after = resource.getrusage(resource.RUSAGE_CHILDREN)
         finally:
             stub.send_signal(signal.SIGTERM)
@@ -350,6 +352,9 @@ def split_section(args) -> dict:
         "decision_compute_ms_median": round(d["decision_time_ms_median"], 3),
         "tasks_done": d["tasks_done"],
         "run_cpu_s": round(cpu, 1),
+        "run_wall_s": round(wall, 1),
+        # start-up (imports, the wait for 100 heartbeats) included: an upper bound
+        "run_cpu_s_per_vehicle_per_wall_s": round(cpu / args.vehicles / wall, 4),
     }
 
 
