@@ -242,19 +242,9 @@ def claim_latency(carrier: str, claims: int) -> dict:
 
 def cpu_per_agent(mode: str, vehicles: int, seconds: float) -> dict:
     """CPU of ``mrta run --agents MODE`` (and its agent processes) per agent per wall second."""
-    from mission.geodesy import LocalFrame
-
-    depot = (47.3977, 8.5456)
-    frame = LocalFrame(*depot)
-    rng = np.random.default_rng(0)
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "tasks.csv"
-        rows = ["id,lat,lon,deadline_min"]
-        for tid in range(1, 8 * vehicles + 1):
-            x, y = rng.uniform(-6, 6, 2)
-            lat, lon = frame.to_wgs84(x, y)
-            rows.append(f"{tid},{float(lat):.7f},{float(lon):.7f},300")
-        path.write_text("\n".join(rows) + "\n")
+        depot = _victims_csv(path, 8 * vehicles, deadline_min=300)
         stub = subprocess.Popen(
             [sys.executable, "-m", "uav_bridge.cli", "stub", "--vehicles", str(vehicles),
              "--base-port", "0", "--speedup", "100", "--json", "--status-every", "0",
@@ -294,17 +284,20 @@ def cpu_per_agent(mode: str, vehicles: int, seconds: float) -> dict:
     }
 
 
-def _victims_csv(path: Path, n: int, seed: int = 0) -> tuple[float, float]:
+def _victims_csv(path: Path, n: int, deadline_min: int | None = None) -> tuple[float, float]:
+    """`n` seeded victims within 6 km of the depot, as a task CSV; the depot (lat, lon).
+    Deadlines are `deadline_min`, or drawn from 20-120 min."""
     from mission.geodesy import LocalFrame
 
     depot = (47.3977, 8.5456)
     frame = LocalFrame(*depot)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(0)
     rows = ["id,lat,lon,deadline_min"]
     for tid in range(1, n + 1):
         x, y = rng.uniform(-6, 6, 2)
         lat, lon = frame.to_wgs84(x, y)
-        rows.append(f"{tid},{float(lat):.7f},{float(lon):.7f},{int(rng.uniform(20, 120))}")
+        deadline = deadline_min if deadline_min is not None else int(rng.uniform(20, 120))
+        rows.append(f"{tid},{float(lat):.7f},{float(lon):.7f},{deadline}")
     path.write_text("\n".join(rows) + "\n")
     return depot
 

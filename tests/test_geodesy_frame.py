@@ -6,12 +6,11 @@ import threading
 
 import numpy as np
 import pytest
-from pyproj import CRS, Transformer
+from pyproj import CRS, Geod, Transformer
 
 from mission.geodesy import LocalFrame
 
-ORIGINS = [(47.3977, 8.5456), (-33.9, 151.2), (0.0, 0.0), (60.0, -179.9), (-45.0, 179.99),
-           (89.995, 10.0), (-89.999, -70.0)]  # fmt: skip
+ORIGINS = [(47.3977, 8.5456), (-33.9, 151.2), (0.0, 0.0), (60.0, -179.9), (-45.0, 179.99)]
 
 
 def _proj(lat0: float, lon0: float):
@@ -42,10 +41,23 @@ def test_frame_is_proj_aeqd_to_the_micrometre(lat0, lon0):
     la, lo = frame.to_wgs84(xs + 10.0, ys + 14.0)
     lor, lar = inv.transform(xs * 1000, ys * 1000)
     assert np.abs(la - lar).max() < 1e-10
-    near_pole = abs(lat0) > 89.9  # longitude is meaningless there
-    assert near_pole or np.abs((lo - lor + 180) % 360 - 180).max() < 1e-10
+    assert np.abs((lo - lor + 180) % 360 - 180).max() < 1e-10
     ox, oy = frame.to_local(lat0, lon0)
     assert (float(ox), float(oy)) == pytest.approx((10.0, 14.0), abs=1e-12)
+
+
+@pytest.mark.parametrize(("lat0", "lon0"), [(89.995, 10.0), (-89.999, -70.0)])
+def test_at_a_pole_the_frame_keeps_distances_from_the_origin_and_round_trips(lat0, lon0):
+    # PROJ's polar aeqd there (every azimuth from a pole is one direction)
+    frame = LocalFrame(lat0, lon0)
+    geod = Geod(ellps="WGS84")
+    rng = np.random.default_rng(1)
+    x, y = rng.uniform(-20, 20, 200), rng.uniform(-20, 20, 200)
+    lat, lon = frame.to_wgs84(x, y)
+    s = geod.inv(np.full(200, lon0), np.full(200, lat0), lon, lat)[2] / 1000
+    assert np.abs(s - np.hypot(x, y)).max() < 1e-9  # km
+    bx, by = frame.to_local(lat, lon)
+    assert np.abs(bx - x).max() < 1e-9 and np.abs(by - y).max() < 1e-9
 
 
 def test_frame_gives_the_same_answer_on_many_threads():

@@ -8,6 +8,7 @@ vehicles at once, each from its own thread, as the live loop uploads.
 
 from __future__ import annotations
 
+import contextlib
 import threading
 import time
 
@@ -130,6 +131,21 @@ def test_mission_start_is_not_sent_again_once_the_vehicle_is_past_its_first_item
         assert kits.count(release) == 1, kits
 
 
+@contextlib.contextmanager
+def _px4_with_a_mission(north_deg: float):
+    """One PX4 stub (speedup 50) with a mission to a victim `north_deg` north of home
+    uploaded: (swarm, vehicle, mission)."""
+    lat, lon = DEFAULT_HOME
+    with (
+        Swarm(n=1, autopilot="px4", speedup=50, seed=3) as swarm,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        mission = build_mission([(lat + north_deg, lon)], autopilot="px4", depot=DEFAULT_HOME)
+        vehicle.upload_mission(mission)
+        yield swarm, vehicle, mission
+
+
 def test_mission_start_is_not_sent_again_to_a_vehicle_flying_it_when_its_reports_were_lost():
     # Seen in `mrta demo` at 20 % loss and speedup 200: a PX4 armed in AUTO.MISSION
     # flies its mission at once; the start's ACK was lost, and so was every
@@ -140,15 +156,7 @@ def test_mission_start_is_not_sent_again_to_a_vehicle_flying_it_when_its_reports
     # the vehicle is before it sends the start again.
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    lat, lon = DEFAULT_HOME
-    victim = (lat + 0.0003, lon)
-    with (
-        Swarm(n=1, autopilot="px4", speedup=50, seed=3) as swarm,
-        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
-    ):
-        vehicle = conn.wait_vehicle(1, timeout=20)
-        mission = build_mission([victim], autopilot="px4", depot=DEFAULT_HOME)
-        vehicle.upload_mission(mission)
+    with _px4_with_a_mission(north_deg=0.0003) as (swarm, vehicle, mission):
         command = vehicle.command
         starts = []
 
@@ -182,15 +190,8 @@ def test_a_px4_left_in_mission_mode_starts_only_with_mission_start_whenever_it_c
     # itself, so the start, however late, is what starts the mission.
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    lat, lon = DEFAULT_HOME
-    victim = (lat + 0.00135, lon)  # 150 m: served about 25 mission s after take-off
-    with (
-        Swarm(n=1, autopilot="px4", speedup=50, seed=3) as swarm,
-        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
-    ):
-        vehicle = conn.wait_vehicle(1, timeout=20)
-        mission = build_mission([victim], autopilot="px4", depot=DEFAULT_HOME)
-        vehicle.upload_mission(mission)
+    # 150 m: served about 25 mission s after take-off
+    with _px4_with_a_mission(north_deg=0.00135) as (swarm, vehicle, mission):
         vehicle.set_mode("MISSION")
         assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.MISSION", timeout=5)
         command = vehicle.command

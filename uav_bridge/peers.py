@@ -53,6 +53,7 @@ __all__ = [
     "PeerBus",
     "PeerState",
     "PeerView",
+    "TaskArrays",
     "TaskNotice",
     "beaten",
     "decode",
