@@ -78,12 +78,52 @@ def test_cached_books_equal_a_fresh_count(messages):
     for agent, delivered in messages:
         seqs[agent] = seqs.get(agent, 0) + 1
         view.receive(encode(_state(agent, seqs[agent], tuple(delivered))))
-        fresh: dict[int, tuple[int, float]] = {}
-        for s in view.states.values():
-            for tid, at in s.delivered:
-                if tid not in fresh or at < fresh[tid][1]:
-                    fresh[tid] = (s.agent, at)
-        assert dict(view.delivered_map()) == fresh
+        assert dict(view.delivered_map()) == _fresh_books(view)
+
+
+def _fresh_books(view: PeerView) -> dict[int, tuple[int, float]]:
+    """The books counted afresh: each task's earliest delivery, the lower agent
+    id's of two at one minute."""
+    fresh: dict[int, tuple[int, float]] = {}
+    for s in view.states.values():
+        for tid, at in s.delivered:
+            if tid not in fresh or (at, s.agent) < (fresh[tid][1], fresh[tid][0]):
+                fresh[tid] = (s.agent, at)
+    return fresh
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(2, 5),
+            st.lists(st.tuples(st.integers(0, 8), st.sampled_from([0.0, 1.0, 2.5])), max_size=2),
+            st.booleans(),
+        ),
+        max_size=30,
+    )
+)
+def test_books_kept_from_growing_lists_equal_a_fresh_count(messages):
+    # As agents publish: each state repeats the agent's earlier deliveries and adds
+    # some (now and then a restart starts a new list); ties at one minute are common.
+    view = PeerView(1)
+    seqs: dict[int, int] = {}
+    lists: dict[int, tuple] = {}
+    for agent, added, restart in messages:
+        seqs[agent] = seqs.get(agent, 0) + 1
+        lists[agent] = (() if restart else lists.get(agent, ())) + tuple(added)
+        view.receive(encode(_state(agent, seqs[agent], lists[agent])))
+        assert dict(view.delivered_map()) == _fresh_books(view)
+
+
+def test_books_handed_out_do_not_change_with_later_deliveries():
+    view = PeerView(1)
+    view.receive(encode(_state(2, 1, delivered=((7, 3.0),))))
+    before = view.delivered_map()
+    view.receive(encode(_state(2, 2, delivered=((7, 3.0), (8, 4.0)))))
+    view.receive(encode(_state(3, 1, delivered=((7, 1.0),))))
+    assert dict(before) == {7: (2, 3.0)}
+    assert dict(view.delivered_map()) == {7: (3, 1.0), 8: (2, 4.0)}
 
 
 def test_task_arrays_of_an_empty_view():
@@ -109,10 +149,18 @@ def test_an_agent_flying_to_a_task_wants_only_news_of_its_tasks():
 
     from uav_bridge.agent import Agent
 
-    flying = SimpleNamespace(state="to_task", task=3, next_task=8)
+    view = PeerView(1)
+    flying = SimpleNamespace(state="to_task", task=3, next_task=8, view=view)
     assert Agent._news_for_me(flying, _state(2, 1, claim=3))
-    assert Agent._news_for_me(flying, _state(2, 1, delivered=((8, 5.0),)))
-    assert not Agent._news_for_me(flying, _state(2, 1, claim=5, delivered=((6, 1.0),)))
+    # as on the bus: the view books a message before it calls its listeners
+    other = _state(2, 2, claim=5, delivered=((6, 1.0),))
+    view.receive(encode(other))
+    assert not Agent._news_for_me(flying, other)
+    mine = _state(4, 1, delivered=((8, 5.0),))
+    view.receive(encode(mine))
+    assert Agent._news_for_me(flying, mine)
+    alone = SimpleNamespace(state="to_task", task=3, next_task=None, view=PeerView(1))
+    assert not Agent._news_for_me(alone, _state(2, 1))  # no claim is not a claim of its None
     assert Agent._news_for_me(flying, (TaskNotice(9, 1.0, 1.0, 50.0),))  # new tasks: always
     idle = SimpleNamespace(state="idle", task=None, next_task=None)
     assert Agent._news_for_me(idle, _state(2, 1, claim=5))  # may free or take its options

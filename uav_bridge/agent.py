@@ -252,10 +252,14 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         its tasks can (a yield); anything else waits for the next poll of the loop."""
         if self.state != "to_task" or not isinstance(msg, PeerState):
             return True
-        mine = {self.task, self.next_task}
-        return any(tid in mine for tid in msg.claims()) or any(
-            tid in mine for tid, _ in msg.delivered
-        )
+        # The view has booked msg's deliveries before calling: a lookup, where
+        # scanning the message's own list cost each of N agents its whole length.
+        for tid in (self.task, self.next_task):
+            if tid is not None and (
+                tid == msg.claim or tid == msg.next_claim or self.view.was_delivered(tid)
+            ):
+                return True
+        return False
 
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:

@@ -154,7 +154,7 @@ class ClaimsMixin:
                 self._next_free = self._after(own, notice)
                 self._publish()
             stamp = self.claim_stamp if after is None else self.next_stamp
-            if not self._beaten(tid, stamp, self.view.snapshot()[0]):
+            if not self._beaten(tid, stamp):
                 return notice
             self._excluded.add(tid)
             self.yields += 1
@@ -167,17 +167,16 @@ class ClaimsMixin:
                 self._publish()
         return None
 
-    def _beaten(self, task: int, stamp: int, active) -> bool:
+    def _beaten(self, task: int, stamp: int) -> bool:
         if task in self.view.delivered_map():
             return True
-        return beaten(task, (stamp, self.id), active) is not None
+        return beaten(task, (stamp, self.id), self.view.claimers(task)) is not None
 
     def _check_yield(self, t, now: float) -> None:
         f = self.flight
         if self.task is None or f is None or f.confirmed:
             return
-        active, _, _ = self.view.snapshot()
-        if self.next_task is not None and self._beaten(self.next_task, self.next_stamp, active):
+        if self.next_task is not None and self._beaten(self.next_task, self.next_stamp):
             self._log(f"yields its next task {self.next_task} to a peer's earlier claim")
             self.yields += 1
             self._excluded.add(self.next_task)
@@ -189,7 +188,7 @@ class ClaimsMixin:
                 f.next_task, f.stale, f.lead_tried = None, True, False
                 self._next_free = self._free_after(self.task, t, now)
                 self._publish()
-        if self._beaten(self.task, self.claim_stamp, active):
+        if self._beaten(self.task, self.claim_stamp):
             self._log(f"yields task {self.task} to a peer's earlier claim")
             self.yields += 1
             self._excluded.add(self.task)
@@ -234,4 +233,4 @@ class ClaimsMixin:
         )
 
     def _notice(self, tid):
-        return None if tid is None else self.view.snapshot()[2].get(tid)
+        return None if tid is None else self.view.notices().get(tid)

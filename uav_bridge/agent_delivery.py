@@ -101,7 +101,7 @@ class DeliveryMixin:
         f.confirmed = True
         self.confirmations[how] = self.confirmations.get(how, 0) + 1
         self.payload = max(0, self.payload - 1)
-        notice = self.view.snapshot()[2].get(tid)
+        notice = self.view.notices().get(tid)
         deadline = min(notice.deadline_min, self.cfg.horizon_min) if notice else math.inf
         by_peer = self.view.delivered_map().get(tid)
         # A peer's kit counts first only if it was earlier: a silent vehicle's

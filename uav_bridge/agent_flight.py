@@ -309,16 +309,17 @@ class FlightMixin:
 
         first = 1 if mission.autopilot == "ardupilot" else 0
         # Written before the upload: after a crash, this says which item releases which task.
-        self._record(
-            "mission_uploading",
-            task=task,
-            next_task=queued,
-            items=len(mission.items),
-            releases={str(seq): tid for seq, tid in mission.release_seq.items()},
-            # The items themselves (MissionItem fields in order): a resumed run then
-            # knows the mission on board for this one, not one with the same length.
-            mission=[list(dataclasses.astuple(it)) for it in mission.items],
-        )
+        if self.cfg.journal is not None:  # astuple() of every item is not free
+            self._record(
+                "mission_uploading",
+                task=task,
+                next_task=queued,
+                items=len(mission.items),
+                releases={str(seq): tid for seq, tid in mission.release_seq.items()},
+                # The items themselves (MissionItem fields in order): a resumed run then
+                # knows the mission on board for this one, not one with the same length.
+                mission=[list(dataclasses.astuple(it)) for it in mission.items],
+            )
         try:
             report = take_over(
                 self.vehicle,

@@ -294,7 +294,7 @@ def run_live(
                 warn(clocks.poll())
             feed.poll(now)
             if opts.tasks_from_peers:
-                feed.adopt(ground.snapshot()[2].values())
+                feed.adopt(ground.notices().values())
             announce(now)
             status = _task_status(feed.notices, ground, now, scenario.horizon)
             if opts.progress is not None and time.perf_counter() >= next_progress:
@@ -367,7 +367,7 @@ def _grounded(agent: Agent) -> bool:
 
 
 def _task_status(notices, ground: PeerView, now: float, horizon: float) -> dict[int, str]:
-    delivered = ground.delivered()
+    delivered = ground.delivered_map()
     out = {}
     for n in notices:
         if n.id in delivered:

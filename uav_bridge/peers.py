@@ -40,7 +40,7 @@ import random
 import threading
 import time
 from collections.abc import Callable, Iterable, Mapping, Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from types import MappingProxyType
 
 import numpy as np
@@ -169,10 +169,17 @@ class TaskNotice:
     release_min: float = 0.0
 
 
+# Every field of a PeerState is a JSON scalar or a tuple of them, which json
+# writes as a list: the same text asdict() gives, without its deep copy, which
+# was most of a publish (every beat and claim of 100 agents).
+_STATE_FIELDS = tuple(f.name for f in fields(PeerState))
+
+
 def encode(message: PeerState | Sequence[TaskNotice]) -> bytes:
     """Bytes for the wire: ``{"kind": "state"|"tasks", ...}`` as JSON."""
     if isinstance(message, PeerState):
-        return json.dumps({"kind": "state", "state": asdict(message)}).encode()
+        state = {name: getattr(message, name) for name in _STATE_FIELDS}
+        return json.dumps({"kind": "state", "state": state}).encode()
     return json.dumps({"kind": "tasks", "tasks": [asdict(t) for t in message]}).encode()
 
 
@@ -234,7 +241,15 @@ class PeerView:
         default_factory=list, repr=False
     )
     _arrays: TaskArrays | None = field(default=None, repr=False)
-    _delivered: tuple[int, Mapping[int, tuple[int, float]]] | None = field(default=None, repr=False)
+    # (version, task -> agents whose claim or next claim it is): claims change only
+    # with the version, so an agent checking its own task reads one entry, not
+    # every peer's state (which it did at every step in flight).
+    _claimed: tuple[int, dict[int, list[int]]] | None = field(default=None, repr=False)
+    # The books (task -> first delivery), kept up to date by receive(): a peer's
+    # deliveries only grow, so each state adds its new tail. Handed out read-only
+    # and replaced, never changed, once read (_books_shared).
+    _books: dict[int, tuple[int, float]] = field(default_factory=dict, repr=False)
+    _books_shared: bool = field(default=False, repr=False)
 
     def on_change(
         self,
@@ -262,6 +277,8 @@ class PeerView:
                 if old is not None and old.seq >= msg.seq:
                     return
                 self.states[msg.agent] = msg
+                if old is None or msg.delivered != old.delivered:
+                    self._book(old, msg)
                 # Beats repeat the same content; only news wakes the agent.
                 changed = old is None or (
                     (old.status, old.claim, old.next_claim, old.delivered, old.payload)
@@ -295,6 +312,16 @@ class PeerView:
                 (active if s.status == ACTIVE and not silent else gone).append(s)
             return active, gone, self.tasks
 
+    def notices(self) -> Mapping[int, TaskNotice]:
+        """The tasks of :meth:`snapshot` alone (without sorting the peers): read
+        it, do not modify it."""
+        return self.tasks
+
+    def was_delivered(self, task: int) -> bool:
+        """Whether a delivery of `task` was heard of (a peer's; no lock taken:
+        one lookup in the books, which receive() updates before its callbacks)."""
+        return task in self._books
+
     def task_arrays(self) -> TaskArrays:
         """The tasks of :meth:`snapshot` as arrays, built once per change."""
         with self._lock:
@@ -307,6 +334,27 @@ class PeerView:
                     np.array([t.release_min for t in ts], dtype=float),
                 )
             return self._arrays
+
+    def claimers(self, task: int) -> list[PeerState]:
+        """The active peers of :meth:`snapshot` that claim `task` (as their claim or
+        their next claim), by agent id."""
+        now = time.monotonic()
+        with self._lock:
+            if self._claimed is None or self._claimed[0] != self.version:
+                index: dict[int, list[int]] = {}
+                for agent in sorted(self.states):
+                    s = self.states[agent]
+                    for tid in (s.claim, s.next_claim):
+                        if tid is not None:
+                            index.setdefault(tid, []).append(agent)
+                self._claimed = (self.version, index)
+            out = []
+            for agent in self._claimed[1].get(task, ()):
+                s = self.states[agent]
+                silent = now - self.heard_at.get(agent, now) > self.peer_timeout_s
+                if s.status == ACTIVE and not silent:
+                    out.append(s)
+            return out
 
     def lose(self, agent: int, margin_min: float) -> None:
         """`agent`'s process is gone (the carrier saw it leave, e.g. a Zenoh liveliness token).
@@ -334,17 +382,39 @@ class PeerView:
         return dict(self.delivered_map())
 
     def delivered_map(self) -> Mapping[int, tuple[int, float]]:
-        """:meth:`delivered` read-only and not copied (the agents' hot path)."""
+        """:meth:`delivered` read-only and not copied (the agents' hot path).
+
+        The mapping does not change once returned: the next delivery heard of
+        goes into a copy.
+        """
         with self._lock:
-            # Deliveries change only with the version (receive and lose bump it).
-            if self._delivered is None or self._delivered[0] != self.version:
-                out: dict[int, tuple[int, float]] = {}
-                for s in self.states.values():
-                    for tid, at in s.delivered:
-                        if tid not in out or at < out[tid][1]:
-                            out[tid] = (s.agent, at)
-                self._delivered = (self.version, MappingProxyType(out))
-            return self._delivered[1]
+            self._books_shared = True
+            return MappingProxyType(self._books)
+
+    def _book(self, old: PeerState | None, new: PeerState) -> None:
+        """Fold `new`'s deliveries into the books (under the lock); `old` is the
+        state of the same agent that it replaces."""
+        before = () if old is None else old.delivered
+        if new.delivered[: len(before)] == before:
+            added = new.delivered[len(before) :]
+        else:
+            # Not a continuation (a restarted agent's list): the books afresh.
+            self._books, self._books_shared = {}, False
+            added = [(s.agent, d) for s in self.states.values() for d in s.delivered]
+            self._add_books(added)
+            return
+        self._add_books([(new.agent, d) for d in added])
+
+    def _add_books(self, entries: Iterable[tuple[int, tuple[int, float]]]) -> None:
+        books = self._books
+        for agent, (tid, at) in entries:
+            # The earliest delivery; of two at one minute, the lower agent id's:
+            # the books do not depend on the order in which states arrived.
+            if tid not in books or (at, agent) < books[tid][::-1]:
+                if self._books_shared:
+                    books = self._books = dict(books)
+                    self._books_shared = False
+                books[tid] = (agent, at)
 
 
 def stamped(
@@ -424,7 +494,11 @@ class InProcessBus(PeerBus):
             stamp = self.messages
             message = stamped(message, stamp)
             data = encode(message)
-            targets = [s for s in self._subscribers if not self._rng.random() < self.loss]
+            targets = self._subscribers
+            if self.loss > 0:
+                targets = [s for s in targets if not self._rng.random() < self.loss]
+            elif self.latency_s > 0:
+                targets = list(targets)  # as subscribed now, not when the timer fires
             self.bytes += len(data)
             if self.latency_s == 0:
                 # Under the lock: deliveries are seen in stamp order by everyone.
