@@ -1,12 +1,15 @@
 """Decision point -> mission upload ACK (verified), per vehicle, on the live loop.
 
-20 stub vehicles (speedup 100), 500 generated tasks, Dec-MRTA agents: every
-upload records the wall time from the decision point (the MISSION_ITEM_REACHED
-of the release item arriving, or the refill / start noticed at the depot) to
-the vehicle's MISSION_ACK of the new mission, verified by read-back. Prints
-JSON with the median and p95 over all uploads and per vehicle, against the
-target (median <= 50 ms), and, as the baseline measured in the same run, the
-allocator's share (decision compute median) of that time.
+20 stub vehicles (speedup 100), 500 generated tasks, Dec-MRTA agents, flown as
+``mrta demo`` flies them (``--stubs process``, the default: the stubs in a child
+process, pinned to a core apart from the agents'; ``--stubs thread``: the stubs
+in the agents' process, as the demo did before): every upload records the wall
+time from the decision point (the MISSION_ITEM_REACHED of the release item
+arriving, or the refill / start noticed at the depot) to the vehicle's
+MISSION_ACK of the new mission, verified by read-back. Prints JSON with the
+median and p95 over all uploads and per vehicle, against the target (median <=
+50 ms), and, as the baseline measured in the same run, the allocator's share
+(decision compute median) of that time.
 
 Then the same flight again with a lead time (``--lead``): each agent decides
 its next task that many mission minutes before reaching its current one and
@@ -32,10 +35,11 @@ stubs in a process of their own (``mrta stub``) and the agents in another
 (``mrta run``), each pinned to one core with ``taskset`` where it exists: as
 with real vehicles, whose autopilots are not the ground station's CPU. It gives
 the decision -> ACK median and p95 and the run's CPU seconds, beside the
-in-process figures of the same run.
+demo's figures of the same run.
 
     python benchmarks/live.py [--vehicles 20] [--tasks 500] [--seconds 25] [--lead 1]
         [--peers-only] [--claims 300] [--cpu-vehicles 5] [--cpu-seconds 15] [--split]
+        [--stubs process|thread]
 """
 
 from __future__ import annotations
@@ -76,6 +80,12 @@ def main() -> None:
     p.add_argument("--cpu-vehicles", type=int, default=5, help="vehicles of the CPU runs")
     p.add_argument("--cpu-seconds", type=float, default=15.0, help="wall seconds of each")
     p.add_argument("--split", action="store_true", help="also stubs and agents in two processes")
+    p.add_argument(
+        "--stubs",
+        choices=("process", "thread"),
+        default="process",
+        help="where the demo runs its stubs (mrta demo --stubs; default: process, pinned apart)",
+    )
     args = p.parse_args()
     if args.peers_only:
         print(json.dumps({"peers": peers_section(args)}))
@@ -92,6 +102,7 @@ def main() -> None:
         "vehicles": args.vehicles,
         "tasks": args.tasks,
         "speedup": args.speedup,
+        "stubs": args.stubs,
         "uploads": ack["count"],
         "decision_to_ack_ms_median": round(ack["median"], 2),
         "decision_to_ack_ms_p95": round(ack["p95"], 2),
@@ -134,6 +145,10 @@ def _fly(args, lead_min: float):
             speedup=args.speedup,
             seed=0,
             lead_min=lead_min,
+            # as `mrta demo` runs by default: the stubs in a process of their own,
+            # on a core apart from this one's threads (--stubs thread: as before)
+            stubs=args.stubs,
+            pin_cores=args.stubs == "process",
         ),
         stop_event=stop,
     )

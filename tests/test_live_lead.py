@@ -50,7 +50,9 @@ def test_demo_with_lead_time_flies_on_over_victims_and_matches_simulate(monkeypa
     lead = 2.0  # > 1.67 mission minutes between position reports at speedup 500
     monkeypatch.setattr(sim_stub, "Swarm", _RecordingSwarm)
     r = run_demo(
-        DemoOptions(vehicles=3, tasks=20, seed=0, speedup=500, timeout_s=120, lead_min=lead)
+        DemoOptions(
+            vehicles=3, tasks=20, seed=0, speedup=500, timeout_s=120, lead_min=lead, stubs="thread"
+        )
     )
     states = _RecordingSwarm.last.states()
     d = r.to_dict()

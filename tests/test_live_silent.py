@@ -173,6 +173,7 @@ def test_demo_drop_and_return_every_second_kit_is_reported(monkeypatch):
 
     monkeypatch.setattr(sim_stub, "Swarm", _RecordingSwarm)
     options = dict(vehicles=3, tasks=20, seed=0, speedup=500, timeout_s=120, lost_timeout_s=2.0)
+    options["stubs"] = "thread"  # the recording swarm is read after the run
     r = run_demo(DemoOptions(**options, drop={1: 5.0}, returns={1: 80.0}))
     lv, res = r.live, r.result
     assert lv["lost"] == [1] and lv["returned"] == [1] and lv["errors"] == []

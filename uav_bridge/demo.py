@@ -1,11 +1,12 @@
 """``mrta demo``: the whole loop on this machine, no hardware.
 
-Starts N software vehicles (:class:`sim_stub.Swarm`, in this process, on free
-loopback ports) at the depot of a generated flood scenario, exactly the one
-``mrta simulate --generate N --seed S`` uses (:func:`mission.generator.generate`),
-connects to them with the bridge like any MAVLink vehicle and runs the code of
-``mrta run`` (:func:`uav_bridge.live.run_live`) against them. The stubs fly
-`speedup` times faster than real time, and so does the mission clock.
+Starts N software vehicles (:class:`sim_stub.Swarm`, on free loopback ports, in a
+process of their own unless asked to share this one) at the depot of a generated
+flood scenario, exactly the one ``mrta simulate --generate N --seed S`` uses
+(:func:`mission.generator.generate`), connects to them with the bridge like any
+MAVLink vehicle and runs the code of ``mrta run`` (:func:`uav_bridge.live.run_live`)
+against them. The stubs fly `speedup` times faster than real time, and so does the
+mission clock.
 
 The stubs are set up like the simulator's robots: the fleet's cruise speed,
 full range (battery), payload and turnaround. Faults can be injected to see
@@ -22,6 +23,7 @@ import numpy as np
 
 from mission.domain import Fleet
 from mission.generator import generate
+from uav_bridge.cpu_pinning import pinned, two_cores
 from uav_bridge.live import LiveOptions, LiveResult, run_live
 from uav_bridge.signing import start_signing
 from uav_bridge.silent import SILENT_MARGIN_MIN
@@ -68,6 +70,15 @@ class DemoOptions:
         arrival there (:mod:`uav_bridge.silent`).
     method : str
         The agents' decentralized method (``dec``, ``dec-plus`` or ``rnd``).
+    stubs : {"process", "thread"}
+        Where the stub vehicles run: ``process``, a child process of their own
+        (:class:`sim_stub.process.SwarmProcess`), as real vehicles do not share
+        the ground station's CPU; ``thread``, a thread of this process (tests
+        that look inside the stubs).
+    pin_cores : bool
+        With ``stubs="process"`` on two cores or more: the stubs' process on one
+        core and this run's threads on another (:mod:`uav_bridge.cpu_pinning`),
+        while the demo runs. ``mrta demo`` pins unless told ``--no-pin``.
     """
 
     vehicles: int = 10
@@ -94,6 +105,8 @@ class DemoOptions:
     silent_margin_min: float = SILENT_MARGIN_MIN
     warn: object = None  # callable(line), as LiveOptions.warn
     on_state: object = None  # callable(source), as LiveOptions.on_state (the live map)
+    stubs: str = "process"
+    pin_cores: bool = False
 
 
 def run_demo(
@@ -104,10 +117,14 @@ def run_demo(
     stop_event: threading.Event | None = None,
 ) -> LiveResult:
     """Generate the scenario, start the stubs, fly it with ``run_live``; return its result."""
-    from sim_stub import BatteryPack, Swarm, VehicleConfig
+    import sim_stub
+    from sim_stub import BatteryPack, VehicleConfig
+    from sim_stub.process import SwarmProcess
     from uav_bridge.connection import Connection
 
     o = options or DemoOptions()
+    if o.stubs not in ("process", "thread"):
+        raise ValueError(f"demo: stubs must be 'process' or 'thread', got {o.stubs!r}")
     if o.vehicles < 1 or o.tasks < 1:
         raise ValueError("demo: --vehicles and --tasks must be at least 1")
     if not (math.isfinite(o.lead_min) and o.lead_min >= 0):
@@ -134,8 +151,11 @@ def run_demo(
         if not 1 <= int(sysid) <= o.vehicles:
             raise ValueError(f"demo: vehicle {sysid} is not in 1..{o.vehicles}")
     dropouts = {int(k): float(m) * 60.0 for k, m in (o.drop or {}).items()}
-    swarm = Swarm(
+    cores = two_cores() if o.pin_cores and o.stubs == "process" else None
+    extra = {} if o.stubs == "thread" else {"cpu": None if cores is None else cores[1]}
+    swarm = (SwarmProcess if o.stubs == "process" else sim_stub.Swarm)(
         o.vehicles,
+        **extra,
         autopilot=o.autopilot,
         speedup=o.speedup,
         home=(frame.lat, frame.lon),
@@ -145,9 +165,13 @@ def run_demo(
         config=config,
         seed=o.seed,
     )
-    with swarm:
+    # Pinned before the links' and agents' threads start: they take this thread's cores.
+    with swarm, pinned(None if cores is None else cores[0]):
         for sysid in o.refuse:
-            swarm.vehicle(int(sysid)).refuse_uploads()
+            if o.stubs == "process":
+                swarm.refuse_uploads(int(sysid))
+            else:
+                swarm.vehicle(int(sysid)).refuse_uploads()
         urls = [url for _, url in swarm.endpoints]
         with Connection(urls, lost_timeout=o.lost_timeout_s, signing_key=o.signing_key) as conn:
             vehicles = conn.wait_vehicles(o.vehicles, timeout=15.0)

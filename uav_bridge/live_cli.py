@@ -458,6 +458,8 @@ def _demo(args, journal, table, every, on_state=None):
             method=args.method,
             warn=_warn,
             on_state=on_state,
+            stubs=args.stubs,
+            pin_cores=not args.no_pin,
         ),
         progress=table,
         progress_s=every,
@@ -561,6 +563,24 @@ def _add_demo(sub) -> None:
         default=[],
         metavar="VEHICLE",
         help="vehicle refuses every mission upload",
+    )
+    p.add_argument(
+        "--stubs",
+        choices=("process", "thread"),
+        default="process",
+        help="where the stub vehicles run: 'process', a process of their own, as real "
+        "vehicles do not share the ground station's CPU; 'thread', in this process "
+        "(slower from tens of vehicles: the stubs and the agents share one interpreter) "
+        "(default: process)",
+    )
+    p.add_argument(
+        "--no-pin",
+        action="store_true",
+        help="with --stubs process, let the system place both processes on any core; "
+        "without it (2 cores or more) the stubs run on one core and this program's threads "
+        "on another, which at 100 vehicles brought the median decision-to-ACK time from "
+        "1340 to 170-280 ms: threads of one Python program spread over several cores wait "
+        "for each other's interpreter lock",
     )
     _add_fleet(p)
     _add_output(p, "mrta-demo-routes.png")
