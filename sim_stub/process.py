@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import multiprocessing as mp
 import os
+import signal
 from collections.abc import Callable
 from multiprocessing.connection import Connection
 from typing import Any
@@ -32,6 +33,9 @@ START_TIMEOUT_S = 60.0
 
 def _serve(conn: Connection, n: int, kwargs: dict[str, Any], cpu: int | None) -> None:
     """The child: build the swarm, report its endpoints, then answer calls."""
+    # Ctrl-C reaches the whole process group: the parent decides what it means
+    # (vehicles sent home, the summary written) and then stops us over the pipe.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     if cpu is not None:
         # Before the swarm's thread starts, which takes this thread's affinity.
         with contextlib.suppress(OSError, AttributeError):

@@ -120,3 +120,15 @@ def test_threads_started_while_pinned_stay_there_and_the_caller_gets_its_cores_b
     assert os.sched_getaffinity(0) == before
     with pinned(None) as done:
         assert not done and os.sched_getaffinity(0) == before
+
+
+def test_ctrl_c_of_the_terminal_leaves_the_child_to_the_parent():
+    # Ctrl-C signals the whole process group; the parent (mrta demo) then sends
+    # its vehicles home and writes its summary, so the stubs must still be there.
+    import signal
+    import time
+
+    with SwarmProcess(1, speedup=50) as swarm:
+        os.kill(swarm.pid, signal.SIGINT)
+        time.sleep(0.3)
+        assert [s.sysid for s in swarm.states()] == [1]
