@@ -132,3 +132,23 @@ def test_ctrl_c_of_the_terminal_leaves_the_child_to_the_parent():
         os.kill(swarm.pid, signal.SIGINT)
         time.sleep(0.3)
         assert [s.sysid for s in swarm.states()] == [1]
+
+
+def test_a_demo_with_its_stubs_in_a_process_pinned_apart_books_every_kit():
+    from uav_bridge.demo import DemoOptions, run_demo
+
+    before = os.sched_getaffinity(0) if hasattr(os, "sched_getaffinity") else None
+    r = run_demo(
+        DemoOptions(
+            vehicles=2, tasks=8, seed=0, speedup=500, timeout_s=90, stubs="process", pin_cores=True
+        )
+    )
+    lv = r.live
+    assert lv["ended"] == "complete" and lv["errors"] == []
+    kits = lv["stub_kits"]  # the child's own record of every kit, read before it ended
+    assert kits["released"] == kits["booked"] + kits["late"] + kits["wasted"] > 0
+    assert kits["booked"] == r.result.tasks_done and kits["unbooked"] == []
+    if before is not None:
+        assert os.sched_getaffinity(0) == before
+    with pytest.raises(ValueError, match="stubs must be 'process' or 'thread'"):
+        run_demo(DemoOptions(stubs="fork"))

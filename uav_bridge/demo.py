@@ -70,11 +70,14 @@ class DemoOptions:
         arrival there (:mod:`uav_bridge.silent`).
     method : str
         The agents' decentralized method (``dec``, ``dec-plus`` or ``rnd``).
-    stubs : {"process", "thread"}
-        Where the stub vehicles run: ``process``, a child process of their own
+    stubs : {"thread", "process"}
+        Where the stub vehicles run: ``thread``, a thread of this process (the
+        default here, for callers that look inside the stubs or run several
+        demos side by side); ``process``, a child process of their own
         (:class:`sim_stub.process.SwarmProcess`), as real vehicles do not share
-        the ground station's CPU; ``thread``, a thread of this process (tests
-        that look inside the stubs).
+        the ground station's CPU, which ``mrta demo`` chooses unless told
+        ``--stubs thread``: the stubs no longer hold the agents' interpreter
+        lock, and take a core of their own.
     pin_cores : bool
         With ``stubs="process"`` on two cores or more: the stubs' process on one
         core and this run's threads on another (:mod:`uav_bridge.cpu_pinning`),
@@ -105,7 +108,7 @@ class DemoOptions:
     silent_margin_min: float = SILENT_MARGIN_MIN
     warn: object = None  # callable(line), as LiveOptions.warn
     on_state: object = None  # callable(source), as LiveOptions.on_state (the live map)
-    stubs: str = "process"
+    stubs: str = "thread"
     pin_cores: bool = False
 
 
