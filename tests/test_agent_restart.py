@@ -117,7 +117,8 @@ def test_restarted_agents_fly_on_with_their_vehicles_and_book_what_they_did_once
             # A start-up race ends in a take-over in flight (the vehicle paused in
             # AUTO.LOITER while its new mission goes up): the kill comes once both
             # far vehicles have flown their missions with the same holders a while.
-            holder = _steady(settled, 0.5, 20)
+            # (60 s: three agent processes start on a loaded CI machine; the vehicles wait)
+            holder = _steady(settled, 0.5, 60)
             assert holder is not None, holders()
             ahead, past = holder[1], holder[2]
             (other,) = set(urls) - {ahead, past}

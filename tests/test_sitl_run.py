@@ -135,3 +135,37 @@ def test_a_mixed_fleet_of_arducopter_and_two_px4_delivers_every_victim(tmp_path)
         served,
     )
     assert confirmed["gripper"] == by_kind["ardupilot"], (confirmed, served)
+
+
+# ``mrta run --agents process`` on real SITL vehicles: one ``mrta agent`` per autopilot.
+# One ArduCopter and one PX4 SIH, each flown by its own agent process over Zenoh on
+# loopback, with the same flight and checks as the mixed fleet above. In this file, not
+# one of its own: with whole files per pytest worker, two SITL fleets never fly at once
+# on CI's two cores (side by side, each starved the other: PX4 SIH's clock fell to 0.3x).
+
+
+def test_an_arducopter_and_a_px4_each_flown_by_its_own_agent_process(tmp_path, monkeypatch):
+    run = subprocess.run
+
+    def as_processes(cmd, **kw):
+        # The ground station connects to no vehicle: the depot is given (the SITL home).
+        return run([*cmd, "--agents", "process", "--depot", f"{HOME[0]},{HOME[1]}"], **kw)
+
+    monkeypatch.setattr(subprocess, "run", as_processes)
+    victims = _victims()[:2]
+    with (
+        sitl("ardupilot", 1, speedup=PX4_SPEEDUP, first_sysid=11) as ap,
+        sitl("px4", 1, speedup=PX4_SPEEDUP) as px4,
+    ):
+        vehicles = ap + px4
+        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
+    _check(out, observers, vehicles, victims)
+    assert out["live"]["agents"] == "process"
+    assert [p["exit"] for p in out["live"]["processes"]] == [0, 0]
+    by_kind = {v.autopilot: v.sysid for v in vehicles}
+    served = {row["vehicle"]: row["delivered"] for row in out["live"]["vehicles"]}
+    assert served[by_kind["ardupilot"]] > 0 and served[by_kind["px4"]] > 0, served
+    # Every ArduPilot delivery is a gripper release its observer saw, nothing twice.
+    (ap_obs,) = [o for o in observers if o.sysid == by_kind["ardupilot"]]
+    assert len(ap_obs.releases) == served[by_kind["ardupilot"]]
+    assert out["live"]["duplicates"] == []
