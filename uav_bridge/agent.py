@@ -185,7 +185,6 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self._ground_since: float | None = None
         self._grounded_since: float | None = None
         self._upload_s: collections.deque[float] = collections.deque(maxlen=5)
-        self._excluded: set[int] = set()
         self.error: BaseException | None = None
         self._retry_at = 0.0
         self._flown = False  # since the last turn-around
@@ -222,12 +221,9 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
 
     def _peer_lost(self, agent: int) -> None:
         """A peer's process gone (a network carrier sees it): its vehicle flies on, so
-        its claims are held as a silent vehicle's are; a task this agent yielded to
-        it may be chosen again once the hold runs out."""
-        last = self.view.states.get(agent)
+        its claims are held as a silent vehicle's are, and open again once the hold
+        runs out."""
         self.view.lose(agent, self.cfg.silent_margin_min)
-        if last is not None:
-            self._excluded = self._excluded - set(last.claims())  # rebound: read elsewhere
 
     def _log(self, text: str) -> None:
         self.events.append(f"{self.clock.now_min():7.2f} min  vehicle {self.id}: {text}")

@@ -5,8 +5,11 @@ re-published as a beat every ``AgentConfig.beat_s`` (on its own thread: a long
 upload on a lossy link must not make peers think this agent is gone). A claim
 is published *before* the agent checks its peers' (the earlier-claim-wins rule
 of :mod:`uav_bridge.peers`): a claim that a peer's earlier one beats is yielded
-and the agent chooses again. The allocator's input is built here too, from
-this agent's own :class:`~uav_bridge.peers.PeerView` only.
+and the agent chooses again. A yielded task is closed to it only while the
+winner's claim is in its view (or the task is delivered): a winner that gives
+the task up, or whose hold runs out, leaves it open to every agent again. The
+allocator's input is built here too, from this agent's own
+:class:`~uav_bridge.peers.PeerView` only.
 """
 
 from __future__ import annotations
@@ -76,7 +79,6 @@ class ClaimsMixin:
         known = self.view.task_arrays()
         active, gone, notices = self.view.snapshot()
         taken = set(self.view.delivered_map()) | {tid for tid, _ in self.delivered}
-        taken |= self._excluded
         taken |= {tid for p in active for tid in p.claims()}
         taken |= {tid for p in gone if p.holds_at(now) for tid in p.claims()}
         taken |= set(exclude)
@@ -156,7 +158,6 @@ class ClaimsMixin:
             stamp = self.claim_stamp if after is None else self.next_stamp
             if not self._beaten(tid, stamp):
                 return notice
-            self._excluded.add(tid)
             self.yields += 1
             if after is None:
                 self.task = None
@@ -179,7 +180,6 @@ class ClaimsMixin:
         if self.next_task is not None and self._beaten(self.next_task, self.next_stamp):
             self._log(f"yields its next task {self.next_task} to a peer's earlier claim")
             self.yields += 1
-            self._excluded.add(self.next_task)
             with self._pub_lock:
                 self.next_task, self.next_stamp = None, 0
                 # The mission on board still goes on to it: at the release the
@@ -191,7 +191,6 @@ class ClaimsMixin:
         if self._beaten(self.task, self.claim_stamp):
             self._log(f"yields task {self.task} to a peer's earlier claim")
             self.yields += 1
-            self._excluded.add(self.task)
             pos = t.position_km(self.frame)
             if self.next_task is not None and pos is not None:
                 # Skip to the next task, from here: a fresh mission to it.
