@@ -113,7 +113,12 @@ def test_books_kept_from_growing_lists_equal_a_fresh_count(messages):
         seqs[agent] = seqs.get(agent, 0) + 1
         lists[agent] = (() if restart else lists.get(agent, ())) + tuple(added)
         view.receive(encode(_state(agent, seqs[agent], lists[agent])))
-        assert dict(view.delivered_map()) == _fresh_books(view)
+        fresh = _fresh_books(view)
+        # The agents' forms first (read at every step, so a stale cache shows)...
+        assert sorted(view.delivered_ids().tolist()) == sorted(fresh)
+        assert all(view.delivery_of(t) == fresh[t] and view.was_delivered(t) for t in fresh)
+        assert view.delivery_of(99) is None and not view.was_delivered(99)
+        assert dict(view.delivered_map()) == fresh  # ...then the ground station's
 
 
 def test_books_handed_out_do_not_change_with_later_deliveries():
@@ -124,6 +129,18 @@ def test_books_handed_out_do_not_change_with_later_deliveries():
     view.receive(encode(_state(3, 1, delivered=((7, 1.0),))))
     assert dict(before) == {7: (2, 3.0)}
     assert dict(view.delivered_map()) == {7: (3, 1.0), 8: (2, 4.0)}
+
+
+def test_delivered_ids_handed_out_do_not_change_and_cannot_be_written():
+    view = PeerView(1)
+    assert view.delivered_ids().tolist() == []
+    view.receive(encode(_state(2, 1, delivered=((7, 3.0),))))
+    ids = view.delivered_ids()
+    assert view.delivered_ids() is ids  # kept until the next delivery
+    with pytest.raises(ValueError):
+        ids[0] = 8
+    view.receive(encode(_state(2, 2, delivered=((7, 3.0), (8, 4.0)))))
+    assert ids.tolist() == [7] and sorted(view.delivered_ids().tolist()) == [7, 8]
 
 
 def test_task_arrays_of_an_empty_view():

@@ -78,12 +78,15 @@ class ClaimsMixin:
         # them hold every task they do (a chosen task always has its notice).
         known = self.view.task_arrays()
         active, gone, notices = self.view.snapshot()
-        taken = set(self.view.delivered_map()) | {tid for tid, _ in self.delivered}
+        taken = {tid for tid, _ in self.delivered}
         taken |= {tid for p in active for tid in p.claims()}
         taken |= {tid for p in gone if p.holds_at(now) for tid in p.claims()}
         taken |= set(exclude)
         deadline = np.minimum(known.deadline_min, self.cfg.horizon_min)
         open_ = (known.release_min <= now) & (deadline >= now)
+        delivered = self.view.delivered_ids()
+        if delivered.size:
+            open_ &= ~np.isin(known.ids, delivered)
         if taken:
             open_ &= ~np.isin(known.ids, np.fromiter(taken, dtype=np.int64, count=len(taken)))
         return active, notices, known, deadline, open_
@@ -169,7 +172,7 @@ class ClaimsMixin:
         return None
 
     def _beaten(self, task: int, stamp: int) -> bool:
-        if task in self.view.delivered_map():
+        if self.view.was_delivered(task):
             return True
         return beaten(task, (stamp, self.id), self.view.claimers(task)) is not None
 

@@ -103,7 +103,7 @@ class DeliveryMixin:
         self.payload = max(0, self.payload - 1)
         notice = self.view.notices().get(tid)
         deadline = min(notice.deadline_min, self.cfg.horizon_min) if notice else math.inf
-        by_peer = self.view.delivered_map().get(tid)
+        by_peer = self.view.delivery_of(tid)
         # A peer's kit counts first only if it was earlier: a silent vehicle's
         # release is booked when it is known, at its (past) expected arrival.
         conflict = by_peer is not None and by_peer[1] <= now

@@ -250,6 +250,7 @@ class PeerView:
     # and replaced, never changed, once read (_books_shared).
     _books: dict[int, tuple[int, float]] = field(default_factory=dict, repr=False)
     _books_shared: bool = field(default=False, repr=False)
+    _delivered_ids: np.ndarray | None = field(default=None, repr=False)
 
     def on_change(
         self,
@@ -307,10 +308,14 @@ class PeerView:
         now = time.monotonic()
         with self._lock:
             active, gone = [], []
-            for agent, s in sorted(self.states.items()):
-                silent = now - self.heard_at.get(agent, now) > self.peer_timeout_s
-                (active if s.status == ACTIVE and not silent else gone).append(s)
+            for agent in sorted(self.states):
+                s = self.states[agent]
+                (active if self._active(s, now) else gone).append(s)
             return active, gone, self.tasks
+
+    def _active(self, s: PeerState, now: float) -> bool:
+        """Active and heard from within the timeout (under the lock)."""
+        return s.status == ACTIVE and now - self.heard_at.get(s.agent, now) <= self.peer_timeout_s
 
     def notices(self) -> Mapping[int, TaskNotice]:
         """The tasks of :meth:`snapshot` alone (without sorting the peers): read
@@ -321,6 +326,21 @@ class PeerView:
         """Whether a delivery of `task` was heard of (a peer's; no lock taken:
         one lookup in the books, which receive() updates before its callbacks)."""
         return task in self._books
+
+    def delivery_of(self, task: int) -> tuple[int, float] | None:
+        """(agent, mission minute) of the first delivery of `task` heard of, or None."""
+        return self._books.get(task)
+
+    def delivered_ids(self) -> np.ndarray:
+        """The task ids of :meth:`delivered` (read-only array), kept until the next
+        delivery heard of: an agent reads them at every decision, where a copy of
+        the books each time cost every view a dict of every delivery."""
+        with self._lock:
+            if self._delivered_ids is None:
+                ids = np.fromiter(self._books, dtype=np.int64, count=len(self._books))
+                ids.flags.writeable = False
+                self._delivered_ids = ids
+            return self._delivered_ids
 
     def task_arrays(self) -> TaskArrays:
         """The tasks of :meth:`snapshot` as arrays, built once per change."""
@@ -348,13 +368,8 @@ class PeerView:
                         if tid is not None:
                             index.setdefault(tid, []).append(agent)
                 self._claimed = (self.version, index)
-            out = []
-            for agent in self._claimed[1].get(task, ()):
-                s = self.states[agent]
-                silent = now - self.heard_at.get(agent, now) > self.peer_timeout_s
-                if s.status == ACTIVE and not silent:
-                    out.append(s)
-            return out
+            states = (self.states[agent] for agent in self._claimed[1].get(task, ()))
+            return [s for s in states if self._active(s, now)]
 
     def lose(self, agent: int, margin_min: float) -> None:
         """`agent`'s process is gone (the carrier saw it leave, e.g. a Zenoh liveliness token).
@@ -399,7 +414,7 @@ class PeerView:
             added = new.delivered[len(before) :]
         else:
             # Not a continuation (a restarted agent's list): the books afresh.
-            self._books, self._books_shared = {}, False
+            self._books, self._books_shared, self._delivered_ids = {}, False, None
             added = [(s.agent, d) for s in self.states.values() for d in s.delivered]
             self._add_books(added)
             return
@@ -415,6 +430,7 @@ class PeerView:
                     books = self._books = dict(books)
                     self._books_shared = False
                 books[tid] = (agent, at)
+                self._delivered_ids = None
 
 
 def stamped(
