@@ -342,3 +342,66 @@ def test_download_keeps_the_mission_when_the_file_fails(vehicle, tmp_path, capsy
     assert [(i.seq, i.x, i.z) for i in read_wpl(out_file).items] == [
         (k, 474_000_000, 20.0) for k in range(3)
     ]
+
+
+@pytest.fixture
+def python_sigint_handler():
+    """Python's own SIGINT handler in place (as in `mrta`), whatever the runner set."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
+def _swallowed_ctrl_c() -> None:
+    # As CPython does with an exception raised in a weakref callback (importlib's
+    # module-lock clean-up), or a library that takes it for a failed optional import.
+    try:
+        signal.raise_signal(signal.SIGINT)
+    except KeyboardInterrupt:
+        pass
+
+
+def test_a_ctrl_c_dropped_during_the_imports_still_interrupts(
+    monkeypatch, capsys, python_sigint_handler
+):
+    # Seen in CI and reproduced (3 in 150 runs of `mrta simulate` interrupted in its
+    # first second): the Ctrl-C came during the subcommands' imports, was dropped,
+    # and the simulation ran to its end and exited 0.
+    from uav_bridge import cli
+
+    real = cli.build_parser
+
+    def parser_with_a_dropped_ctrl_c():
+        parser = real()
+        _swallowed_ctrl_c()
+        return parser
+
+    monkeypatch.setattr(cli, "build_parser", parser_with_a_dropped_ctrl_c)
+    monkeypatch.setattr(cli, "_settle_interrupt", lambda: None)
+    assert cli.main(["simulate", "--generate", "5", "--robots", "1"]) == 130
+    out, err = capsys.readouterr()
+    assert err == "mrta: interrupted\n" and out == ""  # the command never ran
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # handed back
+
+
+def test_a_ctrl_c_dropped_inside_a_command_that_then_exits_0_is_an_interruption(
+    monkeypatch, capsys, python_sigint_handler
+):
+    import mission.cli
+    from uav_bridge import cli
+
+    def command(args):
+        _swallowed_ctrl_c()
+        return 0
+
+    monkeypatch.setattr(mission.cli, "_cmd_simulate", command)
+    monkeypatch.setattr(cli, "_settle_interrupt", lambda: None)
+    assert cli.main(["simulate", "--generate", "5", "--robots", "1"]) == 130
+    assert capsys.readouterr().err == "mrta: interrupted\n"
+    # A command that handled the Ctrl-C itself keeps its own exit code.
+    monkeypatch.setattr(mission.cli, "_cmd_simulate", lambda args: _swallowed_ctrl_c() or 130)
+    assert cli.main(["simulate", "--generate", "5", "--robots", "1"]) == 130
+    # Without a Ctrl-C nothing changes.
+    monkeypatch.setattr(mission.cli, "_cmd_simulate", lambda args: 0)
+    assert cli.main(["simulate", "--generate", "5", "--robots", "1"]) == 0
+    assert capsys.readouterr().err == ""

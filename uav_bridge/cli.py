@@ -79,6 +79,43 @@ def _from_interrupt(exc: BaseException) -> bool:
     return False
 
 
+class _CtrlC:
+    """Whether a Ctrl-C (SIGINT) came during :func:`main`, even when its
+    KeyboardInterrupt never reached a handler: CPython drops an exception raised
+    inside a weakref callback (importlib's module-lock clean-up, seen here during
+    the subcommands' imports) and a library may take one for a failed optional
+    import. The command then ran to its end and exited 0, as if no Ctrl-C came.
+
+    Python's own handler is replaced only while main() runs, and only when it is
+    the one in place (in the main thread): a caller's handler is left alone.
+    """
+
+    def __init__(self) -> None:
+        self.seen = False
+        self._previous = None
+
+    def _handler(self, signum, frame) -> None:
+        self.seen = True
+        raise KeyboardInterrupt
+
+    def __enter__(self) -> _CtrlC:
+        import signal
+        import threading
+
+        if threading.current_thread() is threading.main_thread():
+            if signal.getsignal(signal.SIGINT) is signal.default_int_handler:
+                self._previous = signal.signal(signal.SIGINT, self._handler)
+        return self
+
+    def __exit__(self, *exc) -> None:
+        import signal
+
+        # After an interruption _settle_interrupt() may have put the default action
+        # in place (a second Ctrl-C ends the process): that one stays.
+        if self._previous is not None and signal.getsignal(signal.SIGINT) == self._handler:
+            signal.signal(signal.SIGINT, self._previous)
+
+
 def _interrupted() -> int:
     _settle_interrupt()
     print("mrta: interrupted", file=sys.stderr)
@@ -86,6 +123,11 @@ def _interrupted() -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    with _CtrlC() as ctrl_c:
+        return _main(argv, ctrl_c)
+
+
+def _main(argv: Sequence[str] | None, ctrl_c: _CtrlC) -> int:
     args = None
     try:
         # Inside the try: the subcommands import numpy, scipy, pymavlink... and a
@@ -95,10 +137,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         parser = build_parser()
         # "--depot -35.36,149.16" as well as "--depot=-35.36,149.16" (see there).
         args = parser.parse_args(join_negative_values(sys.argv[1:] if argv is None else argv))
+        if ctrl_c.seen:  # during the imports, and dropped on its way
+            return _interrupted()
         if not getattr(args, "func", None):
             parser.print_help()
             return 2
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        # A command that handles Ctrl-C itself (run, demo) exits 130 after it; one
+        # that exits 0 after a Ctrl-C never saw it.
+        return _interrupted() if ctrl_c.seen and code == 0 else code
     except KeyboardInterrupt:
         return _interrupted()
     except BrokenPipeError:
