@@ -39,7 +39,10 @@ demo's figures of the same run.
 
     python benchmarks/live.py [--vehicles 20] [--tasks 500] [--seconds 25] [--lead 1]
         [--peers-only] [--claims 300] [--cpu-vehicles 5] [--cpu-seconds 15] [--split]
-        [--stubs process|thread]
+        [--stubs process|thread] [--phases]
+
+``--phases`` also times each phase of the first flight's starts, wall and CPU
+(``phases_ms``): where the time from the decision to the ACK goes.
 """
 
 from __future__ import annotations
@@ -86,11 +89,21 @@ def main() -> None:
         default="process",
         help="where the demo runs its stubs (mrta demo --stubs; default: process, pinned apart)",
     )
+    p.add_argument(
+        "--phases",
+        action="store_true",
+        help="also time each phase from decision to ACK in the first flight (wall and CPU)",
+    )
     args = p.parse_args()
     if args.peers_only:
         print(json.dumps({"peers": peers_section(args)}))
         return
-    r = _fly(args, 0.0)
+    phases = _Phases() if args.phases else None
+    if phases is not None:
+        with phases:
+            r = _fly(args, 0.0)
+    else:
+        r = _fly(args, 0.0)
     with_lead = _fly(args, args.lead)
     ack = r.live["point_to_ack_ms"]
     per_vehicle = {
@@ -115,11 +128,82 @@ def main() -> None:
         "per_vehicle_median_p95_ms": per_vehicle,
         "lead": _compare(r, with_lead, args.lead),
     }
+    if phases is not None:
+        out["phases_ms"] = phases.summary()
     if args.split:
         out["split"] = split_section(args)
     if not args.no_peers:
         out["peers"] = peers_section(args)
     print(json.dumps(out))
+
+
+class _Phases:
+    """Wall and thread-CPU time of each phase of a flight's start, from the decision
+    to the verified ACK and the start: the agents' threads share one interpreter
+    lock, and the difference between the two is the time a phase waited for it.
+
+    The phases, as :func:`uav_bridge.takeover.take_over` runs them in flight:
+    ``decide`` (the allocator's decision), ``reposition`` (the divert),
+    ``read_old_current`` (where the old mission stopped), ``transfer`` (each
+    upload and read-back transfer), ``read_back`` (the verification),
+    ``upload`` (transfer and read-back), ``start`` (the mission started).
+    """
+
+    TIMED = (
+        ("mission.methods", "DecMRTA", "decide", "decide"),
+        ("uav_bridge.vehicle", "Vehicle", "reposition", "reposition"),
+        ("uav_bridge.takeover", None, "read_old_current", "read_old_current"),
+        ("uav_bridge.vehicle", None, "run_transfer", "transfer"),
+        ("uav_bridge.vehicle", "Vehicle", "_read_back", "read_back"),
+        ("uav_bridge.vehicle", "Vehicle", "upload_mission", "upload"),
+        ("uav_bridge.vehicle", "Vehicle", "start_mission", "start"),
+    )
+
+    def __init__(self) -> None:
+        self.wall: dict[str, list[float]] = {k[3]: [] for k in self.TIMED}
+        self.cpu: dict[str, list[float]] = {k[3]: [] for k in self.TIMED}
+        self._undo: list = []
+
+    def __enter__(self) -> _Phases:
+        import importlib
+
+        for module, cls, name, key in self.TIMED:
+            owner = importlib.import_module(module)
+            owner = getattr(owner, cls) if cls else owner
+            inner = getattr(owner, name)
+            setattr(owner, name, self._timed(inner, key))
+            self._undo.append((owner, name, inner))
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for owner, name, inner in reversed(self._undo):
+            setattr(owner, name, inner)
+
+    def _timed(self, inner, key: str):
+        wall, cpu = self.wall[key], self.cpu[key]
+
+        def timed(*a, **k):
+            w0, c0 = time.perf_counter(), time.thread_time()
+            try:
+                return inner(*a, **k)
+            finally:
+                cpu.append((time.thread_time() - c0) * 1e3)
+                wall.append((time.perf_counter() - w0) * 1e3)
+
+        return timed
+
+    def summary(self) -> dict:
+        out = {}
+        for key, wall in self.wall.items():
+            if wall:
+                w, c = np.array(wall), np.array(self.cpu[key])
+                out[key] = {
+                    "count": int(w.size),
+                    "wall_median": round(float(np.median(w)), 2),
+                    "wall_p95": round(float(np.percentile(w, 95)), 2),
+                    "cpu_median": round(float(np.median(c)), 2),
+                }
+        return out
 
 
 def peers_section(args) -> dict:
