@@ -181,3 +181,39 @@ def test_an_agent_flying_to_a_task_wants_only_news_of_its_tasks():
     assert Agent._news_for_me(flying, (TaskNotice(9, 1.0, 1.0, 50.0),))  # new tasks: always
     idle = SimpleNamespace(state="idle", task=None, next_task=None)
     assert Agent._news_for_me(idle, _state(2, 1, claim=5))  # may free or take its options
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.integers(2, 5),
+            st.one_of(st.none(), st.integers(0, 4)),
+            st.one_of(st.none(), st.integers(0, 4)),
+            st.sampled_from(["state", "stale", "lost"]),
+        ),
+        max_size=40,
+    )
+)
+def test_claimers_kept_from_every_change_equal_a_fresh_scan(messages):
+    # The claim index is kept message by message; claimers() must say what a scan
+    # of the active peers' states says, through re-claims, stale (older) states,
+    # and peers lost.
+    view = PeerView(1)
+    seqs: dict[int, int] = {}
+    for agent, claim, next_claim, kind in messages:
+        if kind == "lost":
+            view.lose(agent, 1.0)
+            continue
+        if next_claim == claim:
+            next_claim = None
+        seqs[agent] = seqs.get(agent, 0) + (1 if kind == "state" else 0)
+        state = PeerState(
+            agent, max(seqs[agent], 1), ACTIVE, 0.0, 0.0, 0.0, 50.0, 3,
+            claim=claim, claim_stamp=1, next_claim=next_claim, next_claim_stamp=1,
+        )  # fmt: skip
+        view.receive(encode(state))
+        active = view.snapshot()[0]
+        for task in range(5):
+            fresh = [s for s in active if task in (s.claim, s.next_claim)]
+            assert view.claimers(task) == fresh

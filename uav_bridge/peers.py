@@ -241,10 +241,11 @@ class PeerView:
         default_factory=list, repr=False
     )
     _arrays: TaskArrays | None = field(default=None, repr=False)
-    # (version, task -> agents whose claim or next claim it is): claims change only
-    # with the version, so an agent checking its own task reads one entry, not
-    # every peer's state (which it did at every step in flight).
-    _claimed: tuple[int, dict[int, list[int]]] | None = field(default=None, repr=False)
+    # task -> agents whose claim or next claim it is, kept by receive(): an agent
+    # checking its own task reads one entry, not every peer's state (which it did
+    # at every step in flight), and no view rebuilds it over every peer when one
+    # peer's claim changes (each of N views did, at each of the swarm's claims).
+    _claimed: dict[int, set[int]] = field(default_factory=dict, repr=False)
     # The books (task -> first delivery), kept up to date by receive(): a peer's
     # deliveries only grow, so each state adds its new tail. Handed out read-only
     # and replaced, never changed, once read (_books_shared).
@@ -278,6 +279,8 @@ class PeerView:
                 if old is not None and old.seq >= msg.seq:
                     return
                 self.states[msg.agent] = msg
+                if old is None or (old.claim, old.next_claim) != (msg.claim, msg.next_claim):
+                    self._index_claims(old, msg)
                 if old is None or msg.delivered != old.delivered:
                     self._book(old, msg)
                 # Beats repeat the same content; only news wakes the agent.
@@ -360,16 +363,21 @@ class PeerView:
         their next claim), by agent id."""
         now = time.monotonic()
         with self._lock:
-            if self._claimed is None or self._claimed[0] != self.version:
-                index: dict[int, list[int]] = {}
-                for agent in sorted(self.states):
-                    s = self.states[agent]
-                    for tid in (s.claim, s.next_claim):
-                        if tid is not None:
-                            index.setdefault(tid, []).append(agent)
-                self._claimed = (self.version, index)
-            states = (self.states[agent] for agent in self._claimed[1].get(task, ()))
+            states = (self.states[agent] for agent in sorted(self._claimed.get(task, ())))
             return [s for s in states if self._active(s, now)]
+
+    def _index_claims(self, old: PeerState | None, new: PeerState) -> None:
+        """Move `new.agent` in the claim index from `old`'s tasks to `new`'s (under
+        the lock)."""
+        for tid in () if old is None else (old.claim, old.next_claim):
+            agents = self._claimed.get(tid)
+            if agents is not None:
+                agents.discard(new.agent)
+                if not agents:
+                    del self._claimed[tid]
+        for tid in (new.claim, new.next_claim):
+            if tid is not None:
+                self._claimed.setdefault(tid, set()).add(new.agent)
 
     def lose(self, agent: int, margin_min: float) -> None:
         """`agent`'s process is gone (the carrier saw it leave, e.g. a Zenoh liveliness token).
