@@ -60,9 +60,11 @@ def test_a_task_the_winner_hands_back_is_taken_again():
 def test_a_hold_that_runs_out_reopens_the_task_with_no_word_from_the_winner():
     # The winner's process gone too: nobody says the hold ran out, the clock does.
     bus, _vehicle, agent = _yielded()
-    now = agent.clock.now_min()
-    bus.publish(replace(_peer(3, claim=1, stamp=1, seq=2), status=LOST, hold_until_min=now))
-    time.sleep(0.05)  # mission time passes the end of the hold
+    until = agent.clock.now_min() + 0.1 / 60  # a hold of 0.1 s (the clock runs at 1x)
+    bus.publish(replace(_peer(3, claim=1, stamp=1, seq=2), status=LOST, hold_until_min=until))
+    agent._step()
+    assert agent.task is None  # held
+    time.sleep(0.15)  # mission time passes the end of the hold; no message says so
     agent._step()
     assert agent.task == 1
 

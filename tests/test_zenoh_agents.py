@@ -79,6 +79,9 @@ class Ground:
         self.bus.subscribe(self.view.receive)
         self.bus.on_peer_lost(lambda a: self.view.lose(a, 5.0))
         self.claims: list[tuple[float, int, int]] = []  # (mission min, agent, task) first seen
+        # every claim's start, again after a yield: (mission min, agent, task)
+        self.claim_starts: list[tuple[float, int, int]] = []
+        self._claiming: dict[int, set[int]] = {}
         self.bus.subscribe(self._log_claims)
         self.swarm = swarm
 
@@ -95,9 +98,13 @@ class Ground:
 
         s = decode(data)
         if isinstance(s, PeerState) and s.status == ACTIVE:
+            now, before = self.now_min(), self._claiming.get(s.agent, set())
             for task in s.claims():
                 if not any(a == s.agent and t == task for _, a, t in self.claims):
-                    self.claims.append((self.now_min(), s.agent, task))
+                    self.claims.append((now, s.agent, task))
+                if task not in before:
+                    self.claim_starts.append((now, s.agent, task))
+            self._claiming[s.agent] = set(s.claims())
 
     def claim_of(self, agent: int):
         s = self.view.states.get(agent)
@@ -252,9 +259,13 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_books_its_kit_
                 ground.claims,
                 ground.view.states,
             )
+            # In the air, on its way; and a claim on task 1 made at the same time as the
+            # other's has been yielded by now (both agents decide at the start).
+            time.sleep(0.3)
             victim = 1 if ground.claim_of(1) == 1 else 2
             other = 3 - victim
-            time.sleep(0.3)  # in the air, on its way
+            assert ground.claim_of(other) != 1, ground.view.states
+            killed_min = ground.now_min()
             procs[victim].send_signal(signal.SIGKILL)
             procs[victim].wait()
             assert until(lambda: ground.view.states[victim].status == LOST, 3)
@@ -268,7 +279,11 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_books_its_kit_
             assert [str(victim), "gone", "no"] in rows and [str(other), "active", "yes"] in rows
             # The survivor re-serves task 1 only once the hold has run out.
             assert until(lambda: ground.claim_of(other) == 1, 30)
-            taken = next(m for m, a, t in ground.claims if a == other and t == 1)
+            # After the kill: both agents may have claimed task 1 at the start (the
+            # later claim is yielded at once).
+            taken = next(
+                m for m, a, t in ground.claim_starts if a == other and t == 1 and m >= killed_min
+            )
             assert taken >= hold - 0.5  # the margin, less a beat's worth of lateness
             # Restarted: it catches up and rejoins without claiming task 1 again.
             restart_min = ground.now_min()
