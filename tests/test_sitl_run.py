@@ -70,6 +70,17 @@ def _fly(vehicles, victims, tmp_path, speedup: float) -> tuple[dict, list[Observ
     return json.loads(proc.stdout), observers
 
 
+def _fly_mixed(px4s: int, victims, tmp_path) -> tuple[list, dict, list[Observer]]:
+    """One ArduCopter (system id 11) and `px4s` PX4 SIH instances, flown by `_fly`."""
+    with (
+        sitl("ardupilot", 1, speedup=PX4_SPEEDUP, first_sysid=11) as ap,
+        sitl("px4", px4s, speedup=PX4_SPEEDUP) as px4,
+    ):
+        vehicles = ap + px4
+        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
+    return vehicles, out, observers
+
+
 def _check(out: dict, observers: list[Observer], vehicles, victims) -> None:
     live = out["live"]
     assert live["ended"] == "complete"
@@ -116,12 +127,7 @@ def test_a_mixed_fleet_of_arducopter_and_two_px4_delivers_every_victim(tmp_path)
     # ArduCopter, in one run: what a two-PX4 run and a mixed run each flew apart
     # before (about 45 s of CI each).
     victims = _victims()[:5]
-    with (
-        sitl("ardupilot", 1, speedup=PX4_SPEEDUP, first_sysid=11) as ap,
-        sitl("px4", 2, speedup=PX4_SPEEDUP) as px4,
-    ):
-        vehicles = ap + px4
-        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
+    vehicles, out, observers = _fly_mixed(2, victims, tmp_path)
     _check(out, observers, vehicles, victims)
     kind = {v.sysid: v.autopilot for v in vehicles}
     served = {row["vehicle"]: row["delivered"] for row in out["live"]["vehicles"]}
@@ -153,12 +159,7 @@ def test_an_arducopter_and_a_px4_each_flown_by_its_own_agent_process(tmp_path, m
 
     monkeypatch.setattr(subprocess, "run", as_processes)
     victims = _victims()[:2]
-    with (
-        sitl("ardupilot", 1, speedup=PX4_SPEEDUP, first_sysid=11) as ap,
-        sitl("px4", 1, speedup=PX4_SPEEDUP) as px4,
-    ):
-        vehicles = ap + px4
-        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
+    vehicles, out, observers = _fly_mixed(1, victims, tmp_path)
     _check(out, observers, vehicles, victims)
     assert out["live"]["agents"] == "process"
     assert [p["exit"] for p in out["live"]["processes"]] == [0, 0]

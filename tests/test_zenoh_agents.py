@@ -78,7 +78,6 @@ class Ground:
         self.view = PeerView(0, peer_timeout_s=1e9)
         self.bus.subscribe(self.view.receive)
         self.bus.on_peer_lost(lambda a: self.view.lose(a, 5.0))
-        self.claims: list[tuple[float, int, int]] = []  # (mission min, agent, task) first seen
         # every claim's start, again after a yield: (mission min, agent, task)
         self.claim_starts: list[tuple[float, int, int]] = []
         self._claiming: dict[int, set[int]] = {}
@@ -100,11 +99,20 @@ class Ground:
         if isinstance(s, PeerState) and s.status == ACTIVE:
             now, before = self.now_min(), self._claiming.get(s.agent, set())
             for task in s.claims():
-                if not any(a == s.agent and t == task for _, a, t in self.claims):
-                    self.claims.append((now, s.agent, task))
                 if task not in before:
                     self.claim_starts.append((now, s.agent, task))
             self._claiming[s.agent] = set(s.claims())
+
+    @property
+    def claims(self) -> list[tuple[float, int, int]]:
+        """(mission min, agent, task) of each agent's first claim on each task."""
+        seen: set[tuple[int, int]] = set()
+        first = []
+        for m, a, t in list(self.claim_starts):
+            if (a, t) not in seen:
+                seen.add((a, t))
+                first.append((m, a, t))
+        return first
 
     def claim_of(self, agent: int):
         s = self.view.states.get(agent)
