@@ -234,7 +234,13 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         if journal is None:
             return
         try:
-            journal.record(kind, mission_min=self.clock.now_min(), vehicle=self.id, **data)
+            journal.record(
+                kind,
+                mission_min=self.clock.now_min(),
+                vehicle=self.id,
+                durable=kind != "decision",  # a decision only tells; it precedes no action
+                **data,
+            )
         except (OSError, sqlite3.Error, JournalError) as exc:
             # The vehicle flies on without its record; said once, not at every event.
             # (A ValueError of its own, an unknown kind, is a bug and is not hidden.)

@@ -1,11 +1,14 @@
 """The mission journal: everything a run promised and did, in a SQLite file that survives a crash.
 
-``mrta run`` and ``mrta demo`` keep a journal by default. Each event is one
-SQLite transaction in WAL mode with ``synchronous=FULL``, so once
-:meth:`Journal.record` returns the event is on disk even if the ground station
-loses power the next instant; an event that must precede an action (a task
-accepted before it is announced to the agents, a mission before it is uploaded)
-is recorded first. ``mrta report FILE`` rebuilds the summary, a per-task
+``mrta run`` and ``mrta demo`` keep a journal by default. Each event is
+committed in WAL mode with ``synchronous=FULL`` before :meth:`Journal.record`
+returns (in one transaction with the events other threads record meanwhile), so
+the event is on disk even if the ground station loses power the next instant; an
+event that must precede an action (a task accepted before it is announced to the
+agents, a mission before it is uploaded) is recorded first. Events that only tell
+what happened (a decision, a claim seen on the bus) are not waited for
+(``durable=False``) and follow a few milliseconds later.
+``mrta report FILE`` rebuilds the summary, a per-task
 timeline and the route map from the file alone (:mod:`uav_bridge.journal_report`).
 
 Schema (version :data:`SCHEMA_VERSION`)::
@@ -142,7 +145,7 @@ def _finite(value: Any) -> Any:
 
 
 class Journal:
-    """An open journal for writing, one transaction per :meth:`record`.
+    """An open journal for writing; :meth:`record` returns once its event is on disk.
 
     Parameters
     ----------
@@ -187,12 +190,23 @@ class Journal:
             _check_schema(self.path)
         else:
             self._create(meta or {})
-        self._lock = threading.Lock()
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
+        # Group commit: a writer thread takes every event waiting as one
+        # transaction; each batch's fate (its first seq, or the error that lost
+        # it) is kept until every caller that waits on it has read it.
+        self._cond = threading.Condition()
+        self._pending: list[tuple] = []
+        self._batch = 0  # number of the batch now gathering
+        self._outcome: dict[int, int | BaseException] = {}
+        self._waiting_on: dict[int, int] = {}  # callers yet to read each outcome
+        self._done: dict[int, threading.Event] = {}  # set once a batch is written
+        self._deferred: BaseException | None = None  # lost events nobody waited for
+        self._writer: threading.Thread | None = None
         self._closed = False
         self.count = 0
+        self.transactions = 0
 
     def _create(self, meta: dict[str, Any]) -> None:
         # Made whole beside it, then linked into place: a reader (``mrta report``
@@ -226,42 +240,136 @@ class Journal:
         mission_min: float | None = None,
         vehicle: int | None = None,
         task: int | None = None,
+        durable: bool = True,
         **data: Any,
-    ) -> int:
+    ) -> int | None:
         """Write one event and return its sequence number.
+
+        With ``durable=False`` the call returns None at once and the event is
+        written with the next transaction, a few milliseconds later: for events
+        that only tell what happened (a decision, a claim seen on the bus), not
+        ones that must be on disk before an action follows. If such an event
+        cannot be written, the next call records its own event and then raises.
 
         Raises
         ------
         ValueError
             `kind` is not one of :data:`EVENT_KINDS` (a programming error).
         JournalError
-            The journal is closed.
+            The journal is closed, or the event could not be written (a full disk,
+            a file taken away): it is not in the journal.
         """
         if kind not in EVENT_KINDS:
             raise ValueError(f"unknown journal event kind {kind!r}")
         text = json.dumps(_finite(data), allow_nan=False, separators=(",", ":"))
         mm = None if mission_min is None or not math.isfinite(mission_min) else float(mission_min)
-        with self._lock:
+        row = (time.time(), mm, kind, vehicle, task, text)
+        with self._cond:
             if self._closed:
                 raise JournalError(f"{self.path}: journal is closed")
-            cur = self._db.execute(
+            lost, self._deferred = self._deferred, None
+            batch, index = self._batch, len(self._pending)
+            self._pending.append(row)
+            if self._writer is None:
+                self._writer = threading.Thread(
+                    target=self._write_loop, name=f"journal {self.path.name}", daemon=True
+                )
+                self._writer.start()
+            self._cond.notify()  # the writer is the only thread waiting on it
+            if durable:
+                self._waiting_on[batch] = self._waiting_on.get(batch, 0) + 1
+                done = self._done.setdefault(batch, threading.Event())
+        if durable:
+            # On an event of its own batch: waking every waiter at each write
+            # cost more than the write saved.
+            done.wait()
+            with self._cond:
+                outcome = self._outcome[batch]
+                self._forget(batch)
+            if isinstance(outcome, BaseException):
+                raise JournalError(f"{self.path}: event not written ({outcome})") from outcome
+        if lost is not None:
+            # this event is recorded (or on its way); earlier ones were lost
+            raise JournalError(f"{self.path}: earlier events not written ({lost})") from lost
+        return outcome + index if durable else None
+
+    def _write_loop(self) -> None:
+        """Write the events waiting, all of them in one transaction, until closed.
+
+        One transaction per event, each with its fsync (about 0.4 ms here, and
+        more once the writing thread waits for the interpreter again), serialised
+        every thread of a run behind the disk, and the bus recorder waited on it
+        with the bus locked. Here the events that gather during one write go
+        into the next; a caller of a durable record still returns only once its
+        event is on disk.
+        """
+        with self._cond:
+            while True:
+                while not self._pending and not self._closed:
+                    self._cond.wait()
+                if not self._pending:
+                    return
+                rows, batch = self._pending, self._batch
+                self._pending, self._batch = [], batch + 1
+                self._cond.release()
+                try:
+                    outcome: int | BaseException = self._insert(rows)
+                except (sqlite3.Error, OSError) as exc:
+                    outcome = exc
+                finally:
+                    self._cond.acquire()
+                if isinstance(outcome, BaseException):
+                    if batch not in self._waiting_on:
+                        self._deferred = outcome
+                else:
+                    self.count += len(rows)
+                    self.transactions += 1
+                if batch in self._waiting_on:
+                    self._outcome[batch] = outcome
+                    self._done.pop(batch).set()
+
+    def _insert(self, rows: list[tuple]) -> int:
+        """Insert `rows` in one transaction; the seq of the first. Rowids in one
+        write transaction follow the largest one, so the batch's seqs are
+        consecutive even when other processes append to the same file."""
+        db = self._db
+        db.execute("BEGIN IMMEDIATE")
+        try:
+            db.executemany(
                 "INSERT INTO events(wall, mission_min, kind, vehicle, task, data)"
                 " VALUES (?, ?, ?, ?, ?, ?)",
-                (time.time(), mm, kind, vehicle, task, text),
+                rows,
             )
-            self.count += 1
-            return int(cur.lastrowid)
+            last = db.execute("SELECT last_insert_rowid()").fetchone()[0]
+            db.execute("COMMIT")
+        except BaseException:
+            if db.in_transaction:
+                db.execute("ROLLBACK")
+            raise
+        return int(last) - len(rows) + 1
+
+    def _forget(self, batch: int) -> None:
+        # the outcome is kept until every caller of its batch has read it
+        left = self._waiting_on[batch] - 1
+        if left:
+            self._waiting_on[batch] = left
+        else:
+            del self._waiting_on[batch], self._outcome[batch]
 
     def close(self) -> None:
         """Checkpoint the WAL into the main file and close (idempotent)."""
-        with self._lock:
+        with self._cond:
             if self._closed:
                 return
             self._closed = True
-            try:
-                self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
-            finally:
-                self._db.close()
+            self._cond.notify()
+            writer = self._writer
+        if writer is not None:
+            writer.join()  # every event recorded is written first
+        try:
+            self._db.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+        finally:
+            self._db.close()
 
     def __enter__(self) -> Journal:
         return self

@@ -59,7 +59,10 @@ class BusRecorder:
 
         def rec(kind: str, **kw) -> None:
             kw.setdefault("mission_min", now)
-            self.journal.record(kind, **kw)
+            # Called with the bus locked: waiting for the disk on every claim held up
+            # every publish of the swarm. A claim lost in a crash only lowers the
+            # stamp a resume starts from; a delivery must not be lost, so it waits.
+            self.journal.record(kind, durable=kind not in ("claim", "claim_dropped"), **kw)
 
         before = {} if old is None else old.claims()
         after = new.claims()
