@@ -107,8 +107,13 @@ def test_an_event_not_waited_for_is_written_soon_and_before_close(tmp_path):
     assert [(e.kind, e.task) for e in read_journal(path).events] == [("decision", 7)]
     for k in range(50):
         j.record("claim", vehicle=2, task=k, durable=False, stamp=k)
+    # a durable event returns only once every event recorded before it is written
+    j.record("mission_uploading", vehicle=2, task=49, items=3)
+    assert [e.task for e in read_journal(path).events] == [7, *range(50), 49]
+    for k in range(20):
+        j.record("claim", vehicle=3, task=k, durable=False, stamp=k)
     j.close()
-    assert len(read_journal(path).events) == 51
+    assert len(read_journal(path).events) == 72
 
 
 def test_a_failed_write_raises_for_its_callers_and_later_events_are_written(tmp_path):

@@ -248,8 +248,10 @@ class Journal:
         With ``durable=False`` the call returns None at once and the event is
         written with the next transaction, a few milliseconds later: for events
         that only tell what happened (a decision, a claim seen on the bus), not
-        ones that must be on disk before an action follows. If such an event
-        cannot be written, the next call records its own event and then raises.
+        ones that must be on disk before an action follows. Events are written
+        in the order recorded, so such an event is on disk once any durable
+        event recorded after it has returned. If it cannot be written, the next
+        call records its own event and then raises.
 
         Raises
         ------

@@ -60,8 +60,9 @@ class BusRecorder:
         def rec(kind: str, **kw) -> None:
             kw.setdefault("mission_min", now)
             # Called with the bus locked: waiting for the disk on every claim held up
-            # every publish of the swarm. A claim lost in a crash only lowers the
-            # stamp a resume starts from; a delivery must not be lost, so it waits.
+            # every publish of the swarm. Events are written in order, so a claim is
+            # on disk once its mission's upload (recorded durably) is; one lost in a
+            # crash had not reached its vehicle. A delivery must not be lost: it waits.
             self.journal.record(kind, durable=kind not in ("claim", "claim_dropped"), **kw)
 
         before = {} if old is None else old.claims()
