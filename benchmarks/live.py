@@ -99,8 +99,9 @@ def main() -> None:
         print(json.dumps({"peers": peers_section(args)}))
         return
     phases = _Phases() if args.phases else None
+    threads = _ThreadCpu() if args.phases else None
     if phases is not None:
-        with phases:
+        with phases, threads:
             r = _fly(args, 0.0)
     else:
         r = _fly(args, 0.0)
@@ -130,11 +131,56 @@ def main() -> None:
     }
     if phases is not None:
         out["phases_ms"] = phases.summary()
+        out["cpu_s_by_thread"] = threads.summary(args.vehicles)
     if args.split:
         out["split"] = split_section(args)
     if not args.no_peers:
         out["peers"] = peers_section(args)
     print(json.dumps(out))
+
+
+class _ThreadCpu:
+    """CPU seconds of the first flight's threads in this process, by kind: the
+    agents' loops (their decisions, claims and the fan-out of every publish to
+    the other agents' views), the links' reader threads (MAVLink decoding and
+    the protocol replies), the agents' beats, and the rest; each thread's
+    ``time.thread_time()`` when it ends."""
+
+    KINDS = (("agent ", "agents"), ("mavlink ", "links"), ("beat ", "beats"))
+
+    def __init__(self) -> None:
+        self.cpu: dict[str, float] = {}
+        self.count: dict[str, int] = {}
+        self._lock = threading.Lock()
+        self._inner = threading.Thread.run
+
+    def __enter__(self) -> _ThreadCpu:
+        inner, me = self._inner, self
+
+        def run(thread: threading.Thread) -> None:
+            try:
+                inner(thread)
+            finally:
+                kind = next((k for p, k in me.KINDS if thread.name.startswith(p)), "other")
+                with me._lock:
+                    me.cpu[kind] = me.cpu.get(kind, 0.0) + time.thread_time()
+                    me.count[kind] = me.count.get(kind, 0) + 1
+
+        threading.Thread.run = run
+        self._t0 = time.thread_time()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        threading.Thread.run = self._inner
+        self.cpu["main"] = time.thread_time() - self._t0
+
+    def summary(self, vehicles: int) -> dict:
+        out = {k: {"cpu_s": round(v, 2), "threads": self.count.get(k, 1)}
+               for k, v in sorted(self.cpu.items(), key=lambda kv: -kv[1])}  # fmt: skip
+        total = sum(self.cpu.values())
+        out["total_cpu_s"] = round(total, 2)
+        out["per_vehicle_cpu_s"] = round(total / max(1, vehicles), 3)
+        return out
 
 
 class _Phases:
@@ -146,7 +192,9 @@ class _Phases:
     ``decide`` (the allocator's decision), ``reposition`` (the divert),
     ``read_old_current`` (where the old mission stopped), ``transfer`` (each
     upload and read-back transfer), ``read_back`` (the verification),
-    ``upload`` (transfer and read-back), ``start`` (the mission started).
+    ``upload`` (transfer and read-back), ``start`` (the mission started); and
+    ``publish``, any agent's message to the others (a claim, a beat), delivered
+    to every view before it returns.
     """
 
     TIMED = (
@@ -157,6 +205,7 @@ class _Phases:
         ("uav_bridge.vehicle", "Vehicle", "_read_back", "read_back"),
         ("uav_bridge.vehicle", "Vehicle", "upload_mission", "upload"),
         ("uav_bridge.vehicle", "Vehicle", "start_mission", "start"),
+        ("uav_bridge.peers", "InProcessBus", "publish", "publish"),
     )
 
     def __init__(self) -> None:
