@@ -7,8 +7,8 @@ Three figures, each against a baseline measured in the same run:
   in-memory SQLite database (``ratio_to_memory``: what durability costs).
 * ``decision``: one Dec-MRTA decision at 100 robots x 1000 tasks on the paper's
   n1000 set mid-mission (as ``benchmarks/allocator.py``), alone and followed by the
-  three journal records a decision makes (the decision, its claim, its mission);
-  ``overhead`` is the ratio.
+  three journal records a decision makes (the decision and its claim, not waited
+  for, and its mission, on disk before its upload); ``overhead`` is the ratio.
 * ``threads``: --threads threads (the agents of a run) recording durable
   claim-sized events at once, each returning only when its event is on disk:
   the :class:`Journal` (group commit, one transaction for the events that gather
@@ -156,8 +156,11 @@ def decision_cost(folder: Path, repeat: int) -> dict | None:
         def journalled() -> None:
             d = decide(decider, robots, tasks)
             task = getattr(d, "task", None)
-            j.record("decision", vehicle=decider, task=task, open_tasks=1000, peers=99, ms=1.0)
-            j.record("claim", vehicle=decider, task=task, **CLAIM)
+            # as a run records them: the decision and the claim not waited for
+            # (the agent, the bus recorder), the mission before its upload on disk
+            j.record("decision", vehicle=decider, task=task, durable=False, open_tasks=1000,
+                     peers=99, ms=1.0)  # fmt: skip
+            j.record("claim", vehicle=decider, task=task, durable=False, **CLAIM)
             j.record("mission_uploading", vehicle=decider, task=task, **MISSION)
 
         times = {"plain": [], "journalled": []}
