@@ -126,7 +126,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         bus.subscribe(self.view.receive)
         bus.on_peer_lost(self._peer_lost)
         self._wake = threading.Event()
-        self.view.on_change(self._wake.set, wants=self._news_for_me)
+        self.view.on_change(self._nudge, wants=self._news_for_me)
         # (kind, value, perf time): "reached" seq, "text" STATUSTEXT
         self._reached: queue.Queue[tuple[str, object, float]] = queue.Queue()
         self._inbox: list[tuple[str, object, float]] = []
@@ -247,6 +247,15 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             if not self._journal_failed:
                 self._journal_failed = True
                 self._log(f"journal not written any more ({exc})")
+
+    def _nudge(self) -> None:
+        # Every publish of the swarm reaches here for each agent it may concern,
+        # usually while the agent is still awake from the last one: Event.set()
+        # takes its condition's lock and notifies even then (a quarter of a
+        # publish's fan-out to 100 views). The loop clears the event before it
+        # looks at the view, so news that finds it set is seen by that look.
+        if not self._wake.is_set():
+            self._wake.set()
 
     def _news_for_me(self, msg) -> bool:
         """Whether a peer's news may change what this agent does now (on the
