@@ -142,3 +142,43 @@ def test_a_failed_write_raises_for_its_callers_and_later_events_are_written(tmp_
     j.record("claim", vehicle=1, task=5, stamp=5)
     j.close()
     assert [e.task for e in read_journal(path).events] == [2, 4, 5]
+
+
+def test_a_failed_batch_tells_its_waiter_and_the_next_caller_of_its_other_events(tmp_path):
+    path = tmp_path / "f.journal"
+    j = Journal(path)
+    started, release = _held_writer(j)
+    held_insert, calls = j._insert, [0]
+
+    def insert(rows):
+        calls[0] += 1
+        if calls[0] == 2:
+            raise sqlite3.OperationalError("disk I/O error")
+        return held_insert(rows)
+
+    j._insert = insert
+    errors: list[Exception] = []
+
+    def durable(task: int) -> None:
+        try:
+            j.record("mission_uploading", vehicle=1, task=task, items=2)
+        except JournalError as exc:
+            errors.append(exc)
+
+    first = threading.Thread(target=durable, args=(1,))
+    first.start()
+    assert started.wait(10)
+    j.record("decision", vehicle=1, task=2, durable=False, ms=1.0)
+    second = threading.Thread(target=durable, args=(3,))
+    second.start()
+    deadline = time.monotonic() + 10
+    while len(j._pending) < 2 and time.monotonic() < deadline:
+        time.sleep(0.005)
+    release.set()
+    first.join(10)
+    second.join(10)
+    assert [str(e) for e in errors] == [f"{path}: event not written (disk I/O error)"]
+    with pytest.raises(JournalError, match="earlier events not written"):
+        j.record("claim", vehicle=1, task=4, stamp=4)
+    j.close()
+    assert [e.task for e in read_journal(path).events] == [1, 4]

@@ -164,6 +164,13 @@ class Journal:
     OSError
         The file cannot be created (the caller reports it before any flight).
 
+    Attributes
+    ----------
+    count : int
+        Events written so far.
+    transactions : int
+        Transactions that wrote them (fewer when threads record at once).
+
     Notes
     -----
     Thread-safe: the agents of a run record from their own threads.
@@ -316,13 +323,13 @@ class Journal:
                 self._cond.release()
                 try:
                     outcome: int | BaseException = self._insert(rows)
-                except (sqlite3.Error, OSError) as exc:
+                except Exception as exc:  # a full disk, a file taken away; never a hang
                     outcome = exc
                 finally:
                     self._cond.acquire()
                 if isinstance(outcome, BaseException):
-                    if batch not in self._waiting_on:
-                        self._deferred = outcome
+                    if len(rows) > self._waiting_on.get(batch, 0):
+                        self._deferred = outcome  # events nobody waits for were lost too
                 else:
                     self.count += len(rows)
                     self.transactions += 1
