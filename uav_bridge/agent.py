@@ -250,10 +250,11 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
 
     def _nudge(self) -> None:
         # Every publish of the swarm reaches here for each agent it may concern,
-        # usually while the agent is still awake from the last one: Event.set()
-        # takes its condition's lock and notifies even then (a quarter of a
-        # publish's fan-out to 100 views). The loop clears the event before it
-        # looks at the view, so news that finds it set is seen by that look.
+        # often while the agent's wake is still set from the last one: Event.set()
+        # takes its condition's lock and notifies even then (a fifth of a
+        # publish's fan-out to 100 views, benchmarks/fanout.py). The loop clears
+        # the event before it looks at the view, so news that finds it set is
+        # seen by that look.
         if not self._wake.is_set():
             self._wake.set()
 
