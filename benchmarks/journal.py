@@ -155,7 +155,7 @@ def decision_cost(folder: Path, repeat: int) -> dict | None:
 
         def journalled() -> None:
             d = decide(decider, robots, tasks)
-            task = getattr(d, "task", None)
+            task = d.task_id
             # as a run records them: the decision and the claim not waited for
             # (the agent, the bus recorder), the mission before its upload on disk
             j.record("decision", vehicle=decider, task=task, durable=False, open_tasks=1000,

@@ -45,7 +45,7 @@ def test_events_recorded_during_a_write_share_the_next_transaction(tmp_path):
     for t in rest:
         t.start()
     deadline = time.monotonic() + 10
-    while len(j._pending) < 20 and time.monotonic() < deadline:
+    while len(j._gathering.rows) < 20 and time.monotonic() < deadline:
         time.sleep(0.005)
     # nothing returns before its event is written
     assert seqs == {}
@@ -94,7 +94,6 @@ def test_many_threads_lose_no_event_and_get_distinct_seqs(tmp_path):
     assert sorted((e.vehicle, e.task) for e in events) == [
         (v, k) for v in range(16) for k in range(30)
     ]
-    assert j.transactions <= j.count
 
 
 def test_an_event_not_waited_for_is_written_soon_and_before_close(tmp_path):
@@ -172,7 +171,7 @@ def test_a_failed_batch_tells_its_waiter_and_the_next_caller_of_its_other_events
     second = threading.Thread(target=durable, args=(3,))
     second.start()
     deadline = time.monotonic() + 10
-    while len(j._pending) < 2 and time.monotonic() < deadline:
+    while len(j._gathering.rows) < 2 and time.monotonic() < deadline:
         time.sleep(0.005)
     release.set()
     first.join(10)

@@ -144,6 +144,17 @@ def _finite(value: Any) -> Any:
     return value
 
 
+@dataclass(eq=False)
+class _Batch:
+    """Events that go to disk in one transaction, and what came of it: the seq of
+    the first, or the error that lost them all (set before `done`)."""
+
+    rows: list[tuple] = field(default_factory=list)
+    waiters: int = 0  # callers of a durable record among them
+    done: threading.Event = field(default_factory=threading.Event)
+    outcome: int | BaseException | None = None
+
+
 class Journal:
     """An open journal for writing; :meth:`record` returns once its event is on disk.
 
@@ -200,15 +211,10 @@ class Journal:
         self._db = sqlite3.connect(self.path, check_same_thread=False, isolation_level=None)
         self._db.execute("PRAGMA journal_mode=WAL")
         self._db.execute("PRAGMA synchronous=FULL")
-        # Group commit: a writer thread takes every event waiting as one
-        # transaction; each batch's fate (its first seq, or the error that lost
-        # it) is kept until every caller that waits on it has read it.
+        # Group commit: a writer thread takes the batch gathering now as one
+        # transaction, and a new batch gathers meanwhile.
         self._cond = threading.Condition()
-        self._pending: list[tuple] = []
-        self._batch = 0  # number of the batch now gathering
-        self._outcome: dict[int, int | BaseException] = {}
-        self._waiting_on: dict[int, int] = {}  # callers yet to read each outcome
-        self._done: dict[int, threading.Event] = {}  # set once a batch is written
+        self._gathering = _Batch()
         self._deferred: BaseException | None = None  # lost events nobody waited for
         self._writer: threading.Thread | None = None
         self._closed = False
@@ -277,30 +283,27 @@ class Journal:
             if self._closed:
                 raise JournalError(f"{self.path}: journal is closed")
             lost, self._deferred = self._deferred, None
-            batch, index = self._batch, len(self._pending)
-            self._pending.append(row)
+            batch = self._gathering
+            index = len(batch.rows)
+            batch.rows.append(row)
+            batch.waiters += durable
             if self._writer is None:
                 self._writer = threading.Thread(
                     target=self._write_loop, name=f"journal {self.path.name}", daemon=True
                 )
                 self._writer.start()
             self._cond.notify()  # the writer is the only thread waiting on it
-            if durable:
-                self._waiting_on[batch] = self._waiting_on.get(batch, 0) + 1
-                done = self._done.setdefault(batch, threading.Event())
         if durable:
             # On an event of its own batch: waking every waiter at each write
             # cost more than the write saved.
-            done.wait()
-            with self._cond:
-                outcome = self._outcome[batch]
-                self._forget(batch)
+            batch.done.wait()
+            outcome = batch.outcome
             if isinstance(outcome, BaseException):
                 raise JournalError(f"{self.path}: event not written ({outcome})") from outcome
         if lost is not None:
             # this event is recorded (or on its way); earlier ones were lost
             raise JournalError(f"{self.path}: earlier events not written ({lost})") from lost
-        return outcome + index if durable else None
+        return batch.outcome + index if durable else None
 
     def _write_loop(self) -> None:
         """Write the events waiting, all of them in one transaction, until closed.
@@ -314,12 +317,12 @@ class Journal:
         """
         with self._cond:
             while True:
-                while not self._pending and not self._closed:
+                while not self._gathering.rows and not self._closed:
                     self._cond.wait()
-                if not self._pending:
+                batch, rows = self._gathering, self._gathering.rows
+                if not rows:
                     return
-                rows, batch = self._pending, self._batch
-                self._pending, self._batch = [], batch + 1
+                self._gathering = _Batch()
                 self._cond.release()
                 try:
                     outcome: int | BaseException = self._insert(rows)
@@ -328,14 +331,13 @@ class Journal:
                 finally:
                     self._cond.acquire()
                 if isinstance(outcome, BaseException):
-                    if len(rows) > self._waiting_on.get(batch, 0):
+                    if len(rows) > batch.waiters:
                         self._deferred = outcome  # events nobody waits for were lost too
                 else:
                     self.count += len(rows)
                     self.transactions += 1
-                if batch in self._waiting_on:
-                    self._outcome[batch] = outcome
-                    self._done.pop(batch).set()
+                batch.outcome = outcome
+                batch.done.set()
 
     def _insert(self, rows: list[tuple]) -> int:
         """Insert `rows` in one transaction; the seq of the first. Rowids in one
@@ -356,14 +358,6 @@ class Journal:
                 db.execute("ROLLBACK")
             raise
         return int(last) - len(rows) + 1
-
-    def _forget(self, batch: int) -> None:
-        # the outcome is kept until every caller of its batch has read it
-        left = self._waiting_on[batch] - 1
-        if left:
-            self._waiting_on[batch] = left
-        else:
-            del self._waiting_on[batch], self._outcome[batch]
 
     def close(self) -> None:
         """Checkpoint the WAL into the main file and close (idempotent)."""
