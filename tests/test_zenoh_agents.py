@@ -316,18 +316,24 @@ def test_kill_9_agent_task_reserved_after_the_margin_then_restart_books_its_kit_
     # duplicate, reported with both vehicles) or heard of the first before it got
     # there (5 km out) and turned back: which one is a race of the restart's timing
     # (seen both ways in CI).
-    where = LocalFrame(*DEPOT).to_wgs84(5.0, 0.0)
-    at_1 = {a: any(metres(k.lat, k.lon, *where) <= 25.0 for k in kits[a]) for a in kits}
+    def released_at(x_km: float, y_km: float) -> dict[int, bool]:
+        where = LocalFrame(*DEPOT).to_wgs84(x_km, y_km)
+        return {a: any(metres(k.lat, k.lon, *where) <= 25.0 for k in kits[a]) for a in kits}
+
+    at_1, at_2 = released_at(5.0, 0.0), released_at(-1.0, 0.5)
     assert at_1[victim], kits
     events = "\n".join(back["live"]["vehicles"][0]["events"])
     assert "task 1 released while no agent listened" in events, events
     assert (_delivered(survivor) + _delivered(back)).count(1) == 1
     dups = survivor["live"]["duplicates"] + back["live"]["duplicates"]
-    expected = [(1, {victim, other})] if at_1[other] else []
-    assert [(d["task"], {d["vehicle"], d["first_vehicle"]}) for d in dups] == expected, (
-        dups,
-        kits,
-    )
+    # Task 2 twice as well when the two agents decided at the start before they heard
+    # each other and both flew to the near task (a slow start-up, seen once in CI):
+    # reported with both vehicles too, and before the kill, never by the restart.
+    twice = ((1, at_1[other]), (2, all(at_2.values())))
+    expected = [(t, {victim, other}) for t, both in twice if both]
+    got = sorted((d["task"], {d["vehicle"], d["first_vehicle"]}) for d in dups)
+    assert got == expected, (dups, kits)
+    assert all(d["min"] <= killed_min for d in dups if d["task"] == 2), (dups, killed_min)
     notes = " ".join(survivor["live"]["notes"])
     assert f"agent {victim}'s process left the swarm" in notes and "claims [1] held" in notes
     # Tasks 1 and 2 were someone else's by then: it claims neither; task 3 is flown once.
