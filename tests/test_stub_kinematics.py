@@ -56,8 +56,8 @@ points = st.lists(
        step=st.sampled_from([0.05, 1.0, 7.3, 60.0, 500.0]))  # fmt: skip
 def test_timing_and_distance_do_not_depend_on_the_step_size(points, holds, step):
     items = _mission(points, holds[: len(points)])
-    # The reference at 0.25 s, against steps from 0.05 s to 500 s: at 0.05 s the
-    # reference alone was 30 s of CI (flights of up to 40 km, 25 examples).
+    # The reference at 0.25 s, against steps from 0.05 s to 500 s: with the reference
+    # at 0.05 s the test took 29 s of one CI run (flights of up to 40 km, 25 examples).
     fine, coarse = _run(items, 0.25), _run(items, step)
     assert fine.reached == coarse.reached == list(range(len(items)))
     for (s1, t1), (s2, t2) in zip(fine.reached_at, coarse.reached_at, strict=True):
