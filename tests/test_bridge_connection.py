@@ -7,7 +7,7 @@ import threading
 import time
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
@@ -88,6 +88,7 @@ def test_parse_errors_name_the_url(url, fragment):
         st.sampled_from(["", ":14550", ":0", ":70000", "?bind=1", ":1?bind=x"]),
     )
 )
+@example(url="?bind=1")  # no address, only a query: once said "empty" without naming it
 def test_any_text_parses_or_is_one_line_naming_it(url):
     try:
         endpoint = parse_url(url)

@@ -149,6 +149,8 @@ def parse_url(url: str) -> Endpoint:
     """
     text, _, query = url.strip().partition("?")
     if not text:
+        if url.strip():
+            raise ValueError(f"connection URL {url!r} has no address before its '?'")
         raise ValueError("connection URL is empty")
     endpoint = _parse_address(text, url)
     if not query:
