@@ -152,10 +152,11 @@ def test_read_loop_survives_anything_over_udp(caplog):
             while vehicle.telemetry.last_heartbeat == before and time.monotonic() < deadline:
                 time.sleep(0.01)
             assert vehicle.telemetry.last_heartbeat != before, "the reader thread stopped"
-            assert all(t.is_alive() for t in [conn.links[0]._thread])
+            # a UDP link is read by the connection's shared reader thread
+            assert conn.links[0]._thread is None and conn._reader._thread.is_alive()
     finally:
         sender.close()
-    errors = [r for r in caplog.records if "error handling" in r.getMessage()]
+    errors = [r for r in caplog.records if "error " in r.getMessage()]
     assert not errors, errors[0].getMessage()
 
 

@@ -1,7 +1,8 @@
 """MAVLink links and vehicle discovery: connection URLs, transports, heartbeats.
 
 A :class:`Connection` owns one or more links (UDP in/out, TCP client/server,
-serial), decodes MAVLink 2 on a reader thread per link, finds the vehicles on
+serial), decodes MAVLink 2 on one reader thread for all its UDP links
+(:mod:`uav_bridge.link_reader`) and one per stream link, finds the vehicles on
 them by their HEARTBEAT (system and component id, PX4 or ArduPilot) and hands
 every message from a vehicle to its :class:`~uav_bridge.vehicle.Vehicle`
 handle. Several vehicles may share one link (a radio or a router), and one
@@ -34,6 +35,7 @@ from collections.abc import Callable, Iterable
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
 from uav_bridge.battery import RangeModel
+from uav_bridge.link_reader import SharedReader
 from uav_bridge.signing import frame_source, make_codec
 from uav_bridge.sysids import DuplicateSystemIdError, HeartbeatSources
 from uav_bridge.transports import open_transport
@@ -83,7 +85,9 @@ class Link:
 
     Messages are decoded on the reader thread and passed, with the peer they
     came from, to `on_message`; it must be quick (protocol replies are sent
-    from there to keep round trips short).
+    from there to keep round trips short). A UDP link given a `reader`
+    (:class:`~uav_bridge.link_reader.SharedReader`) is read by that thread,
+    with the connection's other UDP links, instead of one of its own.
     """
 
     def __init__(
@@ -96,6 +100,7 @@ class Link:
         signing_key: bytes | None = None,
         link_id: int = 0,
         on_rejected: Callable[[Link, bytes, object], None] | None = None,
+        reader: SharedReader | None = None,
     ) -> None:
         self.endpoint = parse_url(url)
         self.url = url
@@ -119,8 +124,15 @@ class Link:
         self._send_lock = threading.Lock()
         self._parsers: dict[object, mavlink.MAVLink] = {}
         self._closed = threading.Event()
-        self._thread = threading.Thread(target=self._read_loop, name=f"mavlink {url}", daemon=True)
-        self._thread.start()
+        self._reader = reader if self._datagrams else None
+        self._thread: threading.Thread | None = None
+        if self._reader is not None:
+            self._reader.add(self)
+        else:
+            self._thread = threading.Thread(
+                target=self._read_loop, name=f"mavlink {url}", daemon=True
+            )
+            self._thread.start()
 
     @property
     def local_address(self) -> object:
@@ -162,24 +174,42 @@ class Link:
                     return
                 time.sleep(0.05)
                 continue
-            for data, peer in chunks:
-                rejected = [] if self._on_rejected is not None else None
-                msgs = decode(self._parser(peer), data, datagram=self._datagrams, rejected=rejected)
-                for frame in rejected or ():
-                    self._on_rejected(self, frame, peer)
-                for msg in msgs:
-                    try:
-                        self._on_message(self, msg, peer)
-                    except Exception:
-                        # A failing callback must not silence the link for everyone.
-                        log.exception("uav_bridge: error handling %s", msg.get_type())
+            self._handle(chunks)
+
+    def fileno(self) -> int:
+        """The socket a shared reader waits on."""
+        return self._transport.fileno()
+
+    def on_readable(self) -> None:
+        """Called by the shared reader when the socket has datagrams."""
+        try:
+            chunks = self._transport.drain()
+        except (OSError, ValueError):
+            return  # closed meanwhile; a live socket's errors are handled in drain
+        self._handle(chunks)
+
+    def _handle(self, chunks: list[tuple[bytes, object]]) -> None:
+        for data, peer in chunks:
+            rejected = [] if self._on_rejected is not None else None
+            msgs = decode(self._parser(peer), data, datagram=self._datagrams, rejected=rejected)
+            for frame in rejected or ():
+                self._on_rejected(self, frame, peer)
+            for msg in msgs:
+                try:
+                    self._on_message(self, msg, peer)
+                except Exception:
+                    # A failing callback must not silence the link for everyone.
+                    log.exception("uav_bridge: error handling %s", msg.get_type())
 
     def close(self) -> None:
-        """Stop the reader thread and close the transport. Idempotent."""
+        """Stop reading and close the transport. Idempotent."""
         if self._closed.is_set():
             return
         self._closed.set()
-        self._thread.join(timeout=1.0)
+        if self._reader is not None:
+            self._reader.remove(self)
+        else:
+            self._thread.join(timeout=1.0)
         self._transport.close()
 
 
@@ -264,6 +294,7 @@ class Connection:
         self._vehicles_changed = threading.Condition()
         self._new_vehicle_callbacks: list[Callable[[Vehicle], None]] = []
         self._closed = threading.Event()
+        self._reader = SharedReader()
         try:
             for url in [urls] if isinstance(urls, str) else list(urls):
                 self.add_link(url)
@@ -285,6 +316,7 @@ class Connection:
             signing_key=self.signing_key,
             link_id=len(self.links),
             on_rejected=self._rejected,
+            reader=self._reader,
         )
         self.links.append(link)
         self._send_heartbeat(link)
@@ -451,6 +483,7 @@ class Connection:
         self._closed.set()
         for link in self.links:
             link.close()
+        self._reader.close()
 
     def __enter__(self) -> Connection:
         return self

@@ -51,10 +51,17 @@ class _UdpTransport:
             log.warning(f"{where} is taken; from a free one a locked PX4 will not answer")
             self.sock.bind((host, 0))
 
+    def fileno(self) -> int:
+        return self.sock.fileno()
+
     def recv(self, timeout: float) -> list[tuple[bytes, object]]:
         ready, _, _ = select.select([self.sock], [], [], timeout)
+        return self.drain() if ready else []
+
+    def drain(self) -> list[tuple[bytes, object]]:
+        """Every datagram waiting, without blocking."""
         out = []
-        while ready:
+        while True:
             try:
                 data, addr = self.sock.recvfrom(65535)
             except (BlockingIOError, ConnectionRefusedError):
