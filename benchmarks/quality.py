@@ -17,10 +17,15 @@ scenario's tasks, depot, fleet, robots, time limit and the planner's source; a c
 whose inputs are unchanged reuses it (the table marks it ``cached``). ``--no-cache``
 plans afresh.
 
-Prints one JSON object (every row, and per-set summaries) and writes it with a
-Markdown table to ``--out`` (default benchmarks/results/quality.{json,md}).
+``--routes`` adds, per method, what its routes spend: km flown per delivery, the share
+of it on the legs home, and how many of the quarter of tasks with the earliest
+deadlines it saved (where a centralized planner gains most on an overloaded fleet).
 
-    python benchmarks/quality.py [--vrp-time-limit 60] [--quick] [--cases n1000,villages]
+Prints one JSON object (every row, per-set summaries, and the versions of Python,
+numpy and scipy and the commit it ran on: results move with them) and writes it with
+a Markdown table to ``--out`` (default benchmarks/results/quality.{json,md}).
+
+    python benchmarks/quality.py [--vrp-time-limit 60] [--quick] [--cases n1000,villages] [--routes]
 """
 
 from __future__ import annotations
@@ -29,6 +34,8 @@ import argparse
 import hashlib
 import inspect
 import json
+import platform
+import subprocess
 import sys
 import time
 from pathlib import Path
@@ -98,7 +105,23 @@ def vrp_key(sc: Scenario, m: int, limit: float) -> str:
     return h.hexdigest()[:24]
 
 
-def run_case(case: dict, limit: float, cache: dict, use_cache: bool) -> dict:
+def route_stats(sc: Scenario, res) -> dict:
+    """What one run's routes spend: km per delivery, the share flown on legs home, and
+    the tasks saved among the quarter with the earliest deadlines (of how many)."""
+    stops = [s for route in res.routes for s in route]
+    delivered = max(sum(s.delivered for s in stops), 1)
+    km = sum(s.km for s in stops)
+    home = sum(s.km for s in stops if s.task is None)
+    early = np.argsort(sc.tasks.deadline, kind="stable")[: len(sc.tasks) // 4]
+    return {
+        "km_per_delivery": round(km / delivered, 3),
+        "home_share": round(home / km, 3) if km > 0 else 0.0,
+        "early_done": int((res.done_by[early] >= 0).sum()),
+        "early_of": int(early.size),
+    }
+
+
+def run_case(case: dict, limit: float, cache: dict, use_cache: bool, routes: bool = False) -> dict:
     sc = scenario(case)
     m = case["robots"]
     row = {k: case[k] for k in ("name", "set", "robots")}
@@ -108,17 +131,23 @@ def run_case(case: dict, limit: float, cache: dict, use_cache: bool) -> dict:
         if method == "vrp":
             key = vrp_key(sc, m, limit)
             hit = cache.get(key) if use_cache else None
-            if hit is not None:
+            # a cached plan without route figures is planned again when they are asked for
+            if hit is not None and not (routes and "routes" not in hit):
                 row["vrp"], row["vrp_cached"] = hit["completion"], True
+                if routes:
+                    row["vrp_routes"] = hit["routes"]
                 continue
             from mission.centralized import VrpMethod
 
             res = simulate(sc, VrpMethod(time_limit=limit), robots=m)
             cache[key] = {"case": f"{case['name']}@{m}", "completion": res.completion_rate}
+            cache[key]["routes"] = route_stats(sc, res)
             row["vrp"], row["vrp_cached"] = res.completion_rate, False
         else:
             res = simulate(sc, method, robots=m, seed=0)
             row[method] = res.completion_rate
+        if routes:
+            row[f"{method}_routes"] = route_stats(sc, res)
         row[f"{method}_s"] = round(time.perf_counter() - t0, 2)
     row["plus_minus_dec"] = row["dec-plus"] - row["dec"]
     row["plus_over_vrp"] = row["dec-plus"] / row["vrp"] if row["vrp"] > 0 else None
@@ -163,7 +192,55 @@ def markdown(rows: list[dict], meta: dict) -> str:
             f"| {s} | {v['cases']} | {v['dec']:.3f} | {v['dec-plus']:.3f} | {v['rnd']:.3f} | "
             f"{v['vrp']:.3f} | {v['plus_below_dec']} | {v['plus_below_95pct_vrp']} |"
         )
+    if any("dec_routes" in r for r in rows):
+        lines += [
+            "",
+            "Routes, per method: km per delivery / share of the km flown home / tasks saved "
+            "of the quarter with the earliest deadlines.",
+            "",
+            "| case | robots | " + " | ".join(METHODS) + " |",
+            "| --- | ---: |" + " --- |" * len(METHODS),
+        ]
+        for r in rows:
+            cells = []
+            for m in METHODS:
+                st = r.get(f"{m}_routes")
+                cells.append(
+                    "-"
+                    if st is None
+                    else f"{st['km_per_delivery']:.2f} / {st['home_share']:.2f} / "
+                    f"{st['early_done']} of {st['early_of']}"
+                )
+            lines.append(f"| {r['name']} | {r['robots']} | " + " | ".join(cells) + " |")
+    lines += ["", f"Ran on {meta['commit']}, {meta['versions']}."]
     return "\n".join(lines) + "\n"
+
+
+def versions() -> str:
+    """Python, numpy and scipy: dec's figures moved with them once (ties in the matching)."""
+    import scipy
+
+    return f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}"
+
+
+def commit() -> str:
+    """The commit the benchmark ran on (with ``+changes`` when the tree differs)."""
+    root = RESULTS.parents[1]
+    try:
+        head = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=root, capture_output=True, text=True
+        ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no", "--", "allocator", "mission"],
+            cwd=root,
+            capture_output=True,
+            text=True,
+        ).stdout.strip()
+    except OSError:
+        return "an unknown commit"
+    if not head:
+        return "an unknown commit"
+    return f"commit {head}" + (" +changes in allocator/ or mission/" if dirty else "")
 
 
 def _shown(path: Path) -> str:
@@ -205,6 +282,11 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--no-cache", action="store_true", help="plan every vrp case afresh")
     ap.add_argument(
+        "--routes",
+        action="store_true",
+        help="also each method's km per delivery, share flown home and early-deadline tasks saved",
+    )
+    ap.add_argument(
         "--out",
         type=Path,
         default=RESULTS,
@@ -232,7 +314,7 @@ def main(argv: list[str] | None = None) -> int:
     cache = json.loads(cache_path.read_text()) if cache_path.exists() else {}
     rows = []
     for case in todo:
-        rows.append(run_case(case, args.vrp_time_limit, cache, not args.no_cache))
+        rows.append(run_case(case, args.vrp_time_limit, cache, not args.no_cache, args.routes))
         cache_path.write_text(json.dumps(cache, indent=1, sort_keys=True))
         r = rows[-1]
         print(
@@ -244,6 +326,8 @@ def main(argv: list[str] | None = None) -> int:
     meta = {
         "vrp_time_limit_s": args.vrp_time_limit,
         "vrp_cache": _shown(cache_path),
+        "commit": commit(),
+        "versions": versions(),
         "summary": summary(rows),
     }
     result = {**meta, "rows": rows}
