@@ -161,7 +161,7 @@ def test_a_listener_is_woken_only_for_the_news_it_wants_and_always_for_a_lost_pe
     assert sorted(calls) == ["all", "mine"]
 
 
-def test_an_agent_flying_to_a_task_wants_only_news_of_its_tasks():
+def test_an_agent_flying_to_a_task_wants_only_news_of_its_tasks_and_one_flying_home_none():
     from types import SimpleNamespace
 
     from uav_bridge.agent import Agent
@@ -181,6 +181,10 @@ def test_an_agent_flying_to_a_task_wants_only_news_of_its_tasks():
     assert Agent._news_for_me(flying, (TaskNotice(9, 1.0, 1.0, 50.0),))  # new tasks: always
     idle = SimpleNamespace(state="idle", task=None, next_task=None)
     assert Agent._news_for_me(idle, _state(2, 1, claim=5))  # may free or take its options
+    # flying home it decides at the depot, from the view as it is then: nothing wakes it
+    home = SimpleNamespace(state="returning", task=None, next_task=None, view=view)
+    assert not Agent._news_for_me(home, _state(2, 3, claim=5))
+    assert not Agent._news_for_me(home, (TaskNotice(9, 1.0, 1.0, 50.0),))
 
 
 @settings(max_examples=80, deadline=None)

@@ -260,8 +260,11 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
 
     def _news_for_me(self, msg) -> bool:
         """Whether a peer's news may change what this agent does now (on the
-        sender's thread). Flying to a task, only a claim or a delivery of one of
+        sender's thread). Flying home, none can (it decides at the depot, from the
+        view as it is then); flying to a task, only a claim or a delivery of one of
         its tasks can (a yield); anything else waits for the next poll of the loop."""
+        if self.state == "returning":
+            return False
         if self.state != "to_task" or not isinstance(msg, PeerState):
             return True
         # The view has booked msg's deliveries before calling: a lookup, where
