@@ -16,7 +16,9 @@ its next task that many mission minutes before reaching its current one and
 puts both on board. The ``lead`` section compares the two runs: mission
 seconds from a release reached to the mission to the next task started
 (0 when it was on board; the time a vehicle is not yet heading to its next
-victim), as the ratio lead / no lead, and the tasks done in the same wall time.
+victim), as the ratio lead / no lead, the tasks done in the same wall time, and
+the decision -> ACK median and p95 of both (a lead point's upload happens while
+the vehicle flies on to its task: `mrta demo`'s default, lead time 1 min).
 
 The ``peers`` section (issue 14) compares the carriers in the same run:
 
@@ -300,6 +302,17 @@ def _compare(base, lead, lead_min: float) -> dict:
         "release_to_next_start_s_median": [round(b["median"], 2), round(x["median"], 2)],
         "ratio_release_to_next_start_lead_to_none": round(per_x / per_b, 3) if per_b else None,
         "tasks_done_same_wall_time": [base.result.tasks_done, lead.result.tasks_done],
+        # `mrta demo`'s default has a lead time: most decision points are then lead
+        # points, whose upload (a divert, a fresh MISSION_CURRENT, the upload) is done
+        # while the vehicle still flies to its task
+        "decision_to_ack_ms_median": [
+            round(base.live["point_to_ack_ms"]["median"], 2),
+            round(lead.live["point_to_ack_ms"]["median"], 2),
+        ],
+        "decision_to_ack_ms_p95": [
+            round(base.live["point_to_ack_ms"]["p95"], 2),
+            round(lead.live["point_to_ack_ms"]["p95"], 2),
+        ],
         "double_releases": lead.live["double_releases"],
         "conflicts": [base.result.conflicts, lead.result.conflicts],
     }
