@@ -217,7 +217,8 @@ def markdown(rows: list[dict], meta: dict) -> str:
 
 
 def versions() -> str:
-    """Python, numpy and scipy: dec's figures moved with them once (ties in the matching)."""
+    """Python, numpy and scipy: with the same code, dec saved 0.625 of one case here against
+    0.710 in a table made on 20 December, so a table names what it ran with."""
     import scipy
 
     return f"Python {platform.python_version()}, numpy {np.__version__}, scipy {scipy.__version__}"
