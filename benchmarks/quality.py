@@ -140,14 +140,19 @@ def run_case(case: dict, limit: float, cache: dict, use_cache: bool, routes: boo
             from mission.centralized import VrpMethod
 
             res = simulate(sc, VrpMethod(time_limit=limit), robots=m)
-            cache[key] = {"case": f"{case['name']}@{m}", "completion": res.completion_rate}
-            cache[key]["routes"] = route_stats(sc, res)
+            stats = route_stats(sc, res)  # kept with the plan, for a later --routes
+            cache[key] = {
+                "case": f"{case['name']}@{m}",
+                "completion": res.completion_rate,
+                "routes": stats,
+            }
             row["vrp"], row["vrp_cached"] = res.completion_rate, False
         else:
             res = simulate(sc, method, robots=m, seed=0)
             row[method] = res.completion_rate
+            stats = route_stats(sc, res) if routes else None
         if routes:
-            row[f"{method}_routes"] = route_stats(sc, res)
+            row[f"{method}_routes"] = stats
         row[f"{method}_s"] = round(time.perf_counter() - t0, 2)
     row["plus_minus_dec"] = row["dec-plus"] - row["dec"]
     row["plus_over_vrp"] = row["dec-plus"] / row["vrp"] if row["vrp"] > 0 else None
@@ -225,7 +230,8 @@ def versions() -> str:
 
 
 def commit() -> str:
-    """The commit the benchmark ran on (with ``+changes`` when the tree differs)."""
+    """The commit the benchmark ran on, with ``+changes`` when allocator/ or mission/
+    (the code that makes the figures) differ from it."""
     root = RESULTS.parents[1]
     try:
         head = subprocess.run(
