@@ -121,6 +121,28 @@ def require_px4() -> None:
         pytest.skip(f"PX4 SITL not found at {PX4_DIR / 'bin' / 'px4'} (set MRTA_SITL)")
 
 
+def _one_start_at_a_time(start):
+    """Hold a lock from choosing free instance numbers until the instances hold their ports.
+
+    Two test processes (pytest-xdist workers) that look for a free instance at the
+    same moment both find the same one: seen with two workers starting PX4 at
+    once, "PX4 server already running for instance 0" and the fixture failing.
+    """
+    import fcntl
+    import functools
+
+    @functools.wraps(start)
+    def locked(*args, **kwargs):
+        with open(Path(tempfile.gettempdir()) / "dec-mrta-sitl-start.lock", "a") as fh:
+            fcntl.flock(fh, fcntl.LOCK_EX)
+            try:
+                return start(*args, **kwargs)
+            finally:
+                fcntl.flock(fh, fcntl.LOCK_UN)
+
+    return locked
+
+
 def _free_ardupilot_instances(count: int) -> list[int]:
     found = []
     for i in range(0, 40):
@@ -131,6 +153,7 @@ def _free_ardupilot_instances(count: int) -> list[int]:
     raise RuntimeError(f"no {count} free ArduPilot SITL instance numbers (ports 5760+10i)")
 
 
+@_one_start_at_a_time
 def start_ardupilot(
     count: int,
     root: Path,
@@ -268,6 +291,7 @@ def _spawn(cmd: list[str], cwd: Path, env: dict, log: Path) -> subprocess.Popen:
     raise AssertionError("unreachable")
 
 
+@_one_start_at_a_time
 def start_px4(
     count: int,
     root: Path,

@@ -191,7 +191,7 @@ class Transfer:
         self.wait_s = timeout
         self.retries_left = retries
         self._last: object = None
-        self._sent_at = 0.0
+        self._sent_at = time.perf_counter()
         self._clean = False
         self._upper = timeout
         self._adaptive = False
@@ -300,7 +300,13 @@ class Transfer:
         self.resends += 1
         self._clean = False
         self.wait_s = self._wait()
+        self._sent_at = time.perf_counter()
         self.peer.send(self._last)
+
+    @property
+    def due(self) -> float:
+        """When the answer to the message last sent is late (``time.perf_counter()``)."""
+        return self._sent_at + self.wait_s
 
 
 def run_transfer(transfer: Transfer, attach: Callable[[Transfer | None], None]):
@@ -317,9 +323,14 @@ def run_transfer(transfer: Transfer, attach: Callable[[Transfer | None], None]):
     try:
         with transfer.lock:
             transfer.begin()
-        while not transfer.done.wait(transfer.wait_s):
+        # The wait runs from the message last sent, not from when this thread began
+        # to wait: the reader thread sends each next message as the answers come.
+        # Timed from the wait, an item sent a moment before it ended was re-sent at
+        # once (in `mrta demo` with 100 vehicles, 3 or more re-sends in 543 of 919
+        # uploads on a link that lost nothing, and each drew answers of its own).
+        while not transfer.done.wait(max(0.0, transfer.due - time.perf_counter())):
             with transfer.lock:
-                if not transfer.done.is_set():
+                if not transfer.done.is_set() and time.perf_counter() >= transfer.due:
                     transfer.on_timeout()
     finally:
         attach(None)
