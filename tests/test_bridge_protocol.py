@@ -25,6 +25,7 @@ from uav_bridge.mission_protocol import (
     MissionTimeoutError,
     RttEstimator,
     Upload,
+    run_transfer,
 )
 from uav_bridge.vehicle import ArmError, CommandError
 
@@ -305,6 +306,46 @@ def test_item_waits_adapt_and_keep_karns_rule():
     up.handle(mavlink.MAVLink_mission_request_int_message(255, 190, 1, 0))
     assert rtt.srtt == srtt  # the answer to a re-sent item is no sample
     assert up.retries_left == 10  # progress resets the retry budget
+
+
+class _SlowVehicle:
+    """Answers every message of an upload `delay` seconds after it, on a thread of
+    its own (as the link's reader thread would hand the answers in)."""
+
+    sysid, compid = 1, 1
+
+    def __init__(self, delay: float):
+        self.delay = delay
+        self.transfer = None
+        self.sent = []
+
+    def send(self, msg):
+        self.sent.append(msg)
+        kind = msg.get_type()
+        if kind == "MISSION_COUNT":
+            answer = mavlink.MAVLink_mission_request_int_message(255, 190, 0, 0)
+        elif kind == "MISSION_ITEM_INT" and msg.seq + 1 < len(self.transfer.items):
+            answer = mavlink.MAVLink_mission_request_int_message(255, 190, msg.seq + 1, 0)
+        elif kind == "MISSION_ITEM_INT":
+            answer = mavlink.MAVLink_mission_ack_message(255, 190, mavlink.MAV_MISSION_ACCEPTED, 0)
+        else:
+            return
+        threading.Timer(self.delay, self.transfer.on_message, (answer,)).start()
+
+
+def test_the_wait_for_an_answer_runs_from_the_message_last_sent():
+    # Each answer comes 0.12 s after its message, well within the 0.3 s wait. Timed
+    # from when the caller began to wait, the wait ended 0.06 s after item 1 went
+    # out and re-sent it (and so on): re-sends on a link that lost nothing.
+    vehicle = _SlowVehicle(0.12)
+    items = [MissionItem(k, 6, 16) for k in range(5)]
+    up = Upload(vehicle, items, timeout=0.3, item_timeout=0.3, retries=3)
+    vehicle.transfer = up
+    t0 = time.perf_counter()
+    assert run_transfer(up, lambda transfer: None) == 0
+    assert up.resends == 0
+    assert [m.get_type() for m in vehicle.sent] == ["MISSION_COUNT"] + ["MISSION_ITEM_INT"] * 5
+    assert time.perf_counter() - t0 == pytest.approx(6 * 0.12, abs=0.15)
 
 
 def test_retries_go_on_until_the_time_budget_is_spent_then_cancel():
