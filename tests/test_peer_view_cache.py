@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import time
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -221,3 +224,41 @@ def test_claimers_kept_from_every_change_equal_a_fresh_scan(messages):
         for task in range(5):
             fresh = [s for s in active if task in (s.claim, s.next_claim)]
             assert view.claimers(task) == fresh
+
+
+def test_a_repeated_state_reaches_the_views_as_a_beat_and_news_in_full():
+    bus = InProcessBus()
+    views = [PeerView(k, peer_timeout_s=0.2) for k in (1, 2)]
+    for v in views:
+        bus.subscribe(v.receive, heard=v.heard)
+    recorded = []
+    bus.subscribe(recorded.append)  # no `heard`: every message in full
+    woken = []
+    views[0].on_change(lambda: woken.append(1))
+    bus.publish(_state(9, 1, claim=4))
+    first = views[0].states[9]
+    assert woken == [1]
+    time.sleep(0.25)
+    assert views[0].snapshot()[0] == []  # silent past its timeout
+    # The same state again (as an agent sends it: with the stamp its claim got).
+    bus.publish(replace(_state(9, 2, claim=4), claim_stamp=1))
+    assert bus.beats == 1 and bus.messages == 2 and woken == [1]
+    assert views[0].states[9] is first  # kept; only its time heard moved
+    assert [s.agent for s in views[0].snapshot()[0]] == [9]  # alive again
+    assert len(recorded) == 2  # a subscriber without `heard` got it in full
+    late = PeerView(3)
+    bus.subscribe(late.receive, heard=late.heard)
+    bus.publish(replace(_state(9, 3, claim=4), claim_stamp=1))  # a view without 9's: in full
+    assert late.states[9].seq == 3 and bus.beats == 2
+    bus.publish(_state(9, 4, claim=5))  # news: in full, to everyone
+    assert bus.beats == 2 and views[1].states[9].claim == 5 and woken == [1, 1]
+
+
+def test_a_late_or_lossy_bus_sends_every_state_in_full():
+    for bus in (InProcessBus(loss=0.01, seed=1), InProcessBus(latency_s=0.01)):
+        view = PeerView(1)
+        bus.subscribe(view.receive, heard=view.heard)
+        for seq in (1, 2, 3):
+            bus.publish(_state(9, seq))
+        time.sleep(0.1)
+        assert bus.beats == 0 and view.states[9].seq == 3

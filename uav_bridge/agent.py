@@ -123,7 +123,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.method = make_method(config.method)
         self.method.start(None, 0, config.seed * 1000 + self.id)  # type: ignore[arg-type]
         self.view = PeerView(self.id, peer_timeout_s=config.peer_timeout_s)
-        bus.subscribe(self.view.receive)
+        bus.subscribe(self.view.receive, heard=self.view.heard)
         bus.on_peer_lost(self._peer_lost)
         self._wake = threading.Event()
         self.view.on_change(self._nudge, wants=self._news_for_me)

@@ -403,7 +403,7 @@ def _cmd_watch(args: argparse.Namespace) -> int:
         )
     with open_web(args) as server, open_bus(args, None) as bus:
         view = PeerView(0, peer_timeout_s=math.inf)
-        bus.subscribe(view.receive)
+        bus.subscribe(view.receive, heard=view.heard)
         bus.on_peer_lost(lambda agent: view.lose(agent, 0.0))
         bus.catch_up(CATCH_UP_S)
         if server is not None:

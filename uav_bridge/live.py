@@ -160,7 +160,7 @@ def run_live(
     fleet = scenario.fleet
     bus = bus or InProcessBus(latency_s=opts.peer_latency_s, seed=opts.seed)
     ground = PeerView(0, peer_timeout_s=math.inf)
-    bus.subscribe(ground.receive)
+    bus.subscribe(ground.receive, heard=ground.heard)
     plan = opts.resume
     if plan is None:
         clock = MissionClock(opts.speedup, opts.clock_start)

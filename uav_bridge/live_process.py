@@ -158,7 +158,7 @@ def run_agent_processes(
             bus.remember(resume.states.values(), resume.stamp, known)
             bus.mission_start = resume.mission_start
         ground = PeerView(0, peer_timeout_s=math.inf)
-        bus.subscribe(ground.receive)
+        bus.subscribe(ground.receive, heard=ground.heard)
         margin = args.silent_margin
 
         def now_min() -> float:

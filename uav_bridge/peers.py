@@ -302,6 +302,18 @@ class PeerView:
                 if wants is None or wants(msg):
                     callback()
 
+    def heard(self, agent: int, at: float) -> bool:
+        """A beat of `agent` (monotonic time `at`): alive, its state unchanged since
+        the message before. False when this view holds no state of it (the
+        message is then to be received in full)."""
+        if agent == self.owner:
+            return True
+        with self._lock:
+            if agent not in self.states:
+                return False
+            self.heard_at[agent] = at
+        return True
+
     def snapshot(self) -> tuple[list[PeerState], list[PeerState], dict[int, TaskNotice]]:
         """(active peers, peers lost/retired/silent, tasks known), at this instant.
 
@@ -462,7 +474,16 @@ class PeerBus:
     later or never) and :meth:`subscribe`. Agents only use these two.
     """
 
-    def subscribe(self, receive: Callable[[bytes], None]) -> None:
+    def subscribe(
+        self,
+        receive: Callable[[bytes], None],
+        *,
+        heard: Callable[[int, float], bool] | None = None,
+    ) -> None:
+        """Call ``receive(data)`` with every message. A carrier may instead tell a
+        beat (a state repeated unchanged, apart from its seq) by ``heard(agent,
+        monotonic time)`` (:meth:`PeerView.heard`), and then calls ``receive`` only
+        if that returns False."""
         raise NotImplementedError
 
     def on_peer_lost(self, callback: Callable[[int], None]) -> None:
@@ -503,21 +524,35 @@ class InProcessBus(PeerBus):
             raise ValueError(f"loss must be in [0, 1), got {loss}")
         self.latency_s, self.loss = float(latency_s), float(loss)
         self._rng = random.Random(seed)
-        self._subscribers: list[Callable[[bytes], None]] = []
+        self._subscribers: list[tuple[Callable[[bytes], None], Callable | None]] = []
         self._lock = threading.Lock()
+        # agent -> (its last state with seq 0, that message's size in bytes)
+        self._last: dict[int, tuple[PeerState, int]] = {}
         self.messages = 0
         self.bytes = 0
+        #: States delivered as beats (:meth:`PeerBus.subscribe`'s ``heard``).
+        self.beats = 0
 
-    def subscribe(self, receive: Callable[[bytes], None]) -> None:
+    def subscribe(
+        self,
+        receive: Callable[[bytes], None],
+        *,
+        heard: Callable[[int, float], bool] | None = None,
+    ) -> None:
         with self._lock:
-            self._subscribers.append(receive)
+            self._subscribers.append((receive, heard))
 
     def publish(self, message: PeerState | Iterable[TaskNotice]) -> int:
         with self._lock:
             self.messages += 1
             stamp = self.messages
             message = stamped(message, stamp)
+            if self.latency_s == 0 and self.loss == 0 and isinstance(message, PeerState):
+                if self._beat(message):
+                    return stamp
             data = encode(message)
+            if isinstance(message, PeerState):
+                self._last[message.agent] = (replace(message, seq=0), len(data))
             targets = self._subscribers
             if self.loss > 0:
                 targets = [s for s in targets if not self._rng.random() < self.loss]
@@ -526,10 +561,28 @@ class InProcessBus(PeerBus):
             self.bytes += len(data)
             if self.latency_s == 0:
                 # Under the lock: deliveries are seen in stamp order by everyone.
-                for receive in targets:
+                for receive, _ in targets:
                     receive(data)
                 return stamp
-        timer = threading.Timer(self.latency_s, lambda: [r(data) for r in targets])
+        timer = threading.Timer(self.latency_s, lambda: [r(data) for r, _ in targets])
         timer.daemon = True
         timer.start()
         return stamp
+
+    def _beat(self, state: PeerState) -> bool:
+        """Deliver `state` as a beat if it repeats its agent's last one (under the
+        lock). Two thirds of the states 100 agents publish are beats, each folded
+        into 100 views in full: a millisecond under this lock, every time."""
+        last = self._last.get(state.agent)
+        if last is None or last[0] != replace(state, seq=0):
+            return False
+        self.beats += 1
+        self.bytes += last[1]
+        at = time.monotonic()
+        data = None
+        for receive, heard in self._subscribers:
+            if heard is None or not heard(state.agent, at):
+                if data is None:
+                    data = encode(state)
+                receive(data)
+        return True

@@ -236,10 +236,16 @@ class ZenohBus(PeerBus):
         )
 
     # ------------------------------------------------------------------ PeerBus
-    def subscribe(self, receive: Callable[[bytes], None]) -> None:
-        """As InProcessBus's; a late subscriber first gets what this session knows
-        (every agent's latest state and the tasks: a restarted agent's view starts
-        from its catch-up)."""
+    def subscribe(
+        self,
+        receive: Callable[[bytes], None],
+        *,
+        heard: Callable[[int, float], bool] | None = None,
+    ) -> None:
+        """As InProcessBus's, every message in full (`heard` is not used: a beat
+        crosses the network as any state does); a late subscriber first gets what
+        this session knows (every agent's latest state and the tasks: a restarted
+        agent's view starts from its catch-up)."""
         with self._lock:
             self._subscribers.append(receive)
             known = [encode(s) for s in self._latest.values()]
