@@ -50,7 +50,7 @@ from uav_bridge.agent_delivery import DeliveryMixin
 from uav_bridge.agent_flight import FlightMixin, _Flight
 from uav_bridge.journal import JournalError
 from uav_bridge.naming import error_text
-from uav_bridge.peers import ACTIVE, RETIRED, PeerBus, PeerState, PeerView
+from uav_bridge.peers import ACTIVE, RETIRED, PeerBus, PeerState
 from uav_bridge.silent import SilentMixin
 from uav_bridge.turnaround import turn_around
 
@@ -122,8 +122,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.cfg = config
         self.method = make_method(config.method)
         self.method.start(None, 0, config.seed * 1000 + self.id)  # type: ignore[arg-type]
-        self.view = PeerView(self.id, peer_timeout_s=config.peer_timeout_s)
-        bus.subscribe(self.view.receive, heard=self.view.heard)
+        self.view = bus.view(self.id, peer_timeout_s=config.peer_timeout_s)
         bus.on_peer_lost(self._peer_lost)
         self._wake = threading.Event()
         self.view.on_change(self._nudge, wants=self._news_for_me)

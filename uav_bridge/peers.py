@@ -269,15 +269,20 @@ class PeerView:
     def receive(self, data: bytes) -> None:
         """Fold one message from the bus into the view."""
         msg = _decode_shared(data)
+        if self._fold(msg):
+            self._notify(msg)
+
+    def _fold(self, msg: PeerState | tuple[TaskNotice, ...]) -> bool:
+        """Fold `msg` in; whether the view changed in substance."""
         changed = False
         with self._lock:
             if isinstance(msg, PeerState):
                 if msg.agent == self.owner:
-                    return
+                    return False
                 old = self.states.get(msg.agent)
                 self.heard_at[msg.agent] = time.monotonic()
                 if old is not None and old.seq >= msg.seq:
-                    return
+                    return False
                 self.states[msg.agent] = msg
                 if old is None or (old.claim, old.next_claim) != (msg.claim, msg.next_claim):
                     self._index_claims(old, msg)
@@ -297,10 +302,12 @@ class PeerView:
                     changed = True
             if changed:
                 self.version += 1
-        if changed:
-            for callback, wants in list(self._listeners):
-                if wants is None or wants(msg):
-                    callback()
+        return changed
+
+    def _notify(self, msg: PeerState | tuple[TaskNotice, ...]) -> None:
+        for callback, wants in list(self._listeners):
+            if wants is None or wants(msg):
+                callback()
 
     def heard(self, agent: int, at: float) -> bool:
         """A beat of `agent` (monotonic time `at`): alive, its state unchanged since
@@ -486,6 +493,14 @@ class PeerBus:
         if that returns False."""
         raise NotImplementedError
 
+    def view(self, owner: int, *, peer_timeout_s: float = 5.0):
+        """Agent `owner`'s view of its peers through this carrier: a
+        :class:`PeerView` subscribed to it (a carrier may share one fold between
+        the views of one process, :class:`InProcessBus`)."""
+        view = PeerView(owner, peer_timeout_s=peer_timeout_s)
+        self.subscribe(view.receive, heard=view.heard)
+        return view
+
     def on_peer_lost(self, callback: Callable[[int], None]) -> None:
         """Call ``callback(agent)`` when the carrier sees a peer's process leave.
 
@@ -528,6 +543,7 @@ class InProcessBus(PeerBus):
         self._lock = threading.Lock()
         # agent -> (its last state with seq 0, that message's size in bytes)
         self._last: dict[int, tuple[PeerState, int]] = {}
+        self._fold = None  # the views' one fold (view()), made with the first view
         self.messages = 0
         self.bytes = 0
         #: States delivered as beats (:meth:`PeerBus.subscribe`'s ``heard``).
@@ -541,6 +557,20 @@ class InProcessBus(PeerBus):
     ) -> None:
         with self._lock:
             self._subscribers.append((receive, heard))
+
+    def view(self, owner: int, *, peer_timeout_s: float = 5.0):
+        """As :meth:`PeerBus.view`; without latency or loss every view would hold the
+        same, so all of them read one fold (:mod:`uav_bridge.shared_view`)."""
+        if self.latency_s > 0 or self.loss > 0:
+            return super().view(owner, peer_timeout_s=peer_timeout_s)
+        from uav_bridge.shared_view import SharedFold, SharedView
+
+        with self._lock:
+            fold = self._fold
+            if fold is None:
+                fold = self._fold = SharedFold()
+                self._subscribers.append((fold.receive, fold.heard))
+        return SharedView(owner, fold, peer_timeout_s)
 
     def publish(self, message: PeerState | Iterable[TaskNotice]) -> int:
         with self._lock:
