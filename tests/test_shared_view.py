@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from uav_bridge.peers import ACTIVE, RETIRED, InProcessBus, PeerState, PeerView, TaskNotice
@@ -50,8 +50,13 @@ _step = st.one_of(
 )
 
 
+_SAME = ("state", 1, None, None, [], False, ACTIVE)
+
+
 @settings(max_examples=150, deadline=None)
 @given(st.lists(_step, max_size=25))
+# found in CI: a peer lost, then its state repeated; a beat kept it lost
+@example([_SAME, _SAME, ("lose", 1), _SAME])
 def test_every_answer_is_the_one_a_peer_view_of_the_same_owner_gives(steps):
     shared_bus, plain_bus = InProcessBus(), InProcessBus(loss=1e-12)  # loss: no sharing
     shared = {a: shared_bus.view(a) for a in AGENTS}

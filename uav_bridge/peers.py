@@ -311,12 +311,15 @@ class PeerView:
 
     def heard(self, agent: int, at: float) -> bool:
         """A beat of `agent` (monotonic time `at`): alive, its state unchanged since
-        the message before. False when this view holds no state of it (the
-        message is then to be received in full)."""
+        the message before. False when this view holds no state of it, or one it
+        marked lost itself (the message is then to be received in full)."""
         if agent == self.owner:
             return True
         with self._lock:
-            if agent not in self.states:
+            held = self.states.get(agent)
+            # lose() changes a state here, not at its sender: a beat of the state
+            # before must replace it, as any later state does
+            if held is None or held.status == LOST:
                 return False
             self.heard_at[agent] = at
         return True
