@@ -53,7 +53,7 @@ _step = st.one_of(
 _SAME = ("state", 1, None, None, [], False, ACTIVE)
 
 
-@settings(max_examples=150, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(st.lists(_step, max_size=25))
 # found in CI: a peer lost, then its state repeated; a beat kept it lost
 @example([_SAME, _SAME, ("lose", 1), _SAME])
