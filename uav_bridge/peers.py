@@ -302,7 +302,11 @@ class PeerView:
                     changed = True
             if changed:
                 self.version += 1
+                self._counted(msg)
         return changed
+
+    def _counted(self, msg: PeerState | tuple[TaskNotice, ...]) -> None:
+        """A change in substance was folded in (under the lock; for subclasses)."""
 
     def _notify(self, msg: PeerState | tuple[TaskNotice, ...]) -> None:
         for callback, wants in list(self._listeners):
@@ -604,8 +608,9 @@ class InProcessBus(PeerBus):
 
     def _beat(self, state: PeerState) -> bool:
         """Deliver `state` as a beat if it repeats its agent's last one (under the
-        lock). Two thirds of the states 100 agents publish are beats, each folded
-        into 100 views in full: a millisecond under this lock, every time."""
+        lock). 38 % of the states in ``mrta demo`` at 100 vehicles are beats; folded in
+        full into 100 views a publish cost 0.44 ms, told as beats 0.11 ms (views of
+        their own; agents' views on this bus share one fold, :meth:`view`)."""
         last = self._last.get(state.agent)
         if last is None or last[0] != replace(state, seq=0):
             return False

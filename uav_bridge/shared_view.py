@@ -60,12 +60,10 @@ class SharedFold(PeerView):
     def listen(self, owner: int, callback: Callable[[], None], wants: Callable | None) -> None:
         self._owned.append((owner, callback, wants))
 
-    def _fold(self, msg: PeerState | tuple[TaskNotice, ...]) -> bool:
-        changed = super()._fold(msg)
-        if changed and isinstance(msg, PeerState):
-            # under no lock: only the bus's publishing thread folds, one message at a time
+    def _counted(self, msg: PeerState | tuple[TaskNotice, ...]) -> None:
+        # with the version, under the same lock: a view never sees one without the other
+        if isinstance(msg, PeerState):
             self.changed_by[msg.agent] = self.changed_by.get(msg.agent, 0) + 1
-        return changed
 
     def _notify(self, msg: PeerState | tuple[TaskNotice, ...]) -> None:
         sender = msg.agent if isinstance(msg, PeerState) else None
@@ -135,7 +133,9 @@ class SharedView:
     @property
     def version(self) -> int:
         """Changes in substance seen, its owner's own states left out."""
-        return self.fold.version - self.fold.changed_by.get(self.owner, 0)
+        fold = self.fold
+        with fold._lock:
+            return fold.version - fold.changed_by.get(self.owner, 0)
 
     @property
     def states(self) -> dict[int, PeerState]:
