@@ -25,7 +25,6 @@ import threading
 import time
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from types import MappingProxyType
 
 import numpy as np
 
@@ -42,10 +41,12 @@ _Top2 = list[tuple[float, int]]
 class SharedFold(PeerView):
     """Every agent's state (its own included), folded once for all the views of a bus.
 
-    Keeps, besides what a :class:`~uav_bridge.peers.PeerView` keeps, the changes of
-    each agent's own states (a view's version leaves its owner's out), the two
-    earliest deliveries of each task by different agents, and the listeners with
-    their owners (an agent is not woken by its own news).
+    Not a view itself: its own books stay empty, as views read theirs from the two
+    earliest deliveries below. Keeps, besides what a
+    :class:`~uav_bridge.peers.PeerView` keeps, the changes of each agent's own
+    states (a view's version leaves its owner's out), the two earliest deliveries
+    of each task by different agents, and the listeners with their owners (an
+    agent is not woken by its own news).
     """
 
     owner: int = -1
@@ -108,7 +109,8 @@ class SharedFold(PeerView):
 
 class SharedView:
     """One agent's view of a :class:`SharedFold`: what its own
-    :class:`~uav_bridge.peers.PeerView` would hold (its own state left out).
+    :class:`~uav_bridge.peers.PeerView` would answer (its own state left out), for
+    the questions an :class:`~uav_bridge.agent.Agent` asks of its view.
 
     Parameters
     ----------
@@ -136,20 +138,6 @@ class SharedView:
         fold = self.fold
         with fold._lock:
             return fold.version - fold.changed_by.get(self.owner, 0)
-
-    @property
-    def states(self) -> dict[int, PeerState]:
-        """The peers' latest states (a copy)."""
-        with self.fold._lock:
-            return {a: s for a, s in self.fold.states.items() if a != self.owner}
-
-    @property
-    def heard_at(self) -> Mapping[int, float]:
-        return self.fold.heard_at
-
-    @property
-    def tasks(self) -> Mapping[int, TaskNotice]:
-        return self.fold.tasks
 
     def on_change(
         self,
@@ -208,9 +196,6 @@ class SharedView:
 
     def delivery_of(self, task: int) -> tuple[int, float] | None:
         return self._first(self.fold._top2.get(task))
-
-    def delivered_map(self) -> Mapping[int, tuple[int, float]]:
-        return MappingProxyType(self._current_books())
 
     def delivered(self) -> dict[int, tuple[int, float]]:
         return dict(self._current_books())
