@@ -33,6 +33,7 @@ class Observer:
     texts: list[str] = field(default_factory=list)
     position: tuple[float, float, float] | None = None
     max_rel_alt_m: float = 0.0
+    armed: bool = False  # by the autopilot's heartbeat
     track: list[tuple[float, float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -68,6 +69,8 @@ class Observer:
                 self.position = (msg.lat / 1e7, msg.lon / 1e7, msg.relative_alt / 1e3)
                 self.max_rel_alt_m = max(self.max_rel_alt_m, msg.relative_alt / 1e3)
                 self.track.append(self.position)
+            elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
+                self.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
             elif kind == "STATUSTEXT":
                 text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else msg.text.decode()
                 self.texts.append(text)

@@ -157,3 +157,40 @@ def test_restarted_agents_fly_on_with_their_vehicles_and_book_what_they_did_once
     assert all(d["live"]["duplicates"] == [] for d in docs.values())
     assert "flight adopted from its vehicle" in _events(docs[ahead]), _events(docs[ahead])
     assert "task 2 released while no agent listened" in _events(docs[past]), _events(docs[past])
+
+
+def test_an_agent_restarted_after_its_arducopter_landed_books_the_kit_and_flies_no_more(tmp_path):
+    # ArduCopter resets its mission at the disarm after the landing: MISSION_CURRENT
+    # says item 1 again (uav_bridge.mission_end). Read as progress, the release
+    # looked ahead, the task open again, and the restarted agent flew it a second time.
+    speed = 40  # 1.2 km: about 3 wall seconds there, time to kill it on the way
+    tasks = _csv(tmp_path / "t.csv", [(1, 1.2, 0.0, 80)])
+    ground = Ground("landed", speed, 1)
+    extra = ["--silent-margin", "30"]
+    with Swarm(1, autopilot="ardupilot", speedup=speed, home=DEPOT, config=FAST) as swarm:
+        with ground.bus:
+            url = swarm.endpoints[0][1]
+            port = f"tcp/127.0.0.1:{free_port()}"
+            proc = ground.agent(url, tasks, listen=port, peers=[], speedup=speed, extra=extra)
+            try:
+                state = lambda: swarm.states()[0]  # noqa: E731
+                assert until(lambda: state().alt_m > 5.0 and state().mode == "AUTO", 60), state()
+                proc.send_signal(signal.SIGKILL)
+                proc.wait()
+                assert not state().releases
+                # flown on alone: released, landed, disarmed (its index back at item 1)
+                assert until(lambda: state().releases and not state().armed, 60), state()
+                assert state().current_seq == 1 and state().mode == "AUTO", state()
+                proc = ground.agent(url, tasks, listen=port, peers=[], speedup=speed, extra=extra)
+                doc = _summary(proc)
+            finally:
+                if proc.poll() is None:
+                    proc.kill()
+                    proc.communicate()
+        kits = list(swarm.states()[0].releases)
+    assert len(kits) == 1, kits
+    assert metres(kits[0].lat, kits[0].lon, *LocalFrame(*DEPOT).to_wgs84(1.2, 0.0)) <= 25.0
+    events = _events(doc)
+    assert "rejoins: its vehicle landed at the end of its mission (MISSION_CURRENT 1)" in events
+    assert "task 1 released while no agent listened" in events, events
+    assert _delivered(doc) == [1] and doc["live"]["ended"] == "complete", events

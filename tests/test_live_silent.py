@@ -29,20 +29,20 @@ SPEEDUP = 120
 VICTIM = (4.5, 0.0)  # km from the depot: 6.75 mission min at 40 km/h
 
 
-def _scenario(tmp_path):
+def _scenario(tmp_path, victim=VICTIM):
     frame = LocalFrame(*DEPOT)
-    lat, lon = frame.to_wgs84(*VICTIM)
+    lat, lon = frame.to_wgs84(*victim)
     path = tmp_path / "one.csv"
     path.write_text(f"id,lat,lon,deadline_min\n1,{float(lat):.7f},{float(lon):.7f},200\n")
     return frame, load_scenario(tasks_file=path, depot_latlon=DEPOT)
 
 
-def _fly(tmp_path, margin_min: float, resume_when):
-    """Two PX4 stubs, one task; the vehicle that takes off goes silent 0.5 km out
+def _fly(tmp_path, margin_min: float, resume_when, autopilot: str = "px4", victim=VICTIM):
+    """Two stubs, one task; the vehicle that takes off goes silent 0.5 km out
     and comes back when `resume_when(swarm, silent_index)` is true."""
-    frame, sc = _scenario(tmp_path)
+    frame, sc = _scenario(tmp_path, victim)
     config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
-    with Swarm(2, speedup=SPEEDUP, home=DEPOT, config=config) as swarm:
+    with Swarm(2, autopilot=autopilot, speedup=SPEEDUP, home=DEPOT, config=config) as swarm:
         out: dict = {}
 
         def script():
@@ -87,11 +87,18 @@ def _fly(tmp_path, margin_min: float, resume_when):
     return r, states, out["silent"]
 
 
-def test_a_silent_vehicle_keeps_its_task_and_its_kit_counts_once_when_back(tmp_path):
-    # A long margin: the hold lasts past the vehicle's landing at the depot.
-    r, states, k = _fly(
-        tmp_path, 30.0, lambda s, k: s.states()[k].landed and len(s.states()[k].releases) == 1
-    )
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_silent_vehicle_keeps_its_task_and_its_kit_counts_once_when_back(tmp_path, autopilot):
+    # A long margin: the hold lasts past the vehicle's landing at the depot. Back
+    # once disarmed there: ArduCopter's index has started over at item 1 by then
+    # (uav_bridge.mission_end), PX4's is still at its landing item.
+    def landed(s, k):
+        st = s.states()[k]
+        return st.landed and not st.armed and len(st.releases) == 1
+
+    # (the ArduPilot stub has the battery of ArduCopter SITL: about 5 km)
+    victim = VICTIM if autopilot == "px4" else (1.5, 0.0)
+    r, states, k = _fly(tmp_path, 30.0, landed, autopilot, victim)
     lv, res = r.live, r.result
     sid = k + 1
     # One kit in all, from the silent vehicle; its peer never flew there.
@@ -104,6 +111,8 @@ def test_a_silent_vehicle_keeps_its_task_and_its_kit_counts_once_when_back(tmp_p
     events = " | ".join(lv["vehicles"][k]["events"])
     assert "holds task 1 until" in events and "task 1 released while silent" in events
     assert "handed back" not in events
+    ended = "landed at the end of its mission while silent (MISSION_CURRENT 1)"
+    assert (ended in events) == (autopilot == "ardupilot"), events
     # Booked at its expected arrival, not when the link came back.
     sil = lv["silences"][0]
     assert sil["vehicle"] == sid and sil["lost_min"] < res.done_time[0] < sil["back_min"]

@@ -7,6 +7,7 @@ judge, not the bridge's books.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -147,17 +148,43 @@ def test_resume_refuses_a_finished_or_foreign_journal_with_one_line(tmp_path):
         assert len(err.strip().splitlines()) == 1
 
 
+def _journal_one_flight(path, mission, ll, km, *, with_items: bool = False) -> None:
+    """The journal of a run that died once vehicle 1's mission to task 5 was up and
+    started (`with_items`: the items too, as journals have since they were kept)."""
+    (lat, lon), (x, y) = ll, km
+    items = {"mission": [list(dataclasses.astuple(it)) for it in mission.items]}
+    with Journal(path) as j:
+        j.record("run_started", mission_min=0.0, speedup=50.0, depot=list(DEPOT),
+                 depot_km=[0.0, 0.0], horizon_min=200.0, method="dec", lead_min=0.0,
+                 fleet={"speed_km_min": 0.67, "range_km": 30.0, "capacity": 2},
+                 vehicles=[1], params={"epsilon": 0.0, "alpha": 200.0})  # fmt: skip
+        j.record("task_accepted", mission_min=0.0, task=5, lat=lat, lon=lon, x_km=x,
+                 y_km=y, deadline_min=200.0, release_min=0.0)  # fmt: skip
+        j.record("claim", mission_min=0.0, vehicle=1, task=5, stamp=1, slot="claim")
+        j.record("mission_uploading", mission_min=0.0, vehicle=1, task=5, next_task=None,
+                 items=len(mission.items),
+                 releases={str(s): t for s, t in mission.release_seq.items()},
+                 **(items if with_items else {}))  # fmt: skip
+        j.record("mission_uploaded", mission_min=0.0, vehicle=1, task=5, ok=True)
+
+
 @pytest.mark.parametrize(
-    "km, says",
+    "autopilot, km, landed, says",
     [
         # 6 km out: still on its way when the resumed run is up: the flight is kept.
-        ((4.8, 3.6), "vehicle 1: flies on to task 5 (flight adopted)"),
+        ("px4", (4.8, 3.6), False, "vehicle 1: flies on to task 5 (flight adopted)"),
         # 0.5 km out: released (between its release and a confirmation nobody heard).
-        ((0.3, 0.4), "vehicle 1: past the release of task 5 (item 2) while no ground "
-         "station listened: delivered"),
+        ("px4", (0.3, 0.4), False, "vehicle 1: past the release of task 5 (item 2) while no "
+         "ground station listened: delivered"),
+        # Landed and disarmed: ArduCopter's index is back at item 1 (seen on SITL). Read
+        # as progress, the release looked ahead: adopted, flown again, a second kit.
+        ("ardupilot", (0.3, 0.4), True, "vehicle 1: landed at the end of its mission "
+         "(MISSION_CURRENT 1 after the disarm): every release of it made"),
     ],
 )  # fmt: skip
-def test_a_flight_the_journal_promised_is_adopted_or_counted_never_flown_again(tmp_path, km, says):
+def test_a_flight_the_journal_promised_is_adopted_or_counted_never_flown_again(
+    tmp_path, autopilot, km, landed, says
+):
     from uav_bridge.connection import Connection
     from uav_bridge.mission_items import build_mission
 
@@ -165,25 +192,22 @@ def test_a_flight_the_journal_promised_is_adopted_or_counted_never_flown_again(t
     x, y = km
     lat, lon = (float(v) for v in frame.to_wgs84(x, y))
     path = tmp_path / "run.journal"
-    with Swarm(1, speedup=50, home=DEPOT, config=FAST) as swarm:
+    with Swarm(1, autopilot=autopilot, speedup=50, home=DEPOT, config=FAST) as swarm:
         url = swarm.endpoints[0][1]
-        mission = build_mission([(lat, lon)], autopilot="px4", depot=DEPOT, task_ids=[5])
+        mission = build_mission([(lat, lon)], autopilot=autopilot, depot=DEPOT, task_ids=[5])
         with Connection([url]) as conn:  # the run that died: its mission went up and started
             v = conn.wait_vehicles(1, timeout=10)[0]
             v.upload_mission(list(mission.items))
             v.start_mission()
-        with Journal(path) as j:
-            j.record("run_started", mission_min=0.0, speedup=50.0, depot=list(DEPOT),
-                     depot_km=[0.0, 0.0], horizon_min=200.0, method="dec", lead_min=0.0,
-                     fleet={"speed_km_min": 0.67, "range_km": 30.0, "capacity": 2},
-                     vehicles=[1], params={"epsilon": 0.0, "alpha": 200.0})  # fmt: skip
-            j.record("task_accepted", mission_min=0.0, task=5, lat=lat, lon=lon, x_km=x,
-                     y_km=y, deadline_min=200.0, release_min=0.0)  # fmt: skip
-            j.record("claim", mission_min=0.0, vehicle=1, task=5, stamp=1, slot="claim")
-            j.record("mission_uploading", mission_min=0.0, vehicle=1, task=5, next_task=None,
-                     items=len(mission.items),
-                     releases={str(s): t for s, t in mission.release_seq.items()})  # fmt: skip
-            j.record("mission_uploaded", mission_min=0.0, vehicle=1, task=5, ok=True)
+            if landed:  # flown to its landing while nobody listened, and disarmed
+                assert swarm.wait_until(lambda s: s.states()[0].releases, 60)
+                assert swarm.wait_until(lambda s: not s.states()[0].armed, 60)
+                deadline = time.monotonic() + 10
+                while v.telemetry.armed or v.telemetry.mission_current != 1:
+                    assert time.monotonic() < deadline, v.telemetry
+                    time.sleep(0.05)
+                assert v.telemetry.mode == "AUTO"
+        _journal_one_flight(path, mission, (lat, lon), (x, y), with_items=autopilot != "px4")
         proc = _mrta("run", "--connect", url, "--resume", str(path), "--json", "--quiet",
                      "--timeout", "90")  # fmt: skip
         out, err = proc.communicate(timeout=120)

@@ -35,7 +35,13 @@ def _run(*argv: str) -> subprocess.Popen:
     )
 
 
-def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_once(tmp_path):
+@pytest.mark.parametrize("resumed", ["in_flight", "after_landing"])
+def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_once(
+    tmp_path, resumed
+):
+    # after_landing: ArduCopter has reset its missions at the disarms, so
+    # MISSION_CURRENT says item 1 of missions flown to their end
+    # (uav_bridge.mission_end); read as progress, a second kit each.
     victims = _victims()[:4]
     tasks = tmp_path / "victims.csv"
     tasks.write_text(
@@ -62,6 +68,11 @@ def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_o
             assert first.poll() is None, first.communicate()[1][-3000:]
             os.kill(first.pid, signal.SIGKILL)
             first.wait(10)
+            if resumed == "after_landing":
+                deadline = time.monotonic() + 120
+                while any(o.armed for o in observers):
+                    assert time.monotonic() < deadline, [o.texts[-5:] for o in observers]
+                    time.sleep(0.2)
             second = _run(*common, "--resume", str(journal), "--json")
             out, err = second.communicate(timeout=360)
         finally:
@@ -84,3 +95,6 @@ def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_o
     )
     booked = {e.task for e in read_journal(journal).of_kind("delivered")}
     assert booked == set(where)
+    if resumed == "after_landing":
+        landed = [n for n in d["live"]["notes"] if "landed at the end of its mission" in n]
+        assert len(landed) == len(observers), d["live"]["notes"]

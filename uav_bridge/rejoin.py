@@ -16,6 +16,9 @@ vehicle back from silence (:mod:`uav_bridge.silent`) are:
   unless the last state already counted it. If a peer re-served the task
   meanwhile, the books keep the earlier kit and the later is a duplicate
   (:mod:`uav_bridge.duplicates`);
+- a vehicle landed at the end of that mission made every release of it,
+  whatever its index says (ArduCopter resets it at the disarm,
+  :mod:`uav_bridge.mission_end`);
 - all this only while the vehicle is in its mission mode (AUTO / MISSION, in
   the air or landed at the mission's end); diverted (GUIDED), in RTL or a
   failsafe its index says nothing of releases, and its tasks are open again;
@@ -31,6 +34,7 @@ from __future__ import annotations
 import math
 
 from mission.geodesy import metres_between
+from uav_bridge.mission_end import ran_to_its_end
 from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND
 from uav_bridge.peers import ACTIVE, PeerState
 from uav_bridge.resume import FLYING_A_MISSION, _mission_current
@@ -110,6 +114,12 @@ def take_over_flight(agent, own: PeerState | None) -> None:
             else "rejoins: no MISSION_CURRENT; its earlier claims not reconciled"
         )
         return
+    if ran_to_its_end(v, items):
+        # ArduCopter's index starts over at the disarm after the landing
+        # (uav_bridge.mission_end). Its previous process claimed these tasks and
+        # uploads only to fly at once, so the mission was started.
+        agent._log(f"rejoins: its vehicle landed at the end of its mission (MISSION_CURRENT {cur})")
+        cur = len(items)
     now = agent.clock.now_min()
     at = min(own.free_min, now) if math.isfinite(own.free_min) else now
     ahead = []

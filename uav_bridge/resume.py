@@ -9,6 +9,9 @@ each vehicle did meanwhile are reconciled before any agent decides:
   item count, each release's waypoint at its task) and whose
   ``MISSION_CURRENT`` is past the release item of a task not yet counted
   delivered it while nobody listened: counted once, now;
+- a vehicle that landed at the end of that mission (and was started) made every
+  release of it, whatever its index says (ArduCopter resets it at the disarm,
+  :mod:`uav_bridge.mission_end`);
 - a task whose release is still ahead in that mission stays with its vehicle:
   its agent adopts the flight and claims the task before any agent decides;
 - the mission clock goes on from the journal's last minute plus the wall time
@@ -32,6 +35,7 @@ from allocator import IncentiveParams
 from mission.domain import Fleet, Scenario, TaskSet
 from mission.geodesy import LocalFrame, metres_between
 from uav_bridge.journal import JournalContents, JournalError
+from uav_bridge.mission_end import ran_to_its_end
 from uav_bridge.mission_items import MissionItem, same_mission
 from uav_bridge.peers import RETIRED, PeerState
 
@@ -50,7 +54,7 @@ class VehicleBooks:
     kits_since_swap: int = 0
     #: the last missions that went up, newest last (at most two: the one acknowledged
     #: and one whose upload the crash may have cut): {"task", "next_task", "items",
-    #: "releases": {seq: task}}
+    #: "releases": {seq: task}, "mission", "started" once its upload was answered ok}
     missions: list[dict] = field(default_factory=list)
 
 
@@ -149,8 +153,12 @@ def plan_resume(
                 "mission": e.data.get("mission"),
             }
             b.missions = [*b.missions[-1:], m]
-        elif e.kind == "mission_uploaded" and not e.data.get("ok") and b.missions:
-            b.missions.pop()  # refused: the vehicle kept the one before
+        elif e.kind == "mission_uploaded" and b.missions:
+            if not e.data.get("ok"):
+                b.missions.pop()  # refused: the vehicle kept the one before
+            else:
+                # ok comes once the take-over is done: the mission is flown (started)
+                b.missions[-1]["started"] = True
     last = contents.events[-1]
     last_min = max((e.mission_min for e in contents.events if e.mission_min is not None), default=0)
     wall = time.time() if now_wall is None else now_wall
@@ -206,6 +214,14 @@ def reconcile(plan: ResumePlan, vehicles: Sequence, *, download_timeout: float =
         report_filter = getattr(v, "filter", None)
         if report_filter is not None:  # its reports of that mission are believed from now
             report_filter.mission_count = len(items)
+        if m.get("started") and ran_to_its_end(v, items):
+            # ArduCopter's index starts over at the disarm after the landing
+            # (uav_bridge.mission_end): read as progress, a flown release looks ahead.
+            plan.notes.append(
+                f"vehicle {v.sysid}: landed at the end of its mission (MISSION_CURRENT {cur} "
+                "after the disarm): every release of it made"
+            )
+            cur = len(items)
         ahead = []
         for seq, tid in sorted(m["releases"].items()):
             if tid in plan.delivered:

@@ -21,7 +21,9 @@ to the same victim. So:
   back at once.
 - **Back.** When its heartbeat returns the agent waits for a fresh
   MISSION_CURRENT and *reconciles*: a held task whose release item the vehicle
-  is now past was delivered while it was silent. It is booked once, at its
+  is now past (or whose mission it flew to its landing: ArduCopter's index
+  starts over at the disarm, :mod:`uav_bridge.mission_end`) was delivered
+  while it was silent. It is booked once, at its
   expected arrival (clamped to the silence; the time is an estimate, the
   vehicle's own report was lost), where the victim is. If the task was
   re-served meanwhile, the ground station's books keep the earlier kit and list
@@ -41,6 +43,7 @@ import math
 import time
 from dataclasses import dataclass
 
+from uav_bridge.mission_end import ran_to_its_end
 from uav_bridge.peers import ACTIVE, LOST
 
 __all__ = ["SILENT_MARGIN_MIN", "Hold", "SilentMixin", "holds_for"]
@@ -220,6 +223,11 @@ class SilentMixin:
         """Book the releases the vehicle made while silent, from MISSION_CURRENT now."""
         cur = self._fresh_current()
         t = self.telemetry = self.vehicle.telemetry
+        if cur is not None and ran_to_its_end(self.vehicle, f.mission.items):
+            # ArduCopter's index starts over at the disarm after the landing
+            # (uav_bridge.mission_end); the flight was under way when the link went.
+            self._log(f"landed at the end of its mission while silent (MISSION_CURRENT {cur})")
+            cur = len(f.mission.items)
         while f.task is not None and not f.confirmed and self.flight is f:
             tid = f.task
             if cur is None or cur <= f.release:
