@@ -169,7 +169,12 @@ def _own_row(
 
 
 def decide(
-    robot_id: int, robots: Robots, tasks: Tasks, params: IncentiveParams | None = None
+    robot_id: int,
+    robots: Robots,
+    tasks: Tasks,
+    params: IncentiveParams | None = None,
+    *,
+    reuse: bool = True,
 ) -> Decision:
     """The Dec-MRTA decision of one robot at its decision time (Algorithm 1).
 
@@ -188,6 +193,10 @@ def decide(
         Open tasks as it knows them.
     params : IncentiveParams, optional
         Incentive parameters of Eq. (1).
+    reuse : bool, default True
+        Reuse weight rows of earlier decisions in this thread (Notes). A caller
+        whose thread decides a few times with mostly new rows (a live agent)
+        passes False: the cache would hold memory and save no time.
 
     Returns
     -------
@@ -222,7 +231,7 @@ def decide(
     # Rows of robots whose state is as at an earlier decision are reused (exactly);
     # on small arrays the bookkeeping costs more than the arithmetic it saves.
     w = None
-    if rows.size * len(tasks) >= CACHE_FROM:
+    if reuse and rows.size * len(tasks) >= CACHE_FROM:
         w = thread_cache().weights(robots, rows, tasks, cols, p)
     if w is None:
         w = _swarm_weights(robots, rows, tasks, cols, p, d0)

@@ -306,6 +306,8 @@ def decide_plus(
     tasks: Tasks,
     params: IncentiveParams | None = None,
     plus: PlusParams | None = None,
+    *,
+    reuse: bool = True,
 ) -> Decision:
     r"""The dec-plus decision of one robot at its decision time.
 
@@ -354,6 +356,9 @@ def decide_plus(
         Eq. (1)'s epsilon and service time (its alpha is replaced by dec-plus's).
     plus : PlusParams, optional
         dec-plus's settings.
+    reuse : bool, default True
+        Reuse weight rows of earlier decisions in this thread, as
+        :func:`allocator.decide`'s keyword of the same name.
 
     Returns
     -------
@@ -400,19 +405,19 @@ def decide_plus(
     # the bound without the flight between victims settles a far overloaded fleet
     # without the spacing's nearest-neighbour search
     if _load(robots, tasks, d0, now, q, between=0.0) > q.fallback_load:
-        return decide(robot_id, robots, tasks, p)
+        return decide(robot_id, robots, tasks, p, reuse=reuse)
     g = _settled_gate(robots, tasks, d0, now, q)
     if g is None:
         load = _load(robots, tasks, d0, now, q)
         if load > q.fallback_load:
-            return decide(robot_id, robots, tasks, p)
+            return decide(robot_id, robots, tasks, p, reuse=reuse)
         g = _gate(load, q)
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]
     pq = replace(p, alpha=q.alpha)
     w = None
-    if rows.size * len(tasks) >= CACHE_FROM:
+    if reuse and rows.size * len(tasks) >= CACHE_FROM:
         w = _local.cache.weights(robots, rows, tasks, cols, pq)
     if w is None:
         x, y, dl = tasks.x, tasks.y, tasks.deadline

@@ -63,6 +63,11 @@ class Method:
 
     name: ClassVar[str] = "method"
     centralized: ClassVar[bool] = False
+    reuse: bool = True
+    """Whether decisions reuse weight rows of earlier decisions in the same thread
+    (the allocator's `reuse` keyword). A live agent sets it False: its thread
+    decides a few times a run, mostly on new rows, so a cache per thread costs
+    memory and saves no time."""
 
     def start(self, scenario: Scenario, robots: int, seed: int) -> None:
         """Called once before a run (reset state, seed random choices)."""
@@ -94,7 +99,7 @@ class DecMRTA(Method):
     def decide(
         self, robot_id: int, robots: Robots, tasks: Tasks, params: IncentiveParams
     ) -> int | None:
-        return allocator.decide(robot_id, robots, tasks, params).task_id
+        return allocator.decide(robot_id, robots, tasks, params, reuse=self.reuse).task_id
 
 
 class DecPlus(Method):
@@ -129,7 +134,7 @@ class DecPlus(Method):
     ) -> int | None:
         from allocator.decision_plus import decide_plus
 
-        return decide_plus(robot_id, robots, tasks, params, self.plus).task_id
+        return decide_plus(robot_id, robots, tasks, params, self.plus, reuse=self.reuse).task_id
 
 
 class RndFeas(Method):

@@ -1,6 +1,8 @@
 """Incremental weights (allocator.weight_cache): reused rows are the rows computed afresh,
 bit for bit, and a decision with the cache is the decision without it."""
 
+import threading
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -198,3 +200,37 @@ def test_a_new_swarm_replaces_the_robots_known():
         rows, cols, want = _fresh(robots, tasks, p)
         assert np.array_equal(cache.weights(robots, rows, tasks, cols, p), want)
         assert cache.rid.size <= 20
+
+
+@pytest.mark.parametrize("name", ["dec", "dec-plus"])
+def test_a_method_told_not_to_reuse_rows_decides_alike_and_keeps_no_cache(name):
+    # a live agent's setting (uav_bridge.agent): one thread per vehicle, no rows kept
+    from allocator import decision_plus
+    from mission.methods import make_method
+
+    rng = np.random.default_rng(3)
+    robots, tasks = _state(rng, 40, 400)  # above CACHE_FROM: the cache would be used
+    assert len(robots) * len(tasks) >= decision.CACHE_FROM
+    caches = {"dec": thread_cache, "dec-plus": lambda: decision_plus._local.cache}[name]
+
+    def run(reuse):
+        method = make_method(name)
+        method.reuse = reuse
+        out = {}
+
+        def body():
+            out["choices"] = [
+                method.decide(int(rid), robots, tasks, IncentiveParams()) for rid in robots.ids
+            ]
+            out["rows"] = caches().computed_rows
+
+        th = threading.Thread(target=body)  # a fresh thread: a fresh cache
+        th.start()
+        th.join()
+        return out
+
+    kept, fresh = run(True), run(False)
+    assert kept["rows"] > 0
+    assert fresh["rows"] == 0
+    assert fresh["choices"] == kept["choices"]
+    assert any(c is not None for c in kept["choices"])

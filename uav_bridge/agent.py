@@ -121,6 +121,10 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self.clock = clock
         self.cfg = config
         self.method = make_method(config.method)
+        # 100 agent threads each deciding about 12 times a run, on mostly new rows: a
+        # weight cache per thread saved no CPU and held 125 MB (benchmarks/live.py at
+        # 100 vehicles: peak RSS 542 -> 417 MB, decision CPU median 3.48 -> 3.36 ms)
+        self.method.reuse = False
         self.method.start(None, 0, config.seed * 1000 + self.id)  # type: ignore[arg-type]
         self.view = bus.view(self.id, peer_timeout_s=config.peer_timeout_s)
         bus.on_peer_lost(self._peer_lost)
