@@ -147,7 +147,8 @@ def test_each_error_ack_is_a_typed_exception(conn, result):
         vehicle = conn.wait_vehicle(timeout=10)
         cls = ACK_ERRORS[result]
         with pytest.raises(cls) as info:
-            vehicle.upload_mission(_mission(2), **FAST)
+            # INVALID_SEQUENCE is waited out for a vehicle's 1 s re-request per re-send
+            vehicle.upload_mission(_mission(2), **FAST, retries=2)
         name = mavlink.enums["MAV_MISSION_RESULT"][result].name
         assert name in str(info.value) and info.value.result_name == name
         assert isinstance(info.value, MissionAckError) and isinstance(info.value, ValueError)

@@ -17,6 +17,11 @@ So on ArduPilot a vehicle in AUTO, disarmed on the ground within
 :data:`END_M` of its mission's landing point, has flown that mission to its
 end if it was started (the caller says whether it knows that). PX4 keeps its
 index at the landing item, and it is read as it is.
+
+Limit: a started mission whose take-off failed, the vehicle disarmed where it
+stood at the depot, looks the same; its releases are then counted made. That
+needs the take-off to fail while no ground station listened; the vehicle's
+own index cannot tell the two apart.
 """
 
 from __future__ import annotations
