@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import functools
 import os
+from pathlib import Path
 
 import pytest
 
@@ -19,3 +21,33 @@ def _journals_out_of_the_checkout(tmp_path_factory):
         os.environ.pop("MRTA_JOURNAL_DIR", None)
     else:
         os.environ["MRTA_JOURNAL_DIR"] = old
+
+
+@functools.cache
+def _flies_sitl(path: str) -> bool:
+    """Does this test file start real autopilots (imports tests.sitl, at the top or
+    in a test)?"""
+    return "from tests.sitl import" in Path(path).read_text(encoding="utf-8")
+
+
+def pytest_collection_modifyitems(config, items):
+    # Work for the xdist workers (pyproject's addopts: --dist loadgroup, in this
+    # order): every file is one unit, as with loadfile, except that the files that
+    # fly SITL are one unit together, first. Two SITL files at once on two cores
+    # starved PX4 SIH's estimator ("Preflight Fail: heading estimate not stable",
+    # the mixed-fleet test failed) and doubled their times. The files with slow
+    # tests come next, so that no long file is left for the end.
+    def unit(item) -> tuple[int, str]:
+        if _flies_sitl(str(item.path)):
+            return 0, "sitl"
+        return (1 if item.get_closest_marker("slow") else 2), item.nodeid.split("::")[0]
+
+    units = {item.nodeid: unit(item) for item in items}
+    slow_files = {units[i.nodeid][1] for i in items if units[i.nodeid][0] == 1}
+    for item in items:
+        rank, name = units[item.nodeid]
+        if rank == 2 and name in slow_files:
+            rank = 1
+        units[item.nodeid] = (rank, name)
+        item.add_marker(pytest.mark.xdist_group(name))
+    items.sort(key=lambda i: units[i.nodeid][0])  # stable: each file's order is kept

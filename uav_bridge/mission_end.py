@@ -9,9 +9,9 @@ mission's NAV_LAND its land detector disarms it and, still in AUTO,
 state still ACTIVE. Seen on ArduCopter SITL (master of July 2025): items 0-5,
 the release at 3, then ``seq 1, total 5, mission_state 3`` on the ground. Read
 as progress, each release looks still ahead: the resumed run adopted the
-flight, the vehicle flew it again, and the victim got a second kit (one run in
-about ten of ``tests/test_sitl_resume.py`` on a loaded machine, where the
-resumed run came up after the landing).
+flight, the vehicle flew it again, and the victim got a second kit (seen once
+in ``tests/test_sitl_resume.py``, in a full test run, when the resumed run
+came up after a landing; it passed in six runs alone).
 
 So on ArduPilot a vehicle in AUTO, disarmed on the ground within
 :data:`END_M` of its mission's landing point, has flown that mission to its
