@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 
 import pytest
@@ -66,7 +67,11 @@ def _kill_when(proc, path, ready, timeout=60.0) -> None:
     proc.wait(10)
 
 
-def _fly_killed_and_resumed(tmp_path, ready, latency_ms=0.0, scale=1.0, damage=None, **faults):
+def _fly_killed_and_resumed(
+    tmp_path, ready, latency_ms=0.0, scale=1.0, damage=None, silence=None, **faults
+):
+    """`silence` (vehicle, wall s): that vehicle's link goes silent once the run has
+    flown a mission with it, and comes back that long after the resumed run starts."""
     tasks = tmp_path / "victims.csv"
     where = _victims_csv(tasks, scale)
     journal = tmp_path / "run.journal"
@@ -77,11 +82,26 @@ def _fly_killed_and_resumed(tmp_path, ready, latency_ms=0.0, scale=1.0, damage=N
         common = [*links, "--quiet", "--timeout", "90", "--payload", "2"]
         first = _mrta("run", *common, "--tasks", str(tasks), "--speedup", str(SPEEDUP),
                       "--depot", f"{DEPOT[0]},{DEPOT[1]}", "--journal", str(journal))  # fmt: skip
+        if silence is not None:
+            lost, back_s = silence
+            flying = ready
+
+            def ready(c) -> bool:  # silent once the run is up and flying it, not before
+                ups = c.of_kind("mission_uploaded")
+                up = any(e.vehicle == lost and e.data.get("ok") for e in ups)
+                if up and not swarm.states()[lost - 1].silent:
+                    swarm.vehicle(lost).go_silent()
+                return flying(c)
+
         _kill_when(first, journal, ready)
         if damage is not None:
             damage(journal)
         before = read_journal(journal)
         second = _mrta("run", *common, "--resume", str(journal), "--json")
+        if silence is not None:
+            back = threading.Timer(back_s, swarm.vehicle(lost).resume)
+            back.daemon = True
+            back.start()
         out, err = second.communicate(timeout=150)
         assert second.returncode == 0, err[-3000:]
         releases = [(s.sysid, r) for s in swarm.states() for r in s.releases]
@@ -262,13 +282,12 @@ def test_a_damaged_journal_is_resumed_from_its_last_good_event_and_serves_no_vic
 
 @pytest.mark.slow
 def test_killed_while_a_vehicle_is_lost_then_resumed_when_it_is_back(tmp_path):
-    # Vehicle 2 goes silent 400 simulated s after the stubs start and is heard again
-    # at 1500 s; the run dies while it is lost, the resumed one waits for it.
+    # Vehicle 2 goes silent once it flies a mission and is heard again 3 s after the
+    # resumed run starts; the run dies while it is lost, the resumed one waits for it.
+    # (Silent at 400 simulated s after the stubs started, it was silent before a
+    # loaded machine's run was up, and the run flew without it.)
     out, _, before, after, releases, where = _fly_killed_and_resumed(
-        tmp_path,
-        lambda c: any(c.of_kind("vehicle_lost")),
-        dropouts={2: 400.0},
-        returns={2: 1500.0},
+        tmp_path, lambda c: any(c.of_kind("vehicle_lost")), silence=(2, 3.0)
     )
     assert [e.vehicle for e in before.of_kind("vehicle_lost")] == [2]
     by = _served_once(releases, where)

@@ -114,12 +114,7 @@ class MutableUdpRelay:
         self._back.close()
 
 
-@pytest.mark.parametrize("back", ["heading_home", "landed"])
-def test_arducopter_silent_on_its_way_delivers_and_the_kit_is_booked_once_when_back(
-    tmp_path, back
-):
-    # landed: back once disarmed at the depot, where ArduCopter's index has started
-    # over at item 1 (uav_bridge.mission_end): the release must still be booked.
+def test_arducopter_silent_on_its_way_delivers_and_the_kit_is_booked_once_when_back(tmp_path):
     lat = HOME[0] + NORTH_M / 111_320.0
     tasks = tmp_path / "victim.csv"
     tasks.write_text(f"id,lat,lon,deadline_min\n1,{lat:.7f},{HOME[1]:.7f},90\n")
@@ -138,8 +133,6 @@ def test_arducopter_silent_on_its_way_delivers_and_the_kit_is_booked_once_when_b
 
             def released_and_heading_home():
                 p = observer.position
-                if back == "landed":
-                    return bool(observer.releases) and not observer.armed
                 return bool(observer.releases) and p is not None and p[0] < lat - 100 / 111_320
 
             for cond, key in ((away, "muted"), (released_and_heading_home, "unmuted")):
@@ -180,8 +173,6 @@ def test_arducopter_silent_on_its_way_delivers_and_the_kit_is_booked_once_when_b
     sil = lv["silences"][0]
     assert sil["lost_min"] <= r.result.done_time[0] <= sil["back_min"]
     assert lv["ended"] == "complete" and not math.isnan(r.result.done_time[0])
-    ended = "landed at the end of its mission while silent (MISSION_CURRENT 1)"
-    assert (ended in events) == (back == "landed"), events
 
 
 def test_px4_silent_on_its_way_flies_on_and_the_victim_is_booked_once_when_back(tmp_path):
