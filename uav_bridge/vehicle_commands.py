@@ -182,10 +182,18 @@ class CommandsMixin:
         self.command(mavlink.MAV_CMD_DO_SET_MODE, *params, **kw)
 
     def _until_accepted(
-        self, what: str, send: Callable[[], None], timeout: float, retry_interval: float
+        self,
+        what: str,
+        send: Callable[[], None],
+        timeout: float,
+        retry_interval: float,
+        *,
+        said: float | None = None,
     ) -> None:
         # Refusals that go away by themselves (no position estimate yet) are
-        # retried for a bounded time; the vehicle's STATUSTEXT says why.
+        # retried for a bounded time; the vehicle's STATUSTEXT says why. `said`:
+        # the caller's whole timeout, of which `timeout` is what is left (the error
+        # names the one the user gave: "within 1 s", not "within 0.99 s").
         deadline = time.monotonic() + timeout
         seen = len(self._statustexts)
         while True:
@@ -198,7 +206,8 @@ class CommandsMixin:
                 texts = list(self._statustexts)[seen:] or list(self._statustexts)[-1:]
                 reason = f" ({texts[-1]})" if texts else ""
                 raise ArmError(
-                    f"vehicle {self.sysid} did not {what} within {timeout:.2g} s: "
+                    f"vehicle {self.sysid} did not {what} within "
+                    f"{timeout if said is None else said:.2g} s: "
                     f"{result_name(last.result)}{reason}",
                     last.result,
                 )
@@ -243,7 +252,13 @@ class CommandsMixin:
                 self._until_accepted(
                     "switch to GUIDED", lambda: self.set_mode("GUIDED"), arm_timeout, 0.5
                 )
-            self.arm(timeout=max(0.0, deadline - time.monotonic()), retry_interval=0.5)
+            self._until_accepted(
+                "arm",
+                lambda: self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1),
+                max(0.0, deadline - time.monotonic()),
+                0.5,
+                said=arm_timeout,
+            )
         self._start_once(first, last)
 
     def _start_once(self, first: int, last: int) -> None:
