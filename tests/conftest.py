@@ -37,17 +37,17 @@ def pytest_collection_modifyitems(config, items):
     # starved PX4 SIH's estimator ("Preflight Fail: heading estimate not stable",
     # the mixed-fleet test failed) and doubled their times. The files with slow
     # tests come next, so that no long file is left for the end.
+    def file_of(item) -> str:
+        return item.nodeid.split("::")[0]
+
+    slow = {file_of(i) for i in items if i.get_closest_marker("slow")}
+
     def unit(item) -> tuple[int, str]:
         if _flies_sitl(str(item.path)):
             return 0, "sitl"
-        return (1 if item.get_closest_marker("slow") else 2), item.nodeid.split("::")[0]
+        return (1 if file_of(item) in slow else 2), file_of(item)
 
     units = {item.nodeid: unit(item) for item in items}
-    slow_files = {units[i.nodeid][1] for i in items if units[i.nodeid][0] == 1}
     for item in items:
-        rank, name = units[item.nodeid]
-        if rank == 2 and name in slow_files:
-            rank = 1
-        units[item.nodeid] = (rank, name)
-        item.add_marker(pytest.mark.xdist_group(name))
+        item.add_marker(pytest.mark.xdist_group(units[item.nodeid][1]))
     items.sort(key=lambda i: units[i.nodeid][0])  # stable: each file's order is kept
