@@ -32,13 +32,13 @@ from pymavlink.dialects.v20 import common as mavlink
 
 from mission.geodesy import metres_between
 
-__all__ = ["END_M", "landing_point", "ran_to_its_end"]
+__all__ = ["END_M", "ran_to_its_end"]
 
 #: Metres between the vehicle and its mission's landing point for it to be there.
 END_M = 30.0
 
 
-def landing_point(items: Sequence) -> tuple[float, float] | None:
+def _landing_point(items: Sequence) -> tuple[float, float] | None:
     """(lat, lon) of the mission's last item if it is a NAV_LAND with a position."""
     if not items:
         return None
@@ -72,5 +72,5 @@ def ran_to_its_end(vehicle, items: Sequence) -> bool:
     t = vehicle.telemetry
     if t.mode != "AUTO" or t.armed or t.airborne or t.lat is None or t.lon is None:
         return False
-    end = landing_point(items)
+    end = _landing_point(items)
     return end is not None and metres_between(end[0], end[1], t.lat, t.lon) <= END_M
