@@ -131,6 +131,56 @@ def test_mission_start_is_not_sent_again_once_the_vehicle_is_past_its_first_item
         assert kits.count(release) == 1, kits
 
 
+def test_a_lost_mission_start_is_sent_again_to_a_vehicle_holding_at_its_first_item():
+    # Seen in `mrta demo` at 10 % loss and speedup 500: a PX4 diverted at a lead
+    # point (AUTO.LOITER over the victim), its last HEARTBEAT heard still saying
+    # MISSION (the old mission's), the new mission's start lost. MISSION_CURRENT
+    # at its first item and the stale mode were taken as "started": no start was
+    # sent again, and it held there until its battery was empty.
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    lat, lon = DEFAULT_HOME
+    victim, other = (lat + 0.0003, lon), (lat + 0.0009, lon + 0.0006)
+    with (
+        Swarm(n=1, autopilot="px4", speedup=20, seed=3) as swarm,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        vehicle.upload_mission(build_mission([other], autopilot="px4", depot=DEFAULT_HOME))
+        vehicle.start_mission(arm_timeout=20)
+        assert swarm.wait_until(lambda s: s.states()[0].alt_m > 5, timeout=20)
+        assert swarm.wait_until(lambda s: vehicle.telemetry.mode == "MISSION", timeout=5)
+        # The divert's HEARTBEATs lost: the bridge's last word is still MISSION.
+        swarm.set_link(drop_out=frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT}))
+        vehicle.reposition(*victim, None)
+        assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.LOITER", timeout=5)
+        mission = build_mission(
+            [victim, other], autopilot="px4", depot=DEFAULT_HOME, on_ground=False
+        )
+        vehicle.upload_mission(mission)
+        command, starts = vehicle.command, []
+
+        def first_start_lost(cmd, *params, **kw):
+            if cmd == mavlink.MAV_CMD_MISSION_START:
+                starts.append(time.monotonic())
+                if len(starts) == 1:
+                    time.sleep(1.0)  # the wait for its ACK; the vehicle never had it
+                    swarm.set_link(drop_out=frozenset())
+                    raise TimeoutError("vehicle 1: no COMMAND_ACK for MAV_CMD_MISSION_START")
+            return command(cmd, *params, **kw)
+
+        vehicle.command = first_start_lost
+        assert vehicle.telemetry.mode == "MISSION" and swarm.state(1).mode == "AUTO.LOITER"
+        vehicle.start_mission(first=0, arm=False)
+        assert len(starts) == 2
+        release = mission.release_of(0)
+        assert swarm.wait_until(
+            lambda s: any(r.seq == release for r in s.states()[0].releases), timeout=20
+        ), swarm.state(1).mode
+        kits = [r.seq for r in swarm.state(1).releases]
+        assert kits.count(release) == 1, kits
+
+
 @contextlib.contextmanager
 def _px4_with_a_mission(north_deg: float):
     """One PX4 stub (speedup 50) with a mission to a victim `north_deg` north of home

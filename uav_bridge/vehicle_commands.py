@@ -24,6 +24,10 @@ __all__ = ["COMMAND_TIMEOUT_S", "CommandsMixin"]
 COMMAND_TIMEOUT_S = 1.0
 #: Before a MISSION_START is re-sent: how often, and how long, to ask for MISSION_CURRENT.
 START_ASK_PERIOD_S, START_ASK_TIMEOUT_S = 0.1, 1.0
+#: How long a MISSION_START whose ACK was lost waits for a HEARTBEAT sent after it,
+#: when MISSION_CURRENT still shows its first item (1 Hz; 5 in a row lost at 20 %
+#: loss: 3 in 10,000).
+START_MODE_TIMEOUT_S = 5.0
 
 
 class CommandsMixin:
@@ -276,6 +280,12 @@ class CommandsMixin:
         # come in the second waited, and a re-sent start sent a PX4 that had armed
         # in AUTO.MISSION and flown its release back to item 0 (a second kit). So
         # before a re-send the vehicle is asked for its MISSION_CURRENT now.
+        #
+        # At `first` itself only a HEARTBEAT sent after the copy tells: the mode
+        # heard before it can be the old mission's. Seen in ``mrta demo`` at 10 %
+        # loss and speedup 500: a PX4 diverted (AUTO.LOITER) at a lead point, its
+        # last HEARTBEAT still saying MISSION, the start lost, taken as started;
+        # it held there until its battery was empty.
         heard = self.tracker.current_reports
         error: TimeoutError | None = None
         for _ in range(RETRIES + 1):
@@ -284,18 +294,40 @@ class CommandsMixin:
                 return
             except TimeoutError as exc:
                 error = exc
+            waited = time.monotonic()  # the copy has had time to arrive and be acted on
             if self.tracker.current_reports == heard:
                 ask_mission_current(self, START_ASK_PERIOD_S, START_ASK_TIMEOUT_S)
-            t = self.telemetry
-            current = t.mission_current
-            if (
-                self.tracker.current_reports > heard
-                and current is not None
-                and (current > first or (current == first and t.mode in ("MISSION", "AUTO")))
-            ):
-                return  # started: only the ACK was lost
+            current = self.telemetry.mission_current
+            if self.tracker.current_reports > heard and current is not None:
+                if current > first or (current == first and self._flies_mission(first, waited)):
+                    return  # started: only the ACK was lost
         assert error is not None
         raise error
+
+    def _flies_mission(self, first: int, after: float) -> bool:
+        """Is the vehicle, last seen at item `first`, flying its mission? Told by the
+        first HEARTBEAT received after `after` (monotonic), or by MISSION_CURRENT
+        past `first` meanwhile.
+
+        Raises
+        ------
+        TimeoutError
+            Neither came within :data:`START_MODE_TIMEOUT_S`: a re-sent start
+            could send a vehicle that has just passed `first` back to it, and no
+            start could leave it holding where it is.
+        """
+        deadline = time.monotonic() + START_MODE_TIMEOUT_S
+        while time.monotonic() < deadline:
+            t = self.telemetry
+            if t.mission_current is not None and t.mission_current > first:
+                return True
+            if t.last_heartbeat > after:
+                return t.mode in ("MISSION", "AUTO")
+            time.sleep(0.01)
+        raise TimeoutError(
+            f"vehicle {self.sysid}: MAV_CMD_MISSION_START not acknowledged, and no "
+            f"HEARTBEAT within {START_MODE_TIMEOUT_S:g} s to tell whether it started"
+        )
 
     def set_current_item(self, seq: int) -> None:
         """Make mission item `seq` the one flown now (MAV_CMD_DO_SET_MISSION_CURRENT).
