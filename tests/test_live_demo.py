@@ -25,6 +25,9 @@ def _every_task_settled(d: dict) -> None:
     assert d["tasks_open"] == 0, why
     assert d["live"]["ended"] == "complete", why
     assert d["live"]["errors"] == []
+    # A vehicle left holding somewhere (a lost start taken as made) lands there empty.
+    stranded = [e for v in d["live"]["vehicles"] for e in v["events"] if "landed away" in e]
+    assert stranded == [], stranded
 
 
 def test_demo_matches_simulate_on_the_same_scenario(capsys, tmp_path):
