@@ -10,9 +10,29 @@ import threading
 
 import numpy as np
 from numpy.typing import ArrayLike
-from scipy.optimize import linear_sum_assignment
 
-__all__ = ["matching_weight", "max_weight_matching"]
+__all__ = ["load_solver", "matching_weight", "max_weight_matching"]
+
+_scipy_lsa = None
+
+
+def load_solver() -> None:
+    """Import the assignment solver now (scipy.optimize, 0.7 s), so that a run pays
+    it before its first decision, not inside it (a live agent's first upload, the
+    simulator's decision times)."""
+    global _scipy_lsa
+    if _scipy_lsa is None:
+        from scipy.optimize import linear_sum_assignment as _scipy_lsa
+
+
+def linear_sum_assignment(cost: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`scipy.optimize.linear_sum_assignment`, imported at its first call:
+    scipy.optimize takes 0.7 s to import, and every ``mrta`` command imports this
+    package, most of them to decide nothing (``mrta status``, ``upload``...). A
+    module-level name, so that benchmarks can wrap the solver to time it."""
+    if _scipy_lsa is None:
+        load_solver()
+    return _scipy_lsa(cost)
 
 
 def _validated(weights: ArrayLike) -> np.ndarray:

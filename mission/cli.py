@@ -9,8 +9,6 @@ import time
 
 import numpy as np
 
-from allocator import IncentiveParams, Robots, Tasks, allocate
-
 from .argtypes import key_value, lat_lon, non_negative, positive, positive_int, seed
 from .domain import AREA_KM, DEPOT_KM, HORIZON_MIN, PAYLOAD, RANGE_KM, SPEED_KM_PER_MIN, Fleet
 from .outputs import print_summary
@@ -19,6 +17,10 @@ from .size_limits import DEFAULT_MAX_TASKS, check_scenario_size
 
 
 def _cmd_allocate(args: argparse.Namespace) -> int:
+    # here, not at the top: every `mrta` command builds this parser, and scipy.optimize
+    # alone takes 0.7 s to import (`mrta status` needs none of it)
+    from allocator import IncentiveParams, Robots, Tasks, allocate
+
     rng = np.random.default_rng(args.seed)
     m, n = args.robots, args.tasks
     tasks = Tasks(

@@ -11,8 +11,6 @@ import re
 from pathlib import Path
 
 import numpy as np
-import scipy.io
-from scipy.io.matlab import MatReadError
 
 from .domain import Fleet, Scenario, TaskSet
 
@@ -76,6 +74,10 @@ def load_mat(path: str | os.PathLike, *, fleet: Fleet | None = None, **scenario)
     path = resolve_dataset(path)
     if not path.exists():
         raise FileNotFoundError(f"{path}: no such data set file")
+    # imported here: scipy.io takes 0.3 s, and every `mrta` command imports this module
+    import scipy.io
+    from scipy.io.matlab import MatReadError
+
     try:
         data = scipy.io.loadmat(path)
     except (ValueError, TypeError, NotImplementedError, IndexError, MatReadError) as exc:

@@ -18,6 +18,7 @@ import numpy as np
 
 import allocator
 from allocator import IncentiveParams, Robots, Tasks
+from allocator.matching import load_solver
 
 from .domain import Scenario
 
@@ -171,6 +172,7 @@ METHODS: dict[str, str | type[Method]] = {
 
 def make_method(method: str | Method, **options: Any) -> Method:
     """A method instance from its name in :data:`METHODS` (or the instance itself)."""
+    load_solver()  # before the run: its first decision would pay the import otherwise
     if isinstance(method, Method):
         return method
     entry = METHODS.get(method)

@@ -321,3 +321,23 @@ def test_naming_helpers():
     assert error_text(2, TimeoutError("vehicle 2: no COMMAND_ACK")) == (
         "TimeoutError: no COMMAND_ACK"
     )
+
+
+def test_commands_that_decide_nothing_start_without_the_solver():
+    # scipy.optimize (0.7 s) and scipy.io (0.3 s) were imported by every `mrta`
+    # command, through the parser; `mrta status` paid 1.3 s to start.
+    code = (
+        "import sys\n"
+        "from uav_bridge.cli import build_parser\n"
+        "build_parser().parse_args(['status', '--connect', 'udpin:127.0.0.1:1'])\n"
+        "print(sorted(m for m in ('scipy.optimize', 'scipy.io') if m in sys.modules))\n"
+        "from mission.methods import make_method\n"
+        "make_method('dec')\n"
+        "print('scipy.optimize' in sys.modules)\n"
+    )
+    proc = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=60
+    )
+    assert proc.returncode == 0, proc.stderr
+    # ... and a run loads the solver before its first decision, not in it.
+    assert proc.stdout.split("\n")[:2] == ["[]", "True"], proc.stdout
