@@ -50,6 +50,9 @@ def _serve(conn: Connection, n: int, kwargs: dict[str, Any], cpu: int | None) ->
     calls: dict[str, Callable[..., Any]] = {
         "states": swarm.states,
         "refuse_uploads": lambda sysid: swarm.vehicle(sysid).refuse_uploads(),
+        "go_silent": lambda sysid, after_s, back_after_s: swarm.vehicle(sysid).go_silent(
+            after_s, back_after_s=back_after_s
+        ),
     }
     with swarm:
         conn.send(("ok", (swarm.endpoints, swarm.mavsdk_endpoints)))
@@ -166,3 +169,9 @@ class SwarmProcess:
     def refuse_uploads(self, sysid: int) -> None:
         """``swarm.vehicle(sysid).refuse_uploads()`` in the child."""
         self._call("refuse_uploads", sysid)
+
+    def go_silent(
+        self, sysid: int, after_s: float | None = None, *, back_after_s: float | None = None
+    ) -> None:
+        """``swarm.vehicle(sysid).go_silent(after_s, back_after_s=...)`` in the child."""
+        self._call("go_silent", sysid, after_s, back_after_s)

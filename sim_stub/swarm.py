@@ -153,16 +153,24 @@ class VehicleHandle:
             new.validate()
             self._v.link.faults = new
 
-    def go_silent(self, after_s: float | None = None) -> None:
-        """Lose the link now, or after `after_s` more simulated seconds."""
+    def go_silent(self, after_s: float | None = None, *, back_after_s: float | None = None) -> None:
+        """Lose the link now, or after `after_s` more simulated seconds; with
+        `back_after_s`, it talks again that many simulated seconds from now."""
         with self._swarm._lock:
+            for name, v in (("after_s", after_s), ("back_after_s", back_after_s)):
+                if v is not None and not (math.isfinite(v) and v >= 0):
+                    raise ValueError(f"{name} must be >= 0, got {v!r}")
+            if back_after_s is not None and back_after_s <= (after_s or 0.0):
+                raise ValueError(
+                    f"back_after_s ({back_after_s:g}) must be after after_s ({after_s or 0:g})"
+                )
+            now = self._v.flight.sim_time
             if after_s is None:
                 self._v.link.faults.silent = True
                 self._v.dropout_at_sim = None
             else:
-                if not (math.isfinite(after_s) and after_s >= 0):
-                    raise ValueError(f"after_s must be >= 0, got {after_s!r}")
-                self._v.dropout_at_sim = self._v.flight.sim_time + after_s
+                self._v.dropout_at_sim = now + after_s
+            self._v.resume_at_sim = None if back_after_s is None else now + back_after_s
 
     def resume(self) -> None:
         """Bring a silent link back."""

@@ -9,6 +9,8 @@ from __future__ import annotations
 import json
 import re
 
+import pytest
+
 from mission.generator import generate
 from mission.simulator import simulate
 from uav_bridge.cli import main
@@ -88,6 +90,13 @@ def test_dropped_vehicle_hands_its_task_to_another():
     # Nothing lost: the two others do what two robots do in simulation, or better.
     two = simulate(generate(20, 0), "dec", robots=2)
     assert d["completion_rate"] >= two.completion_rate - 0.05
+
+
+def test_demo_silences_are_checked_before_the_stubs_start():
+    with pytest.raises(ValueError, match="vehicle 2 comes back but was never dropped"):
+        run_demo(DemoOptions(**SMALL, returns={2: 10.0}))
+    with pytest.raises(ValueError, match=r"vehicle 1 must come back after its drop \(minute 5\)"):
+        run_demo(DemoOptions(**SMALL, drop={1: 5.0}, returns={1: 3.0}))
 
 
 def test_packet_loss_20_percent_mission_completes():

@@ -67,6 +67,42 @@ def test_a_dropped_vehicle_comes_back_at_its_return_second():
         Swarm(2, home=HOME, returns={2: 50.0})
 
 
+@pytest.mark.parametrize("where", ["thread", "process"])
+def test_a_silence_armed_later_counts_from_then(where):
+    # `mrta demo --drop V:MIN:BACK` arms the silence when the mission clock starts,
+    # seconds of wall time (many simulated minutes) after the stubs booted.
+    from sim_stub.process import SwarmProcess
+
+    swarm = (
+        Swarm(2, home=HOME, speedup=200)
+        if where == "thread"
+        else SwarmProcess(2, home=HOME, speedup=200)
+    )
+
+    def state():
+        return swarm.states()[0]
+
+    with swarm:
+        time.sleep(1.0)  # 200 simulated seconds
+        armed = state().sim_time_s
+        if where == "thread":
+            swarm.vehicle(1).go_silent(100.0, back_after_s=300.0)
+        else:
+            swarm.go_silent(1, 100.0, back_after_s=300.0)
+        assert armed >= 150.0 and not state().silent
+        deadline = time.monotonic() + 10
+        while not state().silent and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert state().silent and state().sim_time_s >= armed + 100.0
+        while state().silent and time.monotonic() < deadline:
+            time.sleep(0.02)
+        assert not state().silent and state().sim_time_s >= armed + 300.0
+        assert not swarm.states()[1].silent
+    with Swarm(1, home=HOME, speedup=100) as swarm:
+        with pytest.raises(ValueError, match=r"back_after_s \(50\) must be after after_s \(100\)"):
+            swarm.vehicle(1).go_silent(100.0, back_after_s=50.0)
+
+
 def test_loss_per_direction(vehicle):
     swarm, c = vehicle
     swarm.vehicle(1).set_link(loss_out=1.0)

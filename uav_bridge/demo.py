@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import math
 import threading
+import time
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -153,7 +154,10 @@ def run_demo(
     for sysid in [*(o.drop or {}), *o.refuse]:
         if not 1 <= int(sysid) <= o.vehicles:
             raise ValueError(f"demo: vehicle {sysid} is not in 1..{o.vehicles}")
-    dropouts = {int(k): float(m) * 60.0 for k, m in (o.drop or {}).items()}
+    # Silences are armed when the mission clock starts (_arm_silences), not when the
+    # stubs boot: at speedup 500 the seconds between the two are many mission
+    # minutes, and `--drop 1:5` silenced vehicle 1 before its first flight.
+    silences = _silences(o)
     cores = two_cores() if o.pin_cores and o.stubs == "process" else None
     extra = {} if o.stubs == "thread" else {"cpu": None if cores is None else cores[1]}
     swarm = (SwarmProcess if o.stubs == "process" else sim_stub.Swarm)(
@@ -163,8 +167,6 @@ def run_demo(
         speedup=o.speedup,
         home=(frame.lat, frame.lon),
         loss=o.loss,
-        dropouts=dropouts,
-        returns={int(k): float(m) * 60.0 for k, m in (o.returns or {}).items()},
         config=config,
         seed=o.seed,
     )
@@ -188,10 +190,13 @@ def run_demo(
                 )
                 if ready or deadline.wait(0.05):
                     break
+            start = time.monotonic()
+            _arm_silences(swarm, silences)
             return run_live(
                 vehicles,
                 scenario,
                 LiveOptions(
+                    clock_start=start,
                     speedup=o.speedup,
                     reserve_km=o.reserve_km,
                     method=o.method,
@@ -215,6 +220,34 @@ def run_demo(
                 ),
                 stop_event=stop_event,
             )
+
+
+def _silences(o: DemoOptions) -> dict[int, tuple[float, float | None]]:
+    """sysid -> (mission seconds to its silence, to its return or None), checked."""
+    drop = {int(k): float(m) * 60.0 for k, m in (o.drop or {}).items()}
+    back = {int(k): float(m) * 60.0 for k, m in (o.returns or {}).items()}
+    for sysid, at in drop.items():
+        if not (math.isfinite(at) and at >= 0):
+            raise ValueError(f"demo: vehicle {sysid}'s drop minute must be >= 0")
+    for sysid, at in back.items():
+        if sysid not in drop:
+            raise ValueError(f"demo: vehicle {sysid} comes back but was never dropped")
+        if not (math.isfinite(at) and at > drop[sysid]):
+            raise ValueError(
+                f"demo: vehicle {sysid} must come back after its drop (minute "
+                f"{drop[sysid] / 60:g}), got minute {at / 60:g}"
+            )
+    return {sysid: (at, back.get(sysid)) for sysid, at in drop.items()}
+
+
+def _arm_silences(swarm, silences: dict[int, tuple[float, float | None]]) -> None:
+    """Each vehicle's silence from now, in its simulated seconds (mission time: the
+    stubs run at the run's speedup)."""
+    for sysid, (at, back) in silences.items():
+        if hasattr(swarm, "go_silent"):  # the stubs' own process
+            swarm.go_silent(sysid, at, back_after_s=back)
+        else:
+            swarm.vehicle(sysid).go_silent(at, back_after_s=back)
 
 
 def stub_kits(states, frame, r, radius_km: float = 0.05) -> dict:
