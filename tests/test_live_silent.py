@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import io
 import math
+import re
 import threading
 
 import pytest
@@ -113,9 +114,13 @@ def test_a_silent_vehicle_keeps_its_task_and_its_kit_counts_once_when_back(tmp_p
     assert "handed back" not in events
     ended = "landed at the end of its mission while silent (MISSION_CURRENT 1)"
     assert (ended in events) == (autopilot == "ardupilot"), events
-    # Booked at its expected arrival, not when the link came back.
+    # Booked at its expected arrival, not when the link came back (clamped to the
+    # silence: a loss noticed late on a loaded machine puts the expected arrival
+    # after the return, and the booking at the return).
     sil = lv["silences"][0]
-    assert sil["vehicle"] == sid and sil["lost_min"] < res.done_time[0] < sil["back_min"]
+    eta = float(re.search(r"expected there at ([\d.]+)", events).group(1))
+    booked = min(max(eta, sil["lost_min"]), sil["back_min"])
+    assert sil["vehicle"] == sid and res.done_time[0] == pytest.approx(booked, abs=0.06)
     assert "vehicles returned: " + str(sid) in r.summary()
     # The live log says so when it happens, between the progress lines.
     lines = r.log.splitlines()
@@ -138,11 +143,13 @@ def test_a_task_re_served_after_the_hold_is_reported_as_a_duplicate(tmp_path):
     assert "task 1 handed back: no word by" in events
     [dup] = lv["duplicates"]
     assert dup["task"] == 1 and dup["vehicle"] == peer and dup["first_vehicle"] == sid
-    # Where the second kit went: the peer's position when its release was reported
-    # (positions lag 0.5 s, a mission minute at this speedup: up to ~0.1 km behind).
+    # Where the second kit went: the peer's position when its release was reported,
+    # from the last GLOBAL_POSITION_INT (5 Hz of wall time: 24 simulated s apart at
+    # this speedup, 0.27 km at cruise; it slows down near the victim, but a sample
+    # before the slow-down was 0.21 km behind, once in ten runs).
     rel = states[1 - k].releases[0]
     x, y = LocalFrame(*DEPOT).to_local(rel.lat, rel.lon)
-    assert math.dist((dup["x_km"], dup["y_km"]), (float(x), float(y))) < 0.15
+    assert math.dist((dup["x_km"], dup["y_km"]), (float(x), float(y))) < 0.3
     lx, ly = LocalFrame(*DEPOT).to_local(dup["lat"], dup["lon"])
     assert math.dist((float(lx), float(ly)), (dup["x_km"], dup["y_km"])) < 1e-3
     assert f"duplicate kit: task 1 by vehicle {peer}" in r.summary()
