@@ -22,6 +22,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from allocator.matching import load_solver
 from mission.domain import Fleet
 from mission.generator import generate
 from uav_bridge.cpu_pinning import pinned, two_cores
@@ -190,6 +191,7 @@ def run_demo(
                 )
                 if ready or deadline.wait(0.05):
                     break
+            load_solver()  # before the mission clock starts (run_live would, after it)
             start = time.monotonic()
             _arm_silences(swarm, silences)
             return run_live(

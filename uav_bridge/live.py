@@ -27,6 +27,7 @@ import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
+from allocator.matching import load_solver
 from mission.domain import Scenario
 from uav_bridge.agent import Agent, AgentConfig, MissionClock
 from uav_bridge.battery import RangeModel
@@ -162,6 +163,9 @@ def run_live(
     ground = PeerView(0, peer_timeout_s=math.inf)
     bus.subscribe(ground.receive, heard=ground.heard)
     plan = opts.resume
+    # Before the clock starts: the agents' methods would import the solver (0.7 s,
+    # 2 mission minutes at the demo's speedup) with their vehicles waiting.
+    load_solver()
     if plan is None:
         clock = MissionClock(opts.speedup, opts.clock_start)
     else:  # mission time went on while the ground station was away
