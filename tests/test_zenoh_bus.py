@@ -404,6 +404,9 @@ def test_a_peer_config_with_mutual_tls_admits_only_the_fleets_certificates(tmp_p
         with ZenohBus(connect=[endpoint], agent=2, config_file=config) as b:
             view = PeerView(owner=2)
             b.subscribe(view.receive)
+            # connected first (as mesh() waits): a state published before the TLS
+            # handshake is done reaches nobody (seen with three test workers)
+            assert until(lambda: a.alive() == b.alive() == {1, 2}, 15.0)
             a.publish(_state(1, 1, claim=4))
             assert until(lambda: 1 in view.states)
         assert until(lambda: a.alive() == {1})  # b gone; the stranger had longer
