@@ -193,7 +193,7 @@ def run_demo(
                     break
             load_solver()  # before the mission clock starts (run_live would, after it)
             start = time.monotonic()
-            _arm_silences(swarm, silences)
+            _arm_silences(swarm, silences, in_process=o.stubs == "process")
             return run_live(
                 vehicles,
                 scenario,
@@ -242,11 +242,13 @@ def _silences(o: DemoOptions) -> dict[int, tuple[float, float | None]]:
     return {sysid: (at, back.get(sysid)) for sysid, at in drop.items()}
 
 
-def _arm_silences(swarm, silences: dict[int, tuple[float, float | None]]) -> None:
+def _arm_silences(
+    swarm, silences: dict[int, tuple[float, float | None]], *, in_process: bool
+) -> None:
     """Each vehicle's silence from now, in its simulated seconds (mission time: the
-    stubs run at the run's speedup)."""
+    stubs run at the run's speedup); `in_process`: the stubs run in their own process."""
     for sysid, (at, back) in silences.items():
-        if hasattr(swarm, "go_silent"):  # the stubs' own process
+        if in_process:
             swarm.go_silent(sysid, at, back_after_s=back)
         else:
             swarm.vehicle(sysid).go_silent(at, back_after_s=back)
