@@ -94,13 +94,10 @@ def test_mission_start_whose_ack_is_lost_is_not_sent_again_once_the_mission_runs
         assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.MISSION", timeout=5)
 
 
-def test_mission_start_is_not_sent_again_once_the_vehicle_is_past_its_first_item():
-    # The heartbeat that would show the mission mode can be lost as well as the
-    # ACK. A vehicle diverted next to its first item (a victim) is past it within
-    # a second; a second MISSION_START sends it back there and a second kit drops
-    # over the same victim (seen in `mrta demo` at 20 % loss).
-    from pymavlink.dialects.v20 import ardupilotmega as mavlink
-
+@contextlib.contextmanager
+def _px4_in_flight():
+    """One PX4 stub (speedup 20) in the air on a mission to `other`, with a `victim`
+    near home to divert to: (swarm, vehicle, victim, other)."""
     lat, lon = DEFAULT_HOME
     victim, other = (lat + 0.0003, lon), (lat + 0.0009, lon + 0.0006)
     with (
@@ -111,6 +108,17 @@ def test_mission_start_is_not_sent_again_once_the_vehicle_is_past_its_first_item
         vehicle.upload_mission(build_mission([other], autopilot="px4", depot=DEFAULT_HOME))
         vehicle.start_mission(arm_timeout=20)
         assert swarm.wait_until(lambda s: s.states()[0].alt_m > 5, timeout=20)
+        yield swarm, vehicle, victim, other
+
+
+def test_mission_start_is_not_sent_again_once_the_vehicle_is_past_its_first_item():
+    # The heartbeat that would show the mission mode can be lost as well as the
+    # ACK. A vehicle diverted next to its first item (a victim) is past it within
+    # a second; a second MISSION_START sends it back there and a second kit drops
+    # over the same victim (seen in `mrta demo` at 20 % loss).
+    from pymavlink.dialects.v20 import ardupilotmega as mavlink
+
+    with _px4_in_flight() as (swarm, vehicle, victim, other):
         # Diverted onto the victim, as a take-over does, and held there.
         vehicle.reposition(*victim, None)
         assert swarm.wait_until(lambda s: s.states()[0].mode == "AUTO.LOITER", timeout=5)
@@ -139,16 +147,7 @@ def test_a_lost_mission_start_is_sent_again_to_a_vehicle_holding_at_its_first_it
     # sent again, and it held there until its battery was empty.
     from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
-    lat, lon = DEFAULT_HOME
-    victim, other = (lat + 0.0003, lon), (lat + 0.0009, lon + 0.0006)
-    with (
-        Swarm(n=1, autopilot="px4", speedup=20, seed=3) as swarm,
-        Connection([url for _, url in swarm.endpoints], lost_timeout=60) as conn,
-    ):
-        vehicle = conn.wait_vehicle(1, timeout=20)
-        vehicle.upload_mission(build_mission([other], autopilot="px4", depot=DEFAULT_HOME))
-        vehicle.start_mission(arm_timeout=20)
-        assert swarm.wait_until(lambda s: s.states()[0].alt_m > 5, timeout=20)
+    with _px4_in_flight() as (swarm, vehicle, victim, other):
         assert swarm.wait_until(lambda s: vehicle.telemetry.mode == "MISSION", timeout=5)
         # The divert's HEARTBEATs lost: the bridge's last word is still MISSION.
         swarm.set_link(drop_out=frozenset({mavlink.MAVLINK_MSG_ID_HEARTBEAT}))
