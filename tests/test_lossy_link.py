@@ -257,3 +257,24 @@ def test_a_px4_left_in_mission_mode_starts_only_with_mission_start_whenever_it_c
         time.sleep(0.5)  # and a replay, if the late start sent it round again
         kits = [r.seq for r in swarm.state(1).releases]
         assert kits.count(release) == 1, kits
+
+
+def test_a_start_gives_up_once_the_vehicle_is_lost():
+    # A link lost right after the upload: the start's eleven copies and asks took
+    # 22 s, in which the agent did not see its vehicle lost (a resumed-run test
+    # found the run complete before its vehicle_lost).
+    lat, lon = DEFAULT_HOME
+    with (
+        Swarm(n=1, autopilot="px4", speedup=20, seed=3) as swarm,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=1.5) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        vehicle.upload_mission(
+            build_mission([(lat + 0.0009, lon)], autopilot="px4", depot=DEFAULT_HOME)
+        )
+        swarm.vehicle(1).go_silent()
+        t0 = time.monotonic()
+        with pytest.raises(TimeoutError, match="no HEARTBEAT since: the link is lost"):
+            vehicle.start_mission(arm_timeout=20)
+        assert time.monotonic() - t0 < 1.5 + 2.5  # lost, then at most one copy and one ask
+        assert not swarm.state(1).armed

@@ -294,6 +294,13 @@ class CommandsMixin:
                 return
             except TimeoutError as exc:
                 error = exc
+            if self.lost:
+                # Silent (a link lost right after the upload): eleven more copies and
+                # asks took 22 s, in which its agent did not see it lost.
+                raise TimeoutError(
+                    f"vehicle {self.sysid}: MAV_CMD_MISSION_START not acknowledged, and no "
+                    "HEARTBEAT since: the link is lost"
+                ) from error
             waited = time.monotonic()  # the copy has had time to arrive and be acted on
             if self.tracker.current_reports == heard:
                 ask_mission_current(self, START_ASK_PERIOD_S, START_ASK_TIMEOUT_S)
@@ -323,6 +330,8 @@ class CommandsMixin:
                 return True
             if t.last_heartbeat > after:
                 return t.mode in ("MISSION", "AUTO")
+            if self.lost:
+                break
             time.sleep(0.01)
         raise TimeoutError(
             f"vehicle {self.sysid}: MAV_CMD_MISSION_START not acknowledged, and no "
