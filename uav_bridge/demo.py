@@ -230,7 +230,7 @@ def _silences(o: DemoOptions) -> dict[int, tuple[float, float | None]]:
     back = {int(k): float(m) * 60.0 for k, m in (o.returns or {}).items()}
     for sysid, at in drop.items():
         if not (math.isfinite(at) and at >= 0):
-            raise ValueError(f"demo: vehicle {sysid}'s drop minute must be >= 0")
+            raise ValueError(f"demo: vehicle {sysid}'s drop minute must be >= 0, got {at / 60:g}")
     for sysid, at in back.items():
         if sysid not in drop:
             raise ValueError(f"demo: vehicle {sysid} comes back but was never dropped")

@@ -297,10 +297,7 @@ class CommandsMixin:
             if self.lost:
                 # Silent (a link lost right after the upload): eleven more copies and
                 # asks took 22 s, in which its agent did not see it lost.
-                raise TimeoutError(
-                    f"vehicle {self.sysid}: MAV_CMD_MISSION_START not acknowledged, and no "
-                    "HEARTBEAT since: the link is lost"
-                ) from error
+                raise self._start_unknown() from error
             waited = time.monotonic()  # the copy has had time to arrive and be acted on
             if self.tracker.current_reports == heard:
                 ask_mission_current(self, START_ASK_PERIOD_S, START_ASK_TIMEOUT_S)
@@ -331,11 +328,14 @@ class CommandsMixin:
             if t.last_heartbeat > after:
                 return t.mode in ("MISSION", "AUTO")
             if self.lost:
-                break
+                raise self._start_unknown()
             time.sleep(0.01)
-        raise TimeoutError(
-            f"vehicle {self.sysid}: MAV_CMD_MISSION_START not acknowledged, and no "
-            f"HEARTBEAT within {START_MODE_TIMEOUT_S:g} s to tell whether it started"
+        raise self._start_unknown(f"within {START_MODE_TIMEOUT_S:g} s to tell whether it started")
+
+    def _start_unknown(self, why: str = "since: the link is lost") -> TimeoutError:
+        """A MISSION_START neither acknowledged nor shown by a HEARTBEAT `why`."""
+        return TimeoutError(
+            f"vehicle {self.sysid}: MAV_CMD_MISSION_START not acknowledged, and no HEARTBEAT {why}"
         )
 
     def set_current_item(self, seq: int) -> None:
