@@ -175,6 +175,7 @@ def _stop_on_term(stop: threading.Event) -> None:
 def _cmd_agent(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from allocator.matching import load_solver
     from mission.domain import Scenario, TaskSet
     from mission.geodesy import LocalFrame
     from mission.geoinput import load_tasks
@@ -184,6 +185,10 @@ def _cmd_agent(args: argparse.Namespace) -> int:
     from uav_bridge.live_cli import _check_outputs, _closing, _finish, _progress, fleet_link_options
     from uav_bridge.signing import key_from_args
 
+    # The solver (0.7 s) before the agent joins the swarm, as when every module
+    # imported it: paid once its peers are deciding, a late agent started a race
+    # for tasks that ended in take-overs in flight (test_agent_restart failed).
+    load_solver()
     _check_outputs(args)
     key = key_from_args(args)
     extra = {} if args.horizon is None else {"horizon": args.horizon}
