@@ -20,7 +20,9 @@ def small_scenario(seed=0, n=6, release=None):
 @pytest.mark.parametrize("method", ["ilp", "vrp"])
 def test_plan_is_flown_and_counted_by_the_simulator(method):
     sc = small_scenario()
-    opts = {"time_limit": 2.0}
+    # the ILP stops at its optimum (well under 2 s alone); 2 s on a loaded CI machine
+    # stopped it short of it (5 tasks against 6)
+    opts = {"time_limit": 30.0 if method == "ilp" else 2.0}
     res = simulate(sc, make_method(method, **opts), robots=2)
     assert res.decisions == 1
     assert res.compute_time_s_total > 0
