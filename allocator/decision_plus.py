@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _own_row, decide
 from .incentive import DEFAULT_PARAMS
+from .latest_start import latest_starts
 from .matching import _match_positive
 from .state import IncentiveParams, Robots, Tasks
 from .weight_cache import WeightCache, _state
@@ -77,6 +78,11 @@ class PlusParams:
         1.5-1.8) the shared flight home and the shorter time scale lost up to 2 %
         to dec; from 1.6 they hold dec's figure. The price: n1000_run_1 at 10
         robots (load 2.3) is dec's 0.644 instead of 0.657.
+    backward_schedule : bool, default True
+        Take a task's slack from the fleet's backward schedule
+        (:func:`allocator.latest_start.latest_starts`) when that schedule fits:
+        then the slack is the earlier of the task's own and its latest start, and
+        the load gate is open (False: the task's own slack and the gate alone).
     """
 
     urgency: float = 4.0
@@ -91,6 +97,7 @@ class PlusParams:
     peers_within: float = float("inf")
     top: int = 8
     fallback_load: float = 1.6
+    backward_schedule: bool = True
 
     def __post_init__(self) -> None:
         names = ("urgency", "urgency_scale", "load_knee", "load_width", "hop", "alpha")
@@ -230,6 +237,17 @@ def _spacing(tasks: Tasks, upper: bool = False) -> float:
     return float(near[:, 1].mean())
 
 
+def _sortie_kits(robots: Robots, q: PlusParams) -> float:
+    """Q: kits per sortie, given or the fullest payload in the swarm's state."""
+    return q.capacity if q.capacity is not None else max(float(robots.payload.max()), 1.0)
+
+
+def _between(tasks: Tasks, q: PlusParams, upper: bool = False) -> float:
+    """Flight from one delivery to the next, km: `km_per_kit`, or `hop` times the
+    open tasks' spacing (its bound from above with `upper`)."""
+    return q.km_per_kit if q.km_per_kit is not None else q.hop * _spacing(tasks, upper)
+
+
 def _load(
     robots: Robots,
     tasks: Tasks,
@@ -248,10 +266,9 @@ def _load(
     """
     horizon = q.horizon if q.horizon is not None else float(tasks.deadline.max())
     left = np.maximum(horizon - np.maximum(robots.free_time, now), 0.0)
-    q_kits = q.capacity if q.capacity is not None else max(float(robots.payload.max()), 1.0)
     if between is None:
-        between = q.km_per_kit if q.km_per_kit is not None else q.hop * _spacing(tasks)
-    per_kit = 2.0 * float(d0.mean()) / q_kits + between
+        between = _between(tasks, q)
+    per_kit = 2.0 * float(d0.mean()) / _sortie_kits(robots, q) + between
     deliverable = float((left * robots.speed).sum()) / max(per_kit, 1e-9)
     return len(tasks) / max(deliverable, 1e-9)
 
@@ -271,7 +288,7 @@ def _settled_gate(
     spares the decision the nearest-neighbour search."""
     if q.km_per_kit is not None:
         return None
-    high = _load(robots, tasks, d0, now, q, between=q.hop * _spacing(tasks, upper=True))
+    high = _load(robots, tasks, d0, now, q, between=_between(tasks, q, upper=True))
     return 1.0 if high <= q.load_knee - GATE_OPEN * q.load_width else None
 
 
@@ -316,7 +333,7 @@ def decide_plus(
     takes its own match, or flies home when it has no payload, no range, no feasible
     task or no match. The edge set is Eq. (1)'s (a task is feasible when it is
     reached by its deadline with the range to fly home after it), so the same
-    choices are legal; the weights differ in three ways.
+    choices are legal; the weights differ in four ways.
 
     1. *The flight home is shared by the kits on board.* Eq. (1) weighs a task by
        the range left after it and the flight home, :math:`l^r - d_{ri} - d_{i0}`,
@@ -339,6 +356,17 @@ def decide_plus(
        everything can be served and collapses under overload (Locke, 1986): with
        10 robots on the 1000-task set an ungated boost halves the tasks done. So
        when the fleet cannot serve every task, the throughput of Eq. (1) decides.
+    4. *The slack of the work before a deadline.* A task's own slack ignores the
+       victims due with it: a village of forty cut off at once needs forty
+       deliveries' flight before then, and each victim's slack runs out only when
+       that flight can no longer be made. So the fleet's work is scheduled
+       backwards from the deadlines (:func:`allocator.latest_start.latest_starts`),
+       and when that schedule fits (no task must have begun before now, the
+       processor-demand test of earliest-deadline-first scheduling, Baruah et
+       al., 1990), a task's slack is the earlier of its own and its latest start,
+       and the gate is open: the fleet can serve everything, so urgency costs it
+       no throughput. On the tuned village cases with 5 robots this serves the
+       village cut off first whole; when the schedule does not fit, nothing changes.
 
     Everything is computed from the arguments: the communication model (what the
     robot knows of its peers and of the tasks) is the caller's, as for ``dec``.
@@ -382,7 +410,8 @@ def decide_plus(
     mid-mission states is almost always the exact one. The load costs a bound
     from below (far overloaded: dec's decision at once) and one from above (an
     open gate, the usual case with spare robots); only between them the sampled
-    nearest-neighbour search. At 100 x 1000 a decision costs about 1.1x dec's
+    nearest-neighbour search. The backward schedule is one sort of the open
+    deadlines and a few passes over them. At 100 x 1000 a decision costs about 1.1x dec's
     (``benchmarks/allocator.py``).
 
     References
@@ -395,6 +424,9 @@ def decide_plus(
        a hard-real-time environment", J. ACM 20(1), 1973.
     .. [4] C. D. Locke, "Best-effort decision making for real-time scheduling",
        PhD thesis, Carnegie Mellon University, 1986.
+    .. [5] S. K. Baruah, L. E. Rosier, R. R. Howell, "Algorithms and complexity
+       concerning the preemptive scheduling of periodic, real-time tasks on one
+       processor", Real-Time Systems 2(4), 1990.
     """
     p = params if params is not None else DEFAULT_PARAMS
     q = plus if plus is not None else DEFAULT_PLUS
@@ -408,10 +440,14 @@ def decide_plus(
         return decide(robot_id, robots, tasks, p, reuse=reuse)
     g = _settled_gate(robots, tasks, d0, now, q)
     if g is None:
-        load = _load(robots, tasks, d0, now, q)
+        between = _between(tasks, q)
+        load = _load(robots, tasks, d0, now, q, between=between)
         if load > q.fallback_load:
             return decide(robot_id, robots, tasks, p, reuse=reuse)
         g = _gate(load, q)
+    else:
+        # settled without the exact spacing: its bound will do for the schedule too
+        between = _between(tasks, q, upper=True)
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]
@@ -429,6 +465,17 @@ def decide_plus(
     if q.urgency > 0 and g > 1e-3:
         reach = np.minimum(finish, now + d0 / robots.speed[r] + p.service_time)
         boost = np.maximum(tasks.deadline - reach, 0.0)
+        if q.backward_schedule:
+            starts = latest_starts(
+                robots, tasks, d0, kits_per_sortie=_sortie_kits(robots, q), between_km=between
+            )
+            starts -= now
+            if starts.min() >= 0.0:
+                # the fleet can serve every open task in time: a task is as urgent
+                # as the work that must be done before it, and the load need not
+                # hold urgency back
+                np.minimum(boost, starts, out=boost)
+                g = 1.0
         boost *= -1.0 / q.urgency_scale
         np.exp(boost, out=boost)
         boost *= g * q.urgency
