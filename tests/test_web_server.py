@@ -87,7 +87,9 @@ def test_page_state_and_stream():
         assert _get(server, "/nothing")[0] == 404
         assert json.loads(_get(server, "/api/state")[2]) == {"waiting": True}
         server.attach(Counter())
-        got = _events(server, 0.8)
+        # A stream opened before the push thread's first build of the attached
+        # source begins with the idle state (seen once in CI, on a loaded machine).
+        got = [g for g in _events(server, 0.8) if "waiting" not in g]
         # >= 2 updates a second (a tick of 0.1 s: about 8 here), each a newer state.
         assert len(got) >= 4
         assert [g["n"] for g in got] == sorted({g["n"] for g in got})
