@@ -11,7 +11,8 @@ own match, or flies home. Only the weights differ from Eq. (1); see
 from __future__ import annotations
 
 import threading
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, fields, replace
+from numbers import Real
 
 import numpy as np
 from scipy.spatial import cKDTree
@@ -100,6 +101,20 @@ class PlusParams:
     backward_schedule: bool = True
 
     def __post_init__(self) -> None:
+        # options come from the command line as JSON values: a word where a number
+        # or a flag belongs must be named, not fail inside numpy
+        for f in fields(self):
+            v = getattr(self, f.name)
+            if f.name == "backward_schedule":
+                if not isinstance(v, (bool, np.bool_)):
+                    raise ValueError(
+                        f"PlusParams.backward_schedule is {v!r}; it must be true or false"
+                    )
+            elif not (
+                (v is None and f.default is None)
+                or (isinstance(v, Real) and not isinstance(v, bool))
+            ):
+                raise ValueError(f"PlusParams.{f.name} is {v!r}; it must be a number")
         names = ("urgency", "urgency_scale", "load_knee", "load_width", "hop", "alpha")
         for name in names:
             v = getattr(self, name)

@@ -167,6 +167,19 @@ def test_bad_option_is_a_one_line_error(capsys):
     assert main([*argv, "--method-option", "urgency=-1"]) == 2
     err = capsys.readouterr().err.strip()
     assert "\n" not in err and "PlusParams.urgency is -1" in err
+    # words where numbers or a flag belong are named, not failed on inside numpy
+    for option, says in (
+        ("urgency=abc", "PlusParams.urgency is 'abc'; it must be a number"),
+        ("top=abc", "PlusParams.top is 'abc'; it must be a number"),
+        ("alpha=null", "PlusParams.alpha is None; it must be a number"),
+        ("urgency=true", "PlusParams.urgency is True; it must be a number"),
+        ("backward_schedule=maybe", "PlusParams.backward_schedule is 'maybe'; it must be true"),
+    ):
+        assert main([*argv, "--method-option", option]) == 2
+        err = capsys.readouterr().err.strip()
+        assert "\n" not in err and says in err and "Traceback" not in err, err
+    assert main([*argv, "--method-option", "backward_schedule=false", "--json", "--no-routes"]) == 0
+    capsys.readouterr()
     assert main([*argv, "--json", "--no-routes"]) == 0
     assert json.loads(capsys.readouterr().out)["method"] == "dec-plus"
 
