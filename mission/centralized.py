@@ -61,6 +61,24 @@ def _flatten(routes: list[list[list[int]]], m: int) -> list[list[int]]:
     return out
 
 
+def _number(
+    method: str, name: str, value: Any, *, whole: bool = False, optional: bool = False
+) -> Any:
+    """An option given on the command line (a JSON value), checked to be a number
+    (or None when `optional`): float("abc") would say nothing of which option it was."""
+    if value is None and optional:
+        return None
+    kind = int if whole else float
+    if (
+        isinstance(value, bool)
+        or not isinstance(value, (int, float))
+        or (whole and value != int(value))
+    ):
+        what = "a whole number" if whole else "a number"
+        raise ValueError(f"{method}: {name} is {value!r}; it must be {what}")
+    return kind(value)
+
+
 class IlpMethod(Method):
     """The appendix ILP (Eqs. 2-9, deadlines as arrival-time constraints), HiGHS.
 
@@ -80,7 +98,9 @@ class IlpMethod(Method):
     def __init__(
         self, *, time_limit: float = 600.0, mip_gap: float | None = None, tours: int | None = None
     ) -> None:
-        self.time_limit, self.mip_gap, self.tours = float(time_limit), mip_gap, tours
+        self.time_limit = _number("ilp", "time_limit", time_limit)
+        self.mip_gap = _number("ilp", "mip_gap", mip_gap, optional=True)
+        self.tours = _number("ilp", "tours", tours, whole=True, optional=True)
 
     def plan(self, scenario: Scenario) -> Plan:
         res = solve_ilp(
@@ -114,7 +134,7 @@ class VrpMethod(Method):
     centralized: ClassVar[bool] = True
 
     def __init__(self, *, time_limit: float = 60.0) -> None:
-        self.time_limit = float(time_limit)
+        self.time_limit = _number("vrp", "time_limit", time_limit)
 
     def plan(self, scenario: Scenario) -> Plan:
         from .vrp import plan_vrp  # OR-Tools loads only when asked for

@@ -76,3 +76,22 @@ def test_cli_runs_ilp_and_refuses_unknown_options(capsys):
         == 2
     )
     assert "bogus" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("method", "option", "says"),
+    [
+        ("vrp", "time_limit=abc", "vrp: time_limit is 'abc'; it must be a number"),
+        ("vrp", "time_limit=null", "vrp: time_limit is None; it must be a number"),
+        ("ilp", "time_limit=true", "ilp: time_limit is True; it must be a number"),
+        ("ilp", "mip_gap=x", "ilp: mip_gap is 'x'; it must be a number"),
+        ("ilp", "tours=1.5", "ilp: tours is 1.5; it must be a whole number"),
+    ],
+)
+def test_a_planner_option_that_is_not_a_number_is_named(capsys, method, option, says):
+    # float('abc') said "could not convert string to float", and a null time limit
+    # ended the vrp in a traceback
+    argv = ["simulate", "--generate", "8", "--robots", "2", "--method", method]
+    assert main([*argv, "--method-option", option]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and says in err and "Traceback" not in err, err
