@@ -25,7 +25,12 @@ Prints one JSON object (every row, per-set summaries, and the versions of Python
 numpy and scipy and the commit it ran on: results move with them) and writes it with
 a Markdown table to ``--out`` (default benchmarks/results/quality.{json,md}).
 
-    python benchmarks/quality.py [--vrp-time-limit 60] [--quick] [--cases n1000,villages] [--routes]
+The defaults make the committed table again, vrp from its cache, in about a minute
+(10 s per case; 65 cases planned afresh take 11 minutes). The committed 60 s table of
+the flood sets: ``--vrp-time-limit 60 --cases n1000,n350,n150 --out
+benchmarks/results/flood_vrp60``.
+
+    python benchmarks/quality.py [--vrp-time-limit 10] [--quick] [--cases n1000,villages] [--routes]
 """
 
 from __future__ import annotations
@@ -92,8 +97,11 @@ def scenario(case: dict) -> Scenario:
 
 
 def vrp_key(sc: Scenario, m: int, limit: float) -> str:
-    """What a vrp result depends on: the tasks, depot, fleet, robots, time limit and code."""
-    import mission.centralized
+    """What a vrp result depends on: the tasks, depot, fleet, robots, time limit and the
+    code that plans (the planner, the routing problem it is given and the plan made of
+    its routes; not the rest of mission.centralized, whose option checks changed no
+    plan and would have planned all 74 cached cases again)."""
+    import mission.centralized as c
     import mission.vrp
 
     h = hashlib.sha256()
@@ -101,7 +109,8 @@ def vrp_key(sc: Scenario, m: int, limit: float) -> str:
         h.update(np.ascontiguousarray(a, dtype=float).tobytes())
     h.update(repr((sc.fleet, m, sc.horizon, sc.params, float(limit))).encode())
     h.update(inspect.getsource(mission.vrp).encode())
-    h.update(inspect.getsource(mission.centralized).encode())
+    for part in (c.routing_instance, c._flatten, c.VrpMethod.plan):
+        h.update(inspect.getsource(part).encode())
     return h.hexdigest()[:24]
 
 
@@ -273,9 +282,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument(
         "--vrp-time-limit",
         type=_positive,
-        default=60.0,
+        default=10.0,
         metavar="S",
-        help="seconds of OR-Tools search per case (default: 60)",
+        help="seconds of OR-Tools search per case (default: 10, the committed table's)",
     )
     ap.add_argument(
         "--quick",
