@@ -295,15 +295,23 @@ def _gate(load: float, q: PlusParams) -> float:
 
 
 def _settled_gate(
-    robots: Robots, tasks: Tasks, d0: np.ndarray, now: float, q: PlusParams
+    robots: Robots,
+    tasks: Tasks,
+    d0: np.ndarray,
+    now: float,
+    q: PlusParams,
+    upper: float | None = None,
 ) -> float | None:
     """1 when even the load's bound from above (:func:`_spacing` with `upper`) is
     `GATE_OPEN` widths under the knee, where the gate is 1 within 0.7 %; None when
     the exact load is needed. Mid-mission with spare robots, the usual case, this
-    spares the decision the nearest-neighbour search."""
+    spares the decision the nearest-neighbour search. `upper`: the flight between
+    victims on that bound, when the caller has it."""
     if q.km_per_kit is not None:
         return None
-    high = _load(robots, tasks, d0, now, q, between=_between(tasks, q, upper=True))
+    if upper is None:
+        upper = _between(tasks, q, upper=True)
+    high = _load(robots, tasks, d0, now, q, between=upper)
     return 1.0 if high <= q.load_knee - GATE_OPEN * q.load_width else None
 
 
@@ -453,16 +461,16 @@ def decide_plus(
     # without the spacing's nearest-neighbour search
     if _load(robots, tasks, d0, now, q, between=0.0) > q.fallback_load:
         return decide(robot_id, robots, tasks, p, reuse=reuse)
-    g = _settled_gate(robots, tasks, d0, now, q)
+    # the flight between victims on the spacing's bound from above, which settles an
+    # open gate without the exact spacing and then serves the backward schedule too
+    between = None if q.km_per_kit is not None else _between(tasks, q, upper=True)
+    g = _settled_gate(robots, tasks, d0, now, q, between)
     if g is None:
         between = _between(tasks, q)
         load = _load(robots, tasks, d0, now, q, between=between)
         if load > q.fallback_load:
             return decide(robot_id, robots, tasks, p, reuse=reuse)
         g = _gate(load, q)
-    else:
-        # settled without the exact spacing: its bound will do for the schedule too
-        between = _between(tasks, q, upper=True)
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]

@@ -74,7 +74,6 @@ def latest_starts(
     dl = tasks.deadline[order]
     pace = float(robots.speed.mean()) * len(robots)
     work = (2.0 * depot_km[order] / kits_per_sortie + between_km) / pace
-    # after[k]: the work of the tasks after k in deadline order
     # from_k[k]: the work of task k and every task after it in deadline order, so
     # S_k = min_{j >= k} (dl_j + from_k[j + 1]) - from_k[k]
     from_k = np.append(np.cumsum(work[::-1])[::-1], 0.0)

@@ -7,6 +7,7 @@ limit on its own clock, so completion is measured exactly as for Dec-MRTA.
 
 from __future__ import annotations
 
+from numbers import Real
 from typing import Any, ClassVar
 
 import numpy as np
@@ -69,11 +70,7 @@ def _number(
     if value is None and optional:
         return None
     kind = int if whole else float
-    if (
-        isinstance(value, bool)
-        or not isinstance(value, (int, float))
-        or (whole and value != int(value))
-    ):
+    if isinstance(value, bool) or not isinstance(value, Real) or (whole and value != int(value)):
         what = "a whole number" if whole else "a number"
         raise ValueError(f"{method}: {name} is {value!r}; it must be {what}")
     return kind(value)
