@@ -278,3 +278,24 @@ def test_a_start_gives_up_once_the_vehicle_is_lost():
             vehicle.start_mission(arm_timeout=20)
         assert time.monotonic() - t0 < 1.5 + 2.5  # lost, then at most one copy and one ask
         assert not swarm.state(1).armed
+
+
+def test_an_upload_gives_up_once_the_vehicle_is_lost():
+    # A vehicle silent before it answers the MISSION_COUNT: the handshake's re-send
+    # budget is 16.5 s (11 x 1.5 s), in which the agent did not see its vehicle lost
+    # (a demo test at speedup 500 saw the loss 74 mission minutes late and skipped
+    # the hold of its task).
+    from uav_bridge.mission_protocol import MissionTimeoutError
+
+    lat, lon = DEFAULT_HOME
+    mission = build_mission([(lat + 0.0009, lon)], autopilot="px4", depot=DEFAULT_HOME)
+    with (
+        Swarm(n=1, autopilot="px4", speedup=20, seed=3) as swarm,
+        Connection([url for _, url in swarm.endpoints], lost_timeout=1.5) as conn,
+    ):
+        vehicle = conn.wait_vehicle(1, timeout=20)
+        swarm.vehicle(1).go_silent()
+        t0 = time.monotonic()
+        with pytest.raises(MissionTimeoutError, match=r"given up .*: the link is lost"):
+            vehicle.upload_mission(mission)
+        assert time.monotonic() - t0 < 1.5 + 2.0  # lost, then at most one re-send

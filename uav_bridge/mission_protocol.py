@@ -309,11 +309,18 @@ class Transfer:
         return self._sent_at + self.wait_s
 
 
-def run_transfer(transfer: Transfer, attach: Callable[[Transfer | None], None]):
+def run_transfer(
+    transfer: Transfer,
+    attach: Callable[[Transfer | None], None],
+    gone: Callable[[], str | None] | None = None,
+):
     """Run `transfer` to its end on the calling thread; return its result.
 
     `attach` installs the transfer as the receiver of the vehicle's mission
-    messages (and removes it with ``None`` at the end).
+    messages (and removes it with ``None`` at the end). `gone`, asked at each
+    timeout, says why the vehicle is gone (its link lost), or None: a transfer to a
+    vehicle gone silent then ends at once instead of after its whole re-send
+    budget (a MISSION_COUNT's is 16.5 s), in which its caller could not see it lost.
 
     Raises
     ------
@@ -331,7 +338,21 @@ def run_transfer(transfer: Transfer, attach: Callable[[Transfer | None], None]):
         while not transfer.done.wait(max(0.0, transfer.due - time.perf_counter())):
             with transfer.lock:
                 if not transfer.done.is_set() and time.perf_counter() >= transfer.due:
-                    transfer.on_timeout()
+                    # the vehicle lost, and this transfer without an answer for a
+                    # handshake's timeout too: at 30 % loss a run of lost HEARTBEATs
+                    # alone is no reason to drop an upload that is getting answers
+                    quiet = time.perf_counter() - transfer._progress_at >= transfer.timeout
+                    why = gone() if gone is not None and quiet else None
+                    if why is not None:
+                        transfer.fail(
+                            MissionTimeoutError(
+                                f"vehicle {transfer.peer.sysid}: mission {transfer.operation} "
+                                f"given up after {transfer.resends} re-sends: {why}"
+                            )
+                        )
+                        transfer.cancel()
+                    else:
+                        transfer.on_timeout()
     finally:
         attach(None)
     if transfer.error is not None:

@@ -244,6 +244,14 @@ class Vehicle(CommandsMixin):
         """No HEARTBEAT for longer than the connection's ``lost_timeout``."""
         return self.tracker.snapshot().lost
 
+    def _gone(self) -> str | None:
+        """Why a transfer to this vehicle should stop waiting: it was heard, then went
+        silent for longer than the lost timeout (None: not gone)."""
+        t = self.tracker.snapshot()
+        if t.lost and t.last_heartbeat > 0:
+            return f"the link is lost (no HEARTBEAT for {t.heartbeat_age_s:.1f} s)"
+        return None
+
     @property
     def range_model(self) -> RangeModel:
         return self.tracker.range_model
@@ -329,7 +337,7 @@ class Vehicle(CommandsMixin):
                 self.filter.uploading(len(items))
             upload = Upload(self, items, progress=progress, **kw)
             try:
-                resends = run_transfer(upload, self._attach)
+                resends = run_transfer(upload, self._attach, self._gone)
             except MissionTimeoutError:
                 # Only the final ACK went missing: the read-back settles it.
                 if not (verify and upload.all_sent):
@@ -380,7 +388,7 @@ class Vehicle(CommandsMixin):
                 time.sleep(VERIFY_PAUSE_S)
             download = Download(self, **kw)
             try:
-                got = run_transfer(download, self._attach)
+                got = run_transfer(download, self._attach, self._gone)
             except MissionGenericError:
                 if attempt + 1 == VERIFY_READS:
                     raise
@@ -404,7 +412,7 @@ class Vehicle(CommandsMixin):
         """Read the vehicle's mission (see :meth:`upload_mission` for the options)."""
         kw = self._transfer_kw(retries, timeout, item_timeout, mission_type)
         with self._transfer_lock:
-            return run_transfer(Download(self, progress=progress, **kw), self._attach)
+            return run_transfer(Download(self, progress=progress, **kw), self._attach, self._gone)
 
     def clear_mission(
         self,
@@ -416,12 +424,13 @@ class Vehicle(CommandsMixin):
         """Delete the vehicle's mission (MISSION_CLEAR_ALL)."""
         kw = self._transfer_kw(retries, timeout, ITEM_TIMEOUT_S, mission_type)
         with self._transfer_lock:
-            run_transfer(Clear(self, **kw), self._attach)
+            run_transfer(Clear(self, **kw), self._attach, self._gone)
             self.tracker.reset_mission(0)
             self.filter.mission_count = None  # nothing to report on
             self._last_reached = None
 
     # ------------------------------------------------------------------ commands
+
 
 # Re-exported for callers that catch everything a mission operation can raise.
 VehicleError = (MissionError, CommandError, TimeoutError)
