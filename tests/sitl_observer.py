@@ -34,6 +34,7 @@ class Observer:
     position: tuple[float, float, float] | None = None
     max_rel_alt_m: float = 0.0
     armed: bool = False  # by the autopilot's heartbeat
+    mode: int | None = None  # the heartbeat's custom_mode (ArduCopter: 3 AUTO, 4 GUIDED)
     track: list[tuple[float, float, float]] = field(default_factory=list)
 
     def __post_init__(self) -> None:
@@ -71,6 +72,7 @@ class Observer:
                 self.track.append(self.position)
             elif kind == "HEARTBEAT" and msg.get_srcComponent() == 1:
                 self.armed = bool(msg.base_mode & mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+                self.mode = msg.custom_mode
             elif kind == "STATUSTEXT":
                 text = msg.text.rstrip("\x00") if isinstance(msg.text, str) else msg.text.decode()
                 self.texts.append(text)

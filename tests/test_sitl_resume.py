@@ -35,6 +35,25 @@ def _run(*argv: str) -> subprocess.Popen:
     )
 
 
+def _killable(journal, resumed: str) -> bool:
+    """A delivery is booked; for `after_landing`, no take-over is under way either.
+
+    A take-over diverts an ArduCopter to GUIDED before it uploads
+    (``uav_bridge.takeover``), journalled as ``mission_uploading`` just before: a run
+    killed in between leaves the vehicle hovering in GUIDED, where it stays until a
+    ground station comes back. That is the in_flight case's to resume; this one
+    waits for vehicles that land by themselves.
+    """
+    if not any(journal.of_kind("delivered")):
+        return False
+    if resumed != "after_landing":
+        return True
+    last: dict[int, str] = {}
+    for e in journal.of_kind("mission_uploading", "mission_uploaded"):
+        last[e.vehicle] = e.kind
+    return "mission_uploading" not in last.values()
+
+
 @pytest.mark.parametrize("resumed", ["in_flight", "after_landing"])
 def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_once(
     tmp_path, resumed
@@ -61,7 +80,7 @@ def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_o
             while time.monotonic() < deadline and first.poll() is None:
                 time.sleep(0.3)
                 try:
-                    if journal.exists() and any(read_journal(journal).of_kind("delivered")):
+                    if journal.exists() and _killable(read_journal(journal), resumed):
                         break
                 except JournalError:
                     pass  # the run is creating it this instant
@@ -71,7 +90,8 @@ def test_arducopter_run_killed_after_a_delivery_resumes_and_serves_each_victim_o
             if resumed == "after_landing":
                 deadline = time.monotonic() + 120
                 while any(o.armed for o in observers):
-                    assert time.monotonic() < deadline, [o.texts[-5:] for o in observers]
+                    modes = [(o.mode, o.texts[-5:]) for o in observers]
+                    assert time.monotonic() < deadline, modes
                     time.sleep(0.2)
             second = _run(*common, "--resume", str(journal), "--json")
             out, err = second.communicate(timeout=360)
