@@ -13,6 +13,7 @@ import threading
 import time
 
 import pytest
+from pymavlink import mavutil
 
 from sim_stub import DEFAULT_HOME, Swarm
 from uav_bridge.connection import Connection
@@ -280,11 +281,12 @@ def test_a_start_gives_up_once_the_vehicle_is_lost():
         assert not swarm.state(1).armed
 
 
-def test_an_upload_gives_up_once_the_vehicle_is_lost():
-    # A vehicle silent before it answers the MISSION_COUNT: the handshake's re-send
-    # budget is 16.5 s (11 x 1.5 s), in which the agent did not see its vehicle lost
-    # (a demo test at speedup 500 saw the loss 74 mission minutes late and skipped
-    # the hold of its task).
+@pytest.mark.parametrize("exchange", ["upload", "command"])
+def test_an_exchange_gives_up_once_the_vehicle_is_lost(exchange):
+    # A vehicle silent before it answers: an upload's MISSION_COUNT has a re-send
+    # budget of 16.5 s (11 x 1.5 s), a command's 11 s, in which the agent did not see
+    # its vehicle lost (a demo test at speedup 500 saw the loss 74 mission minutes
+    # late and skipped the hold of its task).
     from uav_bridge.mission_protocol import MissionTimeoutError
 
     lat, lon = DEFAULT_HOME
@@ -296,6 +298,12 @@ def test_an_upload_gives_up_once_the_vehicle_is_lost():
         vehicle = conn.wait_vehicle(1, timeout=20)
         swarm.vehicle(1).go_silent()
         t0 = time.monotonic()
-        with pytest.raises(MissionTimeoutError, match=r"given up .*: the link is lost"):
-            vehicle.upload_mission(mission)
+        if exchange == "upload":
+            with pytest.raises(MissionTimeoutError, match=r"given up .*: the link is lost"):
+                vehicle.upload_mission(mission)
+        else:
+            lost = r"ARM_DISARM after \d retries: the link is lost"
+            with pytest.raises(TimeoutError, match=lost):
+                vehicle.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert time.monotonic() - t0 < 1.5 + 2.0  # lost, then at most one re-send
+        assert not swarm.state(1).armed

@@ -130,6 +130,15 @@ class CommandsMixin:
                             f"vehicle {self.sysid}: {command_name(command)} IN_PROGRESS, "
                             f"but no final COMMAND_ACK within {progress_timeout:g} s"
                         )
+                    why = self._gone()
+                    if why is not None:
+                        # the whole budget (11 s) held the agent of a silent vehicle,
+                        # in which it did not see it lost (as a transfer's, and a
+                        # start's: mission_protocol.run_transfer, _start_once)
+                        raise TimeoutError(
+                            f"vehicle {self.sysid}: no COMMAND_ACK for {command_name(command)} "
+                            f"after {confirmation} retries: {why}"
+                        )
                 else:
                     raise TimeoutError(
                         f"vehicle {self.sysid}: no COMMAND_ACK for {command_name(command)} "
