@@ -135,6 +135,7 @@ class Vehicle(CommandsMixin):
         self._command_lock = threading.Lock()
         self.rtt = RttEstimator()
         self._seen_types: set[str] = set()
+        self._heard_at: float | None = None  # monotonic time of its last message
         self.last_insane: str | None = None
         #: What :meth:`upload_mission` lets go (see :mod:`uav_bridge.mission_check`);
         #: None sends anything (for tests of a vehicle's own refusals).
@@ -163,6 +164,7 @@ class Vehicle(CommandsMixin):
             return
         kind = msg.get_type()
         self._seen_types.add(kind)
+        self._heard_at = time.monotonic()
         self.tracker.update(msg)
         transfer = self._transfer
         if transfer is not None:
@@ -245,11 +247,19 @@ class Vehicle(CommandsMixin):
         return self.tracker.snapshot().lost
 
     def _gone(self) -> str | None:
-        """Why a transfer to this vehicle should stop waiting: it was heard, then went
-        silent for longer than the lost timeout (None: not gone)."""
-        t = self.tracker.snapshot()
-        if t.lost and t.last_heartbeat > 0:
-            return f"the link is lost (no HEARTBEAT for {t.heartbeat_age_s:.1f} s)"
+        """Why an exchange with this vehicle should stop waiting: it was heard, then
+        sent nothing at all for longer than the lost timeout (None: not gone).
+
+        Nothing at all, not only no HEARTBEAT: at 30 % loss each way 3 s without a
+        HEARTBEAT happens in a long run of uploads (seen in CI), while the position
+        and status streams still come several times a second.
+        """
+        heard = self._heard_at
+        if heard is None:
+            return None
+        quiet = time.monotonic() - heard
+        if quiet > self.tracker.lost_timeout:
+            return f"the link is lost (nothing heard for {quiet:.1f} s)"
         return None
 
     @property
