@@ -338,9 +338,9 @@ def run_transfer(
         while not transfer.done.wait(max(0.0, transfer.due - time.perf_counter())):
             with transfer.lock:
                 if not transfer.done.is_set() and time.perf_counter() >= transfer.due:
-                    # the vehicle lost, and this transfer without an answer for a
-                    # handshake's timeout too: at 30 % loss a run of lost HEARTBEATs
-                    # alone is no reason to drop an upload that is getting answers
+                    # given up only when the vehicle is gone (Vehicle._gone: nothing
+                    # heard from it) and this transfer has had no answer for a
+                    # handshake's timeout either
                     quiet = time.perf_counter() - transfer._progress_at >= transfer.timeout
                     why = gone() if gone is not None and quiet else None
                     if why is not None:
