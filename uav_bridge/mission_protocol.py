@@ -291,7 +291,7 @@ class Transfer:
     def on_timeout(self) -> None:
         """Nothing came within :attr:`wait_s`: re-send, or give up once both the
         re-sends and the time budget (:attr:`budget_s`) are spent."""
-        spent = time.perf_counter() - self._progress_at
+        spent = self.quiet_s
         if self.retries_left <= 0 and (self.retries == 0 or spent >= self.budget_s - 1e-3):
             self.fail(self.timeout_error())
             self.cancel()
@@ -302,6 +302,11 @@ class Transfer:
         self.wait_s = self._wait()
         self._sent_at = time.perf_counter()
         self.peer.send(self._last)
+
+    @property
+    def quiet_s(self) -> float:
+        """Seconds since the transfer last made progress (an answer that moved it on)."""
+        return time.perf_counter() - self._progress_at
 
     @property
     def due(self) -> float:
@@ -341,7 +346,7 @@ def run_transfer(
                     # given up only when the vehicle is gone (Vehicle._gone: nothing
                     # heard from it) and this transfer has had no answer for a
                     # handshake's timeout either
-                    quiet = time.perf_counter() - transfer._progress_at >= transfer.timeout
+                    quiet = transfer.quiet_s >= transfer.timeout
                     why = gone() if gone is not None and quiet else None
                     if why is not None:
                         transfer.fail(
