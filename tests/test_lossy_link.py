@@ -9,6 +9,7 @@ vehicles at once, each from its own thread, as the live loop uploads.
 from __future__ import annotations
 
 import contextlib
+import socket
 import threading
 import time
 
@@ -307,3 +308,97 @@ def test_an_exchange_gives_up_once_the_vehicle_is_lost(exchange):
                 vehicle.command(mavutil.mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1)
         assert time.monotonic() - t0 < 1.5 + 2.0  # lost, then at most one re-send
         assert not swarm.state(1).armed
+
+
+class _Sieve:
+    """A UDP relay between one stub vehicle and the bridge that drops each datagram
+    from the vehicle holding a message for which `drop` is true. The stub sends to
+    `port` (the bridge's ``udpin`` port, which the relay takes); the bridge listens
+    on :attr:`url`. Counts the MISSION_STARTs that reach the vehicle."""
+
+    def __init__(self, port: int, drop) -> None:
+        self.drop, self.starts, self._stub = drop, 0, None
+        self._back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._back.bind(("127.0.0.1", port))
+        self._front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self._front.bind(("127.0.0.1", 0))
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as free:
+            free.bind(("127.0.0.1", 0))
+            self._bridge = free.getsockname()
+        self.url = f"udpin:127.0.0.1:{self._bridge[1]}"
+        self._stop = threading.Event()
+        self._threads = [
+            threading.Thread(target=self._pipe, args=(self._back, True), daemon=True),
+            threading.Thread(target=self._pipe, args=(self._front, False), daemon=True),
+        ]
+        for t in self._threads:
+            t.start()
+
+    def _pipe(self, sock: socket.socket, from_vehicle: bool) -> None:
+        parser = mavutil.mavlink.MAVLink(None)
+        parser.robust_parsing = True
+        sock.settimeout(0.1)
+        while not self._stop.is_set():
+            try:
+                data, addr = sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            except OSError:
+                return
+            msgs = parser.parse_buffer(data) or []
+            with contextlib.suppress(OSError):
+                if from_vehicle:
+                    self._stub = addr
+                    if not any(self.drop(m) for m in msgs):
+                        self._front.sendto(data, self._bridge)
+                elif self._stub is not None:
+                    self.starts += sum(
+                        m.get_type() == "COMMAND_LONG"
+                        and m.command == mavutil.mavlink.MAV_CMD_MISSION_START
+                        for m in msgs
+                    )
+                    self._back.sendto(data, self._stub)
+
+    def close(self) -> None:
+        self._stop.set()
+        for t in self._threads:
+            t.join(timeout=2)
+        self._back.close()
+        self._front.close()
+
+
+def test_a_start_whose_ack_is_lost_is_kept_while_the_vehicle_talks_without_heartbeats():
+    # At 30 % loss each way HEARTBEATs (1 Hz) can all be lost for the lost timeout while
+    # the position and status streams still come. A start whose ACK was lost was then
+    # given up, "no HEARTBEAT since: the link is lost", though the vehicle flew it (as
+    # an exchange's was before Vehicle._gone).
+    mission_start = mavutil.mavlink.MAV_CMD_MISSION_START
+    cut = {"heartbeats": False, "acks": 0}
+
+    def drop(msg) -> bool:
+        if msg.get_type() == "HEARTBEAT":
+            return cut["heartbeats"]
+        if msg.get_type() == "COMMAND_ACK" and msg.command == mission_start:
+            cut["acks"] += 1
+            return cut["acks"] == 1
+        return False
+
+    lat, lon = DEFAULT_HOME
+    with Swarm(n=1, autopilot="px4", speedup=20, seed=3) as swarm:
+        sieve = _Sieve(swarm.ports[1], drop)
+        try:
+            with Connection([sieve.url], lost_timeout=1.5) as conn:
+                vehicle = conn.wait_vehicle(1, timeout=20)
+                vehicle.upload_mission(
+                    build_mission([(lat + 0.0009, lon)], autopilot="px4", depot=DEFAULT_HOME)
+                )
+                cut["heartbeats"] = True
+                deadline = time.monotonic() + 5.0
+                while not vehicle.lost and time.monotonic() < deadline:
+                    time.sleep(0.1)
+                assert vehicle.lost  # by its HEARTBEATs, while its streams still come
+                vehicle.start_mission(arm_timeout=20)
+                assert swarm.state(1).armed
+                assert cut["acks"] == 1 and sieve.starts == 1  # the one ACK lost, no second start
+        finally:
+            sieve.close()

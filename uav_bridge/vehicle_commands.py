@@ -303,10 +303,13 @@ class CommandsMixin:
                 return
             except TimeoutError as exc:
                 error = exc
-            if self.lost:
+            why = self._gone()
+            if why is not None:
                 # Silent (a link lost right after the upload): eleven more copies and
-                # asks took 22 s, in which its agent did not see it lost.
-                raise self._start_unknown() from error
+                # asks took 22 s, in which its agent did not see it lost. Silent, not
+                # only without HEARTBEATs, which a lossy link that still answers can
+                # miss for the lost timeout (as an exchange's, Vehicle._gone).
+                raise self._start_unknown(f"since: {why}") from error
             waited = time.monotonic()  # the copy has had time to arrive and be acted on
             if self.tracker.current_reports == heard:
                 ask_mission_current(self, START_ASK_PERIOD_S, START_ASK_TIMEOUT_S)
@@ -336,12 +339,13 @@ class CommandsMixin:
                 return True
             if t.last_heartbeat > after:
                 return t.mode in ("MISSION", "AUTO")
-            if self.lost:
-                raise self._start_unknown()
+            why = self._gone()
+            if why is not None:
+                raise self._start_unknown(f"since: {why}")
             time.sleep(0.01)
         raise self._start_unknown(f"within {START_MODE_TIMEOUT_S:g} s to tell whether it started")
 
-    def _start_unknown(self, why: str = "since: the link is lost") -> TimeoutError:
+    def _start_unknown(self, why: str) -> TimeoutError:
         """A MISSION_START neither acknowledged nor shown by a HEARTBEAT `why`."""
         return TimeoutError(
             f"vehicle {self.sysid}: MAV_CMD_MISSION_START not acknowledged, and no HEARTBEAT {why}"
