@@ -8,6 +8,8 @@ way, COMMAND_ACK results, telemetry values.
 
 from __future__ import annotations
 
+import itertools
+import os
 import random
 import socket
 import threading
@@ -15,11 +17,28 @@ import time
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+# Ports below Linux's ephemeral range (32768-60999) and above the fixed ones of PX4
+# SITL and the bridge (14540+, 18570+, 20580+, 24570+), 900 per xdist worker: a test
+# leaves its port free between two binds (a module's vehicle, an ``mrta`` command
+# per test), and an ephemeral one was taken meanwhile by a socket bound to port 0
+# elsewhere ("connection 'udpin:127.0.0.1:39551': Address already in use", seen in
+# CI with four workers).
+_WORKER = int(os.environ.get("PYTEST_XDIST_WORKER", "gw0").removeprefix("gw") or 0) % 8
+_PORTS = itertools.cycle(range(25_000 + 900 * _WORKER, 25_900 + 900 * _WORKER))
+
 
 def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A UDP port on loopback that is free now, which no other test worker picks
+    and no socket bound to port 0 is given."""
+    for _ in range(900):
+        port = next(_PORTS)
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            try:
+                s.bind(("127.0.0.1", port))
+            except OSError:
+                continue
+            return port
+    raise RuntimeError(f"no free UDP port among this test worker's 900 from {port}")
 
 
 class ScriptedVehicle:
