@@ -26,6 +26,7 @@ import pytest
 from mission.geodesy import LocalFrame
 from sim_stub import Swarm, VehicleConfig
 from tests.sitl_observer import metres
+from uav_bridge import live_process
 from uav_bridge.cli import main
 from uav_bridge.peers import ACTIVE, LOST, PeerView, TaskNotice
 
@@ -37,9 +38,8 @@ FAST = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
 
 
 def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    # as `mrta run --agents process` picks its agents' ports: below the ephemeral range
+    return live_process._free_port()
 
 
 def until(cond, timeout: float) -> bool:
@@ -430,3 +430,39 @@ def test_a_partition_healed_in_flight_leaves_one_vehicle_on_the_task(tmp_path):
     assert yields >= 1  # the conflict, counted
     assert delivered == [1]  # resolved: one kit, not two
     assert all(d["live"]["duplicates"] == [] for d in docs)
+
+
+def test_an_agent_that_cannot_join_ends_the_run_at_once_naming_why(tmp_path, monkeypatch, capsys):
+    # The start waits for every agent: agent 1, whose listen port another socket held
+    # (seen in CI), exited at once, and the run waited 170 s for a start that never
+    # came, printing mission minute 0.0, and ended "no vehicles", saying nothing of it.
+    tasks = _csv(tmp_path / "t.csv", [(1, 1.0, 0.0, 80), (2, -1.0, 0.5, 80)])
+    holder = socket.create_server(("127.0.0.1", 0))
+    real = live_process._free_port
+    ports = iter([real(), holder.getsockname()[1]])  # the ground's, then agent 1's
+    monkeypatch.setattr(live_process, "_free_port", lambda: next(ports, None) or real())
+    with holder, Swarm(2, speedup=300, home=DEPOT, config=FAST) as swarm:
+        argv = ["run", "--tasks", str(tasks), "--depot", f"{DEPOT[0]},{DEPOT[1]}", "--quiet"]
+        argv += ["--speedup", "300", "--timeout", "60", "--agents", "process", "--no-journal"]
+        for _, u in swarm.endpoints:
+            argv += ["--connect", u]
+        t0 = time.monotonic()
+        assert main(argv) == 2
+        assert time.monotonic() - t0 < 30  # the other agent stopped, or killed after 10 s
+        assert not any(s.armed for s in swarm.states())
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert re.fullmatch(
+        r"mrta run: error: agent 1 \(--connect udpin:127\.0\.0\.1:\d+\) exited before the "
+        r"mission start \(exit 2\): mrta agent: error: Zenoh session not opened: .*"
+        r"Address already in use.*",
+        err[0],
+    ), err
+
+
+def test_agents_listen_below_the_ephemeral_range():
+    low = live_process._ephemeral_low()
+    if low is None:
+        pytest.skip("no /proc/sys/net/ipv4/ip_local_port_range here")
+    ports = [live_process._free_port() for _ in range(20)]
+    assert all(low - 8_000 <= p < low for p in ports) and len(set(ports)) == 20

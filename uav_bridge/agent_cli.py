@@ -103,11 +103,14 @@ def open_bus(args, agent: int | None):
     return bus
 
 
-def _await_start(bus, seconds: float) -> None:
+def _await_start(bus, seconds: float, stop: threading.Event | None = None) -> None:
     """Wait for a peer to tell the swarm's mission start (``mrta run --agents process``
-    starts the clock once every agent has its vehicle and its session up)."""
+    starts the clock once every agent has its vehicle and its session up), or for
+    `stop` (SIGTERM: the run gave up on the start, a peer could not join)."""
     end = time.monotonic() + seconds
     while bus.mission_start is None:
+        if stop is not None and stop.is_set():
+            raise InterruptedError("stopped before the mission start: nothing flown")
         if time.monotonic() > end:
             raise TimeoutError(f"no mission start from the peers within {seconds:g} s")
         bus.catch_up(0.3)
@@ -225,7 +228,7 @@ def _cmd_agent(args: argparse.Namespace) -> int:
                 )  # fmt: skip
         with open_bus(args, int(vehicles[0].sysid)) as bus:
             if args.mission_start is None and args.await_start:
-                _await_start(bus, args.await_start)
+                _await_start(bus, args.await_start, stop)
             start = args.mission_start or bus.mission_start or time.time()
             if bus.speedup is not None and abs(bus.speedup - args.speedup) > 1e-9:
                 raise ValueError(

@@ -69,10 +69,48 @@ _PASSED = (
 )
 
 
+def _ephemeral_low() -> int | None:
+    """The first port of the kernel's ephemeral range (Linux), or None."""
+    try:
+        return int(Path("/proc/sys/net/ipv4/ip_local_port_range").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+
+
+_next_port = [0]
+
+
 def _free_port() -> int:
+    """A TCP port on loopback for an agent to listen on, free now.
+
+    Below the kernel's ephemeral range where there is one: a port from that range,
+    left free between this choice and the agent's listen (a second or so, while
+    the process starts), can be given meanwhile to any socket that connects out
+    (seen in CI: "Can not create a new TCP listener ... Address already in use").
+    """
+    low = _ephemeral_low()
+    if low is not None and low > 12_000:
+        span = 8_000  # (pid-spread, so that two runs on one machine seldom probe alike)
+        for _ in range(200):
+            _next_port[0] = (_next_port[0] or os.getpid() * 7919) + 1
+            port = low - span + _next_port[0] % span
+            with socket.socket() as s:
+                try:
+                    s.bind(("127.0.0.1", port))
+                except OSError:
+                    continue
+                return port
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
+
+
+def _agent_failed(k: int, url: str, proc: subprocess.Popen, err: bytes) -> OSError:
+    last = err.decode(errors="replace").strip().splitlines()[-1:] or ["(nothing on stderr)"]
+    return OSError(
+        f"agent {k + 1} (--connect {url}) exited before the mission start "
+        f"(exit {proc.returncode}): {last[0]}"
+    )
 
 
 def agent_journals(args, count: int) -> list[Path | None]:
@@ -187,12 +225,22 @@ def run_agent_processes(
             )
         outs: list[tuple[bytes, bytes]] = [(b"", b"")] * len(procs)
         interrupted = False
+        early: int | None = None
         try:
             next_progress = 0.0
             while any(p.poll() is None for p in procs):
                 time.sleep(0.05)
-                if bus.mission_start is None and len(bus.alive()) >= len(procs):
-                    bus.mission_start = time.time()
+                if bus.mission_start is None:
+                    # The start waits for every agent: one that has exited would hold
+                    # the others until their --await-start (160 s) ran out, silently.
+                    early = next((k for k, p in enumerate(procs) if p.poll() is not None), None)
+                    if early is not None:
+                        for p in procs:
+                            if p.poll() is None:
+                                p.send_signal(signal.SIGTERM)
+                        break
+                    if len(bus.alive()) >= len(procs):
+                        bus.mission_start = time.time()
                 if progress is not None and time.perf_counter() >= next_progress:
                     progress(_snapshot(ground, scenario, now_min()))
                     next_progress = time.perf_counter() + progress_s
@@ -202,8 +250,14 @@ def run_agent_processes(
                 if p.poll() is None:
                     p.send_signal(signal.SIGTERM)
         for k, p in enumerate(procs):
-            outs[k] = p.communicate()
+            try:
+                outs[k] = p.communicate(timeout=None if early is None else 10.0)
+            except subprocess.TimeoutExpired:  # still awaiting the start: nothing flown
+                p.kill()
+                outs[k] = p.communicate()
         books = ground.delivered()
+    if early is not None:
+        raise _agent_failed(early, urls[early], procs[early], outs[early][1])
     docs, processes = [], []
     for url, p, (out, err), jpath in zip(urls, procs, outs, journals, strict=True):
         doc = None
