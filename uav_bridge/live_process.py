@@ -21,6 +21,7 @@ messages, so the agents form a full mesh (each connects to every earlier one).
 
 from __future__ import annotations
 
+import itertools
 import json
 import math
 import os
@@ -77,7 +78,9 @@ def _ephemeral_low() -> int | None:
         return None
 
 
-_next_port = [0]
+# Where the search for a free port goes on: spread by pid, so that two runs on one
+# machine seldom probe the same ports at once.
+_candidates = itertools.count(os.getpid() * 7919)
 
 
 def _free_port() -> int:
@@ -90,10 +93,8 @@ def _free_port() -> int:
     """
     low = _ephemeral_low()
     if low is not None and low > 12_000:
-        span = 8_000  # (pid-spread, so that two runs on one machine seldom probe alike)
         for _ in range(200):
-            _next_port[0] = (_next_port[0] or os.getpid() * 7919) + 1
-            port = low - span + _next_port[0] % span
+            port = low - 8_000 + next(_candidates) % 8_000
             with socket.socket() as s:
                 try:
                     s.bind(("127.0.0.1", port))
