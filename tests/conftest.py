@@ -5,7 +5,6 @@ from __future__ import annotations
 import fcntl
 import functools
 import os
-import re
 import time
 from pathlib import Path
 
@@ -34,22 +33,17 @@ def _sitl_file(path: str) -> bool:
 
 
 def _flies_sitl(item) -> bool:
-    """Does this test start real autopilots? In a file that does, a test named or
-    parametrized "stub" (and not "sitl") flies stubs only. A test taken for a stub
-    one that starts SITL fails at the start (tests/sitl.py: MRTA_TEST_UNIT)."""
-    if not _sitl_file(str(item.path)):
-        return False
-    words = set(re.split(r"[^a-z0-9]+", item.name.lower()))
-    return "sitl" in words or not ({"stub", "stubs"} & words)
+    # Its whole file: a file's stub tests run beside the SITL unit made its PX4 SIH
+    # tests slower (the mixed fleet 73 s -> 80-122 s) and failed one in a clean clone.
+    return _sitl_file(str(item.path))
 
 
 def pytest_collection_modifyitems(config, items):
     # Work for the xdist workers (pyproject's addopts: --dist loadgroup, in this
-    # order): every file is one unit, as with loadfile, except that the tests that
-    # fly SITL are one unit together, first (the stub tests of their files are a
-    # unit of their own). Two SITL files at once on two cores starved PX4 SIH's
-    # estimator ("Preflight Fail: heading estimate not stable", the mixed-fleet
-    # test failed) and doubled their times. The files with slow tests come next,
+    # order): every file is one unit, as with loadfile, except that the files that
+    # fly SITL are one unit together, first. Two SITL files at once on two cores
+    # starved PX4 SIH's estimator ("Preflight Fail: heading estimate not stable",
+    # the mixed-fleet test failed) and doubled their times. The files with slow tests come next,
     # so that no long file is left for the end.
     def file_of(item) -> str:
         return item.nodeid.split("::")[0]
@@ -59,8 +53,7 @@ def pytest_collection_modifyitems(config, items):
     def unit(item) -> tuple[int, str]:
         if _flies_sitl(item):
             return 0, "sitl"
-        name = file_of(item) + ("::stubs" if _sitl_file(str(item.path)) else "")
-        return (1 if file_of(item) in slow else 2), name
+        return (1 if file_of(item) in slow else 2), file_of(item)
 
     units = {item.nodeid: unit(item) for item in items}
     for item in items:
@@ -89,7 +82,6 @@ def _gate_file(config, name: str) -> Path:
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_protocol(item, nextitem):
     sitl = _flies_sitl(item)
-    os.environ["MRTA_TEST_UNIT"] = "sitl" if sitl else "other"
     # Before setup, so that the wait is not counted as the test's duration.
     config = item.config
     if sitl or "open" in _gate or not hasattr(config, "workerinput"):
