@@ -63,8 +63,8 @@ def pytest_collection_modifyitems(config, items):
 
 # While the SITL unit runs, one other worker runs the rest, as with two workers:
 # a third test beside the autopilots starved PX4 SIH ("Preflight Fail: heading
-# estimate not stable", in 2 of 2 runs with -n 3). After it, every worker takes
-# part: those tests wait on simulated flight, not on the CPU.
+# estimate not stable": a run with -n 3, and 4 of 5 in an earlier session). After
+# it, every worker takes part: those tests wait on simulated flight, not the CPU.
 SITL_GATE_S = 900.0  # a SITL worker lost without a word does not hold the others for ever
 _gate: dict = {}
 
