@@ -33,8 +33,8 @@ def _sitl_file(path: str) -> bool:
 
 
 def _flies_sitl(item) -> bool:
-    # Its whole file: a file's stub tests run beside the SITL unit made its PX4 SIH
-    # tests slower (the mixed fleet 73 s -> 80-122 s) and failed one in a clean clone.
+    # Its whole file, stub tests too: run beside the SITL unit, a file's stub tests
+    # made its PX4 SIH tests slower (the mixed fleet 73 s -> 80-122 s) and failed one.
     return _sitl_file(str(item.path))
 
 
@@ -43,8 +43,8 @@ def pytest_collection_modifyitems(config, items):
     # order): every file is one unit, as with loadfile, except that the files that
     # fly SITL are one unit together, first. Two SITL files at once on two cores
     # starved PX4 SIH's estimator ("Preflight Fail: heading estimate not stable",
-    # the mixed-fleet test failed) and doubled their times. The files with slow tests come next,
-    # so that no long file is left for the end.
+    # the mixed-fleet test failed) and doubled their times. The files with slow
+    # tests come next, so that no long file is left for the end.
     def file_of(item) -> str:
         return item.nodeid.split("::")[0]
 
@@ -81,10 +81,9 @@ def _gate_file(config, name: str) -> Path:
 
 @pytest.hookimpl(tryfirst=True)
 def pytest_runtest_protocol(item, nextitem):
-    sitl = _flies_sitl(item)
     # Before setup, so that the wait is not counted as the test's duration.
     config = item.config
-    if sitl or "open" in _gate or not hasattr(config, "workerinput"):
+    if "open" in _gate or not hasattr(config, "workerinput") or _flies_sitl(item):
         return
     if _gate.get("last_sitl") is None:
         _gate["open"] = True

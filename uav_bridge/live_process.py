@@ -106,6 +106,13 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _terminate(procs: list[subprocess.Popen]) -> None:
+    """SIGTERM to every agent still running: it ends its run as a stop does."""
+    for p in procs:
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+
+
 def _agent_failed(k: int, url: str, proc: subprocess.Popen, err: bytes) -> OSError:
     last = err.decode(errors="replace").strip().splitlines()[-1:] or ["(nothing on stderr)"]
     return OSError(
@@ -236,9 +243,7 @@ def run_agent_processes(
                     # the others until their --await-start (160 s) ran out, silently.
                     early = next((k for k, p in enumerate(procs) if p.poll() is not None), None)
                     if early is not None:
-                        for p in procs:
-                            if p.poll() is None:
-                                p.send_signal(signal.SIGTERM)
+                        _terminate(procs)
                         break
                     if len(bus.alive()) >= len(procs):
                         bus.mission_start = time.time()
@@ -247,9 +252,7 @@ def run_agent_processes(
                     next_progress = time.perf_counter() + progress_s
         except KeyboardInterrupt:
             interrupted = True
-            for p in procs:  # each agent sends its vehicle home and prints its summary
-                if p.poll() is None:
-                    p.send_signal(signal.SIGTERM)
+            _terminate(procs)  # each agent sends its vehicle home and prints its summary
         for k, p in enumerate(procs):
             try:
                 outs[k] = p.communicate(timeout=None if early is None else 10.0)
