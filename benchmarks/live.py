@@ -1,19 +1,25 @@
 """Decision point -> mission upload ACK (verified), per vehicle, on the live loop.
 
 20 stub vehicles (speedup 100), 500 generated tasks, Dec-MRTA agents, flown as
-``mrta demo`` flies them (``--stubs process``, the default: the stubs in a child
+``mrta demo`` flies them, with its lead time (``--lead``, 1 mission minute),
+``--runs`` times (``--stubs process``, the default: the stubs in a child
 process, pinned to a core apart from the agents'; ``--stubs thread``: the stubs
 in the agents' process, as the demo did before): every upload records the wall
-time from the decision point (the MISSION_ITEM_REACHED of the release item
-arriving, or the refill / start noticed at the depot) to the vehicle's
-MISSION_ACK of the new mission, verified by read-back. Prints JSON with the
-median and p95 over all uploads and per vehicle, against the target (median <=
-50 ms), and, as the baseline measured in the same run, the allocator's share
-(decision compute median) of that time.
+time from the decision point (the lead point, the MISSION_ITEM_REACHED of the
+release item arriving, or the refill / start noticed at the depot) to the
+vehicle's MISSION_ACK of the new mission, verified by read-back. Prints JSON
+with the median and p95 over all uploads, per run and per vehicle (of the
+first run), against the target (median <= 50 ms; the headline is the median of
+the runs' medians, since one run of this machine is noisy), and, as the
+baseline measured in the same run, the allocator's share (decision compute
+median) of that time. CPU per vehicle per wall second, of each run: the
+agents' process (this one: agents, links, the ground station) and the stubs'
+(their process; 0 with ``--stubs thread``, where they are this one's).
+``--vehicles 100 --tasks 1000 --speedup 200`` is ``mrta demo --vehicles 100
+--tasks 1000`` (issue 15's target).
 
-Then the same flight again with a lead time (``--lead``): each agent decides
-its next task that many mission minutes before reaching its current one and
-puts both on board. The ``lead`` section compares the two runs: mission
+Then the same flight once without a lead time: each agent decides at the
+release of its task. The ``lead`` section compares the two: mission
 seconds from a release reached to the mission to the next task started
 (0 when it was on board; the time a vehicle is not yet heading to its next
 victim), as the ratio lead / no lead, the tasks done in the same wall time, and
@@ -40,7 +46,7 @@ the decision -> ACK median and p95 and the run's CPU seconds, beside the
 demo's figures of the same run.
 
     python benchmarks/live.py [--vehicles 20] [--tasks 500] [--seconds 25] [--lead 1]
-        [--peers-only] [--claims 300] [--cpu-vehicles 5] [--cpu-seconds 15] [--split]
+        [--runs 3] [--peers-only] [--claims 300] [--cpu-vehicles 5] [--cpu-seconds 15] [--split]
         [--stubs process|thread] [--phases]
 
 ``--phases`` also times each phase of the first flight's starts, wall and CPU
@@ -78,7 +84,8 @@ def main() -> None:
     p.add_argument("--tasks", type=int, default=500)
     p.add_argument("--speedup", type=float, default=100.0)
     p.add_argument("--seconds", type=float, default=25.0, help="wall seconds to fly")
-    p.add_argument("--lead", type=float, default=1.0, help="lead time of the second run, min")
+    p.add_argument("--lead", type=float, default=1.0, help="lead time of the runs, min")
+    p.add_argument("--runs", type=int, default=3, help="runs with the lead time (median taken)")
     p.add_argument("--peers-only", action="store_true", help="only the peers section")
     p.add_argument("--no-peers", action="store_true", help="leave the peers section out")
     p.add_argument("--claims", type=int, default=300, help="claims timed per carrier")
@@ -100,36 +107,39 @@ def main() -> None:
     if args.peers_only:
         print(json.dumps({"peers": peers_section(args)}))
         return
+    if args.runs < 1:
+        p.error(f"--runs must be at least 1, got {args.runs}")
     phases = _Phases() if args.phases else None
     threads = _ThreadCpu() if args.phases else None
     if phases is not None:
         with phases, threads:
-            r = _fly(args, 0.0)
+            runs = [_fly(args, args.lead)]
     else:
-        r = _fly(args, 0.0)
-    with_lead = _fly(args, args.lead)
-    ack = r.live["point_to_ack_ms"]
+        runs = [_fly(args, args.lead)]
+    runs += [_fly(args, args.lead) for _ in range(args.runs - 1)]
+    without_lead = _fly(args, 0.0)
+    r = runs[0][0]
     per_vehicle = {
         v["vehicle"]: [round(v["point_to_ack_ms_median"], 1), round(v["point_to_ack_ms_p95"], 1)]
         for v in r.live["vehicles"]
     }
-    decisions = r.result.decision_time_ms_median
+    each = [_run_figures(run, cpu, args.vehicles) for run, cpu in runs]
+    median = float(np.median([e["decision_to_ack_ms_median"] for e in each]))
+    decisions = float(np.median([e["decision_compute_ms_median"] for e in each]))
     out = {
         "vehicles": args.vehicles,
         "tasks": args.tasks,
         "speedup": args.speedup,
         "stubs": args.stubs,
-        "uploads": ack["count"],
-        "decision_to_ack_ms_median": round(ack["median"], 2),
-        "decision_to_ack_ms_p95": round(ack["p95"], 2),
+        "lead_min": args.lead,
+        "decision_to_ack_ms_median": round(median, 2),
         "target_median_ms": 50.0,
-        "meets_target": ack["median"] <= 50.0,
+        "meets_target": median <= 50.0,
         "decision_compute_ms_median": round(decisions, 3),
-        "ratio_ack_to_compute": round(ack["median"] / decisions, 1) if decisions else None,
-        "tasks_done": r.result.tasks_done,
-        "mission_min": round(r.live["mission_min"], 1),
+        "ratio_ack_to_compute": round(median / decisions, 1) if decisions else None,
+        "runs": each,
         "per_vehicle_median_p95_ms": per_vehicle,
-        "lead": _compare(r, with_lead, args.lead),
+        "lead": _compare(without_lead[0], r, args.lead),
     }
     if phases is not None:
         out["phases_ms"] = phases.summary()
@@ -270,7 +280,33 @@ def peers_section(args) -> dict:
     }
 
 
+def _run_figures(r, cpu: dict, vehicles: int) -> dict:
+    ack = r.live["point_to_ack_ms"]
+    return {
+        "uploads": ack["count"],
+        "decision_to_ack_ms_median": round(ack["median"], 2),
+        "decision_to_ack_ms_p95": round(ack["p95"], 2),
+        "decision_compute_ms_median": round(r.result.decision_time_ms_median, 3),
+        "tasks_done": r.result.tasks_done,
+        "mission_min": round(r.live["mission_min"], 1),
+        "wall_s": round(cpu["wall_s"], 1),
+        "agents_cpu_s_per_vehicle_per_wall_s": round(cpu["agents"] / vehicles / cpu["wall_s"], 4),
+        "stubs_cpu_s_per_vehicle_per_wall_s": round(cpu["stubs"] / vehicles / cpu["wall_s"], 4),
+    }
+
+
 def _fly(args, lead_min: float):
+    """One flight: its result and CPU seconds (this process; the stubs' child process)."""
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu0, wall0 = time.process_time(), time.perf_counter()
+    r = _fly_once(args, lead_min)
+    wall = time.perf_counter() - wall0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)  # the stubs' process has ended
+    stubs = (after.ru_utime - children.ru_utime) + (after.ru_stime - children.ru_stime)
+    return r, {"agents": time.process_time() - cpu0, "stubs": stubs, "wall_s": wall}
+
+
+def _fly_once(args, lead_min: float):
     stop = threading.Event()
     threading.Timer(args.seconds, stop.set).start()
     return run_demo(

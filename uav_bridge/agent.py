@@ -24,7 +24,8 @@ The jobs, one module each, are mixed into :class:`Agent`:
   started (take-over in flight), refusals;
 - :mod:`uav_bridge.agent_delivery`: the vehicle's release reports, deliveries
   and stops booked;
-- :mod:`uav_bridge.silent`: the vehicle gone silent and back.
+- :mod:`uav_bridge.silent`: the vehicle gone silent and back;
+- :mod:`uav_bridge.agent_wakes`: when the loop steps.
 
 This module keeps the state and the loop: one step per telemetry change or
 report, and what happens at the depot (turn-around, decisions while idle).
@@ -48,6 +49,7 @@ from uav_bridge.agent_claims import ClaimsMixin
 from uav_bridge.agent_config import ARM_RETRY_S, AgentConfig, MissionClock
 from uav_bridge.agent_delivery import DeliveryMixin
 from uav_bridge.agent_flight import FlightMixin, _Flight
+from uav_bridge.agent_wakes import WakesMixin
 from uav_bridge.journal import JournalError
 from uav_bridge.naming import error_text
 from uav_bridge.peers import ACTIVE, RETIRED, PeerBus, PeerState
@@ -57,7 +59,7 @@ from uav_bridge.turnaround import turn_around
 __all__ = ["ARM_RETRY_S", "Agent", "AgentConfig", "MissionClock"]
 
 
-class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
+class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin, WakesMixin):
     """The Dec-MRTA agent of one vehicle (see the module docs).
 
     Parameters
@@ -135,6 +137,8 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         self._inbox: list[tuple[str, object, float]] = []
         vehicle.on_item_reached(self._on_reached)
         vehicle.on_statustext(self._on_text)
+        if hasattr(vehicle, "on_change"):  # a test's stand-in may have none: it is polled
+            vehicle.on_change(self._on_vehicle_change)
         self._stop = threading.Event()
         self._pub_lock = threading.RLock()
         self._thread = threading.Thread(target=self._run, name=f"agent {self.id}", daemon=True)
@@ -282,11 +286,13 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
     # ------------------------------------------------------------------ loop
     def _run(self) -> None:
         try:
+            self._first_step()
             while not self._stop.is_set():
-                self._wake.wait(0.05)
+                self._wake.wait(self._wait_s())
                 self._wake.clear()
                 if self._stop.is_set():
                     break
+                self._due = math.inf  # the step says what is due next
                 self._step()
         except Exception as exc:  # reported by the ground station; never silent
             self.error = exc
@@ -311,6 +317,8 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             if self.state != "lost":
                 self._lose(now)
             self._expire_holds(now)
+            if self.holds:  # the next hold to run out
+                self._soon_min(min(h.until_min for h in self.holds.values()) - now)
             self._beat()
             return
         if self.state == "lost":
@@ -332,6 +340,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
         if self.state in ("to_task", "returning") and self._on_ground_at_depot(t):
             if self._grounded_since is None:
                 self._grounded_since = time.perf_counter()
+            self._soon(self._grounded_since + self.cfg.start_grace_s - time.perf_counter())
         else:
             self._grounded_since = None
         grounded = (
@@ -381,6 +390,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             return False
         if self._down_since is None:
             self._down_since = time.perf_counter()
+        self._soon(self._down_since + self.cfg.start_grace_s - time.perf_counter())
         # A moment's grace: the landed state and the position come in different messages.
         return time.perf_counter() - self._down_since > self.cfg.start_grace_s
 
@@ -424,10 +434,12 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
     # ------------------------------------------------------------------ at the depot
     def _idle(self, t, now: float) -> None:
         if time.monotonic() < self._retry_at:
+            self._soon(self._retry_at - time.monotonic())
             return
         since = self._ground_since if self._ground_since is not None else now
         if self.payload < self.cfg.capacity or self._flown:
             if now - since < self.cfg.turnaround_min - 1e-9:
+                self._soon_min(self.cfg.turnaround_min - (now - since))
                 return
             ask = self.cfg.swap_confirmed
             if self.cfg.battery_swap == "confirm" and not (ask is not None and ask(self.id)):
@@ -441,7 +453,10 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin):
             self._log(f"refilled at the depot: {what}")
             self._idle_version = self._idle_nothing = None
         _, gone, _ = self.view.snapshot()
-        released = int(np.count_nonzero(self.view.task_arrays().release_min <= now))
+        release = self.view.task_arrays().release_min
+        released = int(np.count_nonzero(release <= now))
+        if released < release.size:  # announced, released later (dynamic tasks)
+            self._soon_min(float(release[release > now].min()) - now)
         # A lost peer's hold running out is news too: a peer whose process is gone
         # says nothing when it does.
         held = tuple(sorted(k for p in gone if p.holds_at(now) for k in p.claims()))

@@ -124,6 +124,7 @@ class FlightMixin:
         d = math.hypot(a.x_km - pos[0], a.y_km - pos[1])
         eta = d / self.cfg.speed_km_min
         if eta > lead:
+            self._lead_due(eta, lead)
             return
         f.lead_tried = True
         trigger = time.perf_counter()

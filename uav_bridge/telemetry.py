@@ -218,19 +218,33 @@ class TelemetryTracker:
     _battery: dict = field(default_factory=dict, repr=False)
     _lock: threading.Lock = field(default_factory=threading.Lock, repr=False)
 
-    def update(self, msg, now: float | None = None) -> None:
-        """Fold one message into the state (unknown message types are ignored)."""
+    def update(self, msg, now: float | None = None) -> bool:
+        """Fold one message into the state (unknown message types are ignored).
+
+        Returns True when the message changed what a vehicle's agent acts on
+        at once (:data:`TURNING_POINTS`): armed, landed state or the current
+        mission item, or a HEARTBEAT after the vehicle counted as lost.
+        """
         kind = msg.get_type()
         handler = _HANDLERS.get(kind)
         if handler is None and kind not in _BOOT_CLOCK_TYPES:
-            return
+            return False
         now = time.monotonic() if now is None else now
+        keys = TURNING_POINTS.get(kind)
         with self._lock:
+            state = self._state
+            before = None if keys is None else tuple(state.get(k) for k in keys)
+            last = state.get("last_heartbeat")
             if kind in _BOOT_CLOCK_TYPES:
                 # The vehicle's clock (ms since boot) as it arrived: how fast it runs.
-                self._state["boot_clock"] = (int(msg.time_boot_ms), now)
+                state["boot_clock"] = (int(msg.time_boot_ms), now)
             if handler is not None:
                 handler(self, msg, now)
+            if before is None:
+                return False
+            if kind == "HEARTBEAT" and last is not None and now - last > self.lost_timeout:
+                return True  # back after a silence
+            return before != tuple(state.get(k) for k in keys)
 
     #: MISSION_CURRENT messages taken so far (to tell a fresh report from an old one).
     current_reports: int = 0
@@ -281,6 +295,16 @@ class TelemetryTracker:
             **state,
         )
 
+
+#: The state keys whose change a vehicle's agent acts on at once, by the message
+#: that carries them. The rest of the telemetry (position, battery) changes with
+#: every message and is read when the agent steps for any reason
+#: (:mod:`uav_bridge.agent_wakes`).
+TURNING_POINTS: dict[str, tuple[str, ...]] = {
+    "HEARTBEAT": ("armed",),
+    "EXTENDED_SYS_STATE": ("landed_state",),
+    "MISSION_CURRENT": ("mission_current",),
+}
 
 _POSITION_KEYS = ("lat", "lon", "alt_m", "relative_alt_m")
 

@@ -127,6 +127,7 @@ class Vehicle(CommandsMixin):
         self._last_reached: int | None = None  # since the last upload or clear
         self._reached_callbacks: list[Callable[[int], None]] = []
         self._text_callbacks: list[Callable[[str], None]] = []
+        self._change_callbacks: list[Callable[[], None]] = []
         self._statustexts: deque[str] = deque(maxlen=100)
         self._transfer: Transfer | None = None
         self._transfer_lock = threading.Lock()
@@ -165,7 +166,9 @@ class Vehicle(CommandsMixin):
         kind = msg.get_type()
         self._seen_types.add(kind)
         self._heard_at = time.monotonic()
-        self.tracker.update(msg)
+        if self.tracker.update(msg):
+            for callback in list(self._change_callbacks):
+                callback()
         transfer = self._transfer
         if transfer is not None:
             transfer.on_message(msg)
@@ -283,6 +286,12 @@ class Vehicle(CommandsMixin):
     def on_statustext(self, callback: Callable[[str], None]) -> None:
         """Call `callback(text)` on the reader thread for each STATUSTEXT."""
         self._text_callbacks.append(callback)
+
+    def on_change(self, callback: Callable[[], None]) -> None:
+        """Call `callback()` on the reader thread when the vehicle arms or disarms,
+        takes off or lands, moves to another mission item, or is heard again after
+        it counted as lost (:data:`uav_bridge.telemetry.TURNING_POINTS`)."""
+        self._change_callbacks.append(callback)
 
     # ------------------------------------------------------------------ missions
     def _attach(self, transfer: Transfer | None) -> None:
