@@ -455,8 +455,9 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin, WakesMixin):
         _, gone, _ = self.view.snapshot()
         release = self.view.task_arrays().release_min
         released = int(np.count_nonzero(release <= now))
-        if released < release.size:  # announced, released later (dynamic tasks)
-            self._soon_min(float(release[release > now].min()) - now)
+        later = release[release > now]  # announced, released later (dynamic tasks)
+        if later.size:
+            self._soon_min(float(later.min()) - now)
         # A lost peer's hold running out is news too: a peer whose process is gone
         # says nothing when it does.
         held = tuple(sorted(k for p in gone if p.holds_at(now) for k in p.claims()))
