@@ -51,15 +51,28 @@ _MIN_INTERVAL_S = 0.02  # 50 Hz at most per message, to bound the CPU used
 
 
 class Streams:
-    """Which messages are due when; intervals in wall-clock seconds."""
+    """Which messages are due when; intervals in wall-clock seconds.
 
-    def __init__(self, streaming: bool) -> None:
+    Each message is sent at once the first time it is due (HEARTBEAT twice, at
+    boot and at the next tick), and its period then starts `phase` (a fraction
+    of it) later: vehicles that boot together (a :class:`~sim_stub.Swarm`) do
+    not send their streams in the same instant for ever, as no fleet of real
+    autopilots does. With one phase for all, 100 stubs sent some 700 datagrams
+    in one tick each second, and the bridge's reader fell up to 150 ms behind
+    each time (``mrta demo --vehicles 100``, issue 15).
+    """
+
+    def __init__(self, streaming: bool, phase: float = 0.0) -> None:
+        if not 0.0 <= phase < 1.0:
+            raise ValueError(f"phase must be in [0, 1), got {phase!r}")
         self.heartbeat_interval = 1.0
+        self.phase = phase
         self.intervals: dict[int, float] = {}
         if streaming:
             self.intervals = {m: 1.0 / hz for m, hz in DEFAULT_RATES_HZ.items()}
         self._next: dict[int, float] = {}
-        self._next_heartbeat = 0.0
+        self._next_heartbeat: float | None = None
+        self._heartbeat_phased = False
 
     def supports(self, msg_id: int) -> bool:
         return msg_id == HEARTBEAT or msg_id in DEFAULT_RATES_HZ
@@ -76,7 +89,7 @@ class Streams:
             self.intervals[msg_id] = 1.0 / DEFAULT_RATES_HZ[msg_id]
         else:
             self.intervals[msg_id] = max(_MIN_INTERVAL_S, interval_us / 1e6)
-        self._next[msg_id] = now
+        self._next.pop(msg_id, None)  # sent at the next tick, then in its phase
         return True
 
     def interval_us(self, msg_id: int) -> int:
@@ -98,13 +111,28 @@ class Streams:
     def due(self, now: float) -> list[int]:
         """Messages to send now (HEARTBEAT first), advancing their schedules."""
         out = []
-        if now >= self._next_heartbeat:
+        if self._next_heartbeat is None:
+            # At boot, and again at the next tick: a client that binds its port just
+            # after the first (a swarm and its test start together) hears one at once.
             out.append(HEARTBEAT)
-            self._next_heartbeat = max(self._next_heartbeat + self.heartbeat_interval, now)
+            self._next_heartbeat = now
+        elif now >= self._next_heartbeat:
+            out.append(HEARTBEAT)
+            if self._heartbeat_phased:
+                self._next_heartbeat = max(self._next_heartbeat + self.heartbeat_interval, now)
+            else:
+                self._next_heartbeat = now + self._first_period(self.heartbeat_interval)
+                self._heartbeat_phased = True
         for msg_id, interval in self.intervals.items():
-            nxt = self._next.get(msg_id, now)
-            if now >= nxt:
+            nxt = self._next.get(msg_id)
+            if nxt is None:
+                out.append(msg_id)
+                self._next[msg_id] = now + self._first_period(interval)
+            elif now >= nxt:
                 out.append(msg_id)
                 # Keep the long-run rate, but never burst to catch up after a stall.
                 self._next[msg_id] = max(nxt + interval, now - interval)
         return out
+
+    def _first_period(self, interval: float) -> float:
+        return interval * self.phase if self.phase > 0 else interval

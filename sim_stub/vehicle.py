@@ -123,7 +123,9 @@ class Vehicle(TelemetryOut):
         self.signing = Signing(self.mav, signing_key) if flavour.signing else None
         self._parser = self._new_parser()
         self.flight = Flight(flavour, config, home)
-        self.streams = st.Streams(flavour.streams_by_default)
+        # Spread over the period by system id (the golden ratio's fraction keeps
+        # any run of ids apart): a swarm's vehicles boot in the same tick.
+        self.streams = st.Streams(flavour.streams_by_default, phase=(sysid * 0.6180339887) % 1.0)
         self.missions = MissionServer(
             flavour,
             self.mav,

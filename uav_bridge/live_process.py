@@ -47,6 +47,16 @@ __all__ = [
     "run_processes_cli",
 ]
 
+#: The mission starts once every agent's session hears every other agent: each
+#: agent links to the ground station and to the agents started before it, and the
+#: ground can hear them all before those links are up. Two agents that decided at
+#: the start then took the same victim and neither heard the other's claim before
+#: both released a kit there (a stub swarm whose vehicles were ready at different
+#: moments). Seconds after which it starts anyway (a link that never comes):
+MESH_WAIT_S = 5.0
+#: Seconds each catch-up waits for the agents' answers meanwhile.
+MESH_POLL_S = 0.2
+
 #: Options of ``mrta run`` passed on to every ``mrta agent`` as they are.
 _PASSED = (
     ("speedup", "--speedup"),
@@ -234,6 +244,7 @@ def run_agent_processes(
         outs: list[tuple[bytes, bytes]] = [(b"", b"")] * len(procs)
         interrupted = False
         early: int | None = None
+        up: float | None = None  # when every agent was heard by this session
         try:
             next_progress = 0.0
             while any(p.poll() is None for p in procs):
@@ -246,7 +257,11 @@ def run_agent_processes(
                         _terminate(procs)
                         break
                     if len(bus.alive()) >= len(procs):
-                        bus.mission_start = time.time()
+                        up = up if up is not None else time.monotonic()
+                        bus.catch_up(MESH_POLL_S)
+                        meshed = bus.every_agent_hears(set(bus.alive()))
+                        if meshed or time.monotonic() - up > MESH_WAIT_S:
+                            bus.mission_start = time.time()
                 if progress is not None and time.perf_counter() >= next_progress:
                     progress(_snapshot(ground, scenario, now_min()))
                     next_progress = time.perf_counter() + progress_s

@@ -205,6 +205,7 @@ class ZenohBus(PeerBus):
         self._back: list[Callable[[int], None]] = []
         self._alive: set[int] = set()
         self._reported_alive: set[int] = set()
+        self._heard_by: list[set[int]] = []  # each peer session's live agents, at catch-up
         self._blocked: set[str] = set()
         self._latest: dict[int, PeerState] = {}
         self._tasks: dict[int, TaskNotice] = {}
@@ -353,7 +354,17 @@ class ZenohBus(PeerBus):
             self._deliver(data, r.ok.attachment)
         with self._lock:
             self._reported_alive = set().union(*heard.values()) if heard else set()
+            self._heard_by = list(heard.values())
         return n
+
+    def every_agent_hears(self, agents: set[int]) -> bool:
+        """Whether, at the last :meth:`catch_up`, as many peer sessions as `agents`
+        each heard all of `agents` alive (itself included): their claims then reach
+        each other. A session can hear the ground station's before it hears another
+        agent's (its link to that one still being set up)."""
+        with self._lock:
+            sets = list(self._heard_by)
+        return sum(1 for s in sets if agents <= s) >= len(agents)
 
     def close(self) -> None:
         """Leave the swarm (peers see this agent's liveliness token go)."""
