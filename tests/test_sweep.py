@@ -293,6 +293,11 @@ class _KillerCase(Case):
 def test_a_case_that_kills_its_dask_worker_is_reported_and_the_rest_run(small, local_cluster):
     scenarios, cases = small
     sched = local_cluster.scheduler
+    # Both workers up before the cases go out: with one (still starting on a loaded
+    # machine, or brought back by its nanny) every case is queued on the worker that
+    # dies. A clean-clone run saw none of the three run; the cause was not proven.
+    with distributed.Client(local_cluster) as client:
+        client.wait_for_workers(2, timeout=60)
     # no retry on another worker (Dask's allowed-failures, 3 by default, would kill
     # four workers first): the case fails as the worker dies
     before, sched.allowed_failures = sched.allowed_failures, 0
