@@ -66,8 +66,9 @@ def test_an_idle_agent_steps_when_an_announced_task_is_released():
     _, agent = _agent([late], speedup=200.0)
     wait = _step(agent)
     assert agent.task is None and agent.state == "idle"
-    # Released 0.5 mission min after the start: 150 ms of wall time at speedup 200.
-    assert 0.1 < wait <= 0.15
+    # Released 0.5 mission min after the start: 150 ms of wall time at speedup 200,
+    # less the moments since the clock started (the fallback would be 250 ms).
+    assert 0.05 < wait <= 0.15
     time.sleep(wait)
     _step(agent)
     assert agent.task == 1

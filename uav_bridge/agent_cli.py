@@ -105,8 +105,9 @@ def open_bus(args, agent: int | None):
 
 def _await_start(bus, seconds: float, stop: threading.Event | None = None) -> None:
     """Wait for a peer to tell the swarm's mission start (``mrta run --agents process``
-    starts the clock once every agent has its vehicle and its session up), or for
-    `stop` (SIGTERM: the run gave up on the start, a peer could not join)."""
+    starts the clock once every agent has its vehicle and its session up, and hears
+    every other), or for `stop` (SIGTERM: the run gave up on the start, a peer could
+    not join)."""
     end = time.monotonic() + seconds
     while bus.mission_start is None:
         if stop is not None and stop.is_set():

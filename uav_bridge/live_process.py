@@ -200,8 +200,9 @@ def run_agent_processes(
     procs: list[subprocess.Popen] = []
     t0 = time.perf_counter()
     with ZenohBus(listen=[ground_ep], swarm=swarm, config_file=args.peer_config) as bus:
-        # No mission start yet: it is told (catch-up) once every agent is up, as a
-        # run with threads starts its clock once every vehicle is connected.
+        # No mission start yet: it is told (catch-up) once every agent is up and hears
+        # every other (MESH_WAIT_S), as a run with threads starts its clock once every
+        # vehicle is connected.
         bus.speedup = args.speedup
         if resume is not None:
             # No peer survived to tell the agents their last states: this session
