@@ -56,6 +56,7 @@ demo's figures of the same run.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import queue
@@ -111,10 +112,7 @@ def main() -> None:
         p.error(f"--runs must be at least 1, got {args.runs}")
     phases = _Phases() if args.phases else None
     threads = _ThreadCpu() if args.phases else None
-    if phases is not None:
-        with phases, threads:
-            runs = [_fly(args, args.lead)]
-    else:
+    with phases or contextlib.nullcontext(), threads or contextlib.nullcontext():
         runs = [_fly(args, args.lead)]
     runs += [_fly(args, args.lead) for _ in range(args.runs - 1)]
     without_lead = _fly(args, 0.0)

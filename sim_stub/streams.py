@@ -71,8 +71,8 @@ class Streams:
         if streaming:
             self.intervals = {m: 1.0 / hz for m, hz in DEFAULT_RATES_HZ.items()}
         self._next: dict[int, float] = {}
-        self._next_heartbeat: float | None = None
-        self._heartbeat_phased = False
+        self._next_heartbeat = 0.0
+        self._heartbeats = 0  # sent so far: the first two go at boot and the next tick
 
     def supports(self, msg_id: int) -> bool:
         return msg_id == HEARTBEAT or msg_id in DEFAULT_RATES_HZ
@@ -111,18 +111,17 @@ class Streams:
     def due(self, now: float) -> list[int]:
         """Messages to send now (HEARTBEAT first), advancing their schedules."""
         out = []
-        if self._next_heartbeat is None:
-            # At boot, and again at the next tick: a client that binds its port just
-            # after the first (a swarm and its test start together) hears one at once.
+        if now >= self._next_heartbeat:
             out.append(HEARTBEAT)
-            self._next_heartbeat = now
-        elif now >= self._next_heartbeat:
-            out.append(HEARTBEAT)
-            if self._heartbeat_phased:
-                self._next_heartbeat = max(self._next_heartbeat + self.heartbeat_interval, now)
-            else:
+            self._heartbeats += 1
+            if self._heartbeats == 1:
+                # Again at the next tick: a client that binds its port just after
+                # the first (a swarm and its test start together) hears one at once.
+                self._next_heartbeat = now
+            elif self._heartbeats == 2:
                 self._next_heartbeat = now + self._first_period(self.heartbeat_interval)
-                self._heartbeat_phased = True
+            else:
+                self._next_heartbeat = max(self._next_heartbeat + self.heartbeat_interval, now)
         for msg_id, interval in self.intervals.items():
             nxt = self._next.get(msg_id)
             if nxt is None:

@@ -71,6 +71,9 @@ class ScriptedVehicle:
     def on_statustext(self, cb) -> None:
         pass
 
+    def on_change(self, cb) -> None:
+        pass  # the tests step the agent themselves
+
     def reset_battery(self, percent: float = 100.0) -> None:
         self.telemetry = replace(self.telemetry, battery_fraction=percent / 100)
 

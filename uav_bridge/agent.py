@@ -137,8 +137,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin, WakesMixin):
         self._inbox: list[tuple[str, object, float]] = []
         vehicle.on_item_reached(self._on_reached)
         vehicle.on_statustext(self._on_text)
-        if hasattr(vehicle, "on_change"):  # a test's stand-in may have none: it is polled
-            vehicle.on_change(self._on_vehicle_change)
+        vehicle.on_change(self._on_vehicle_change)
         self._stop = threading.Event()
         self._pub_lock = threading.RLock()
         self._thread = threading.Thread(target=self._run, name=f"agent {self.id}", daemon=True)

@@ -230,21 +230,21 @@ class TelemetryTracker:
         if handler is None and kind not in _BOOT_CLOCK_TYPES:
             return False
         now = time.monotonic() if now is None else now
-        keys = TURNING_POINTS.get(kind)
+        key = TURNING_POINTS.get(kind)
         with self._lock:
             state = self._state
-            before = None if keys is None else tuple(state.get(k) for k in keys)
+            before = None if key is None else state.get(key)
             last = state.get("last_heartbeat")
             if kind in _BOOT_CLOCK_TYPES:
                 # The vehicle's clock (ms since boot) as it arrived: how fast it runs.
                 state["boot_clock"] = (int(msg.time_boot_ms), now)
             if handler is not None:
                 handler(self, msg, now)
-            if before is None:
+            if key is None:
                 return False
             if kind == "HEARTBEAT" and last is not None and now - last > self.lost_timeout:
                 return True  # back after a silence
-            return before != tuple(state.get(k) for k in keys)
+            return before != state.get(key)
 
     #: MISSION_CURRENT messages taken so far (to tell a fresh report from an old one).
     current_reports: int = 0
@@ -296,14 +296,14 @@ class TelemetryTracker:
         )
 
 
-#: The state keys whose change a vehicle's agent acts on at once, by the message
-#: that carries them. The rest of the telemetry (position, battery) changes with
+#: The state key whose change a vehicle's agent acts on at once, by the message
+#: that carries it. The rest of the telemetry (position, battery) changes with
 #: every message and is read when the agent steps for any reason
 #: (:mod:`uav_bridge.agent_wakes`).
-TURNING_POINTS: dict[str, tuple[str, ...]] = {
-    "HEARTBEAT": ("armed",),
-    "EXTENDED_SYS_STATE": ("landed_state",),
-    "MISSION_CURRENT": ("mission_current",),
+TURNING_POINTS: dict[str, str] = {
+    "HEARTBEAT": "armed",
+    "EXTENDED_SYS_STATE": "landed_state",
+    "MISSION_CURRENT": "mission_current",
 }
 
 _POSITION_KEYS = ("lat", "lon", "alt_m", "relative_alt_m")
