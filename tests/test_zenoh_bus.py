@@ -344,6 +344,23 @@ def test_bad_endpoints_and_config_files_are_one_line_errors(tmp_path):
         assert until(lambda: a.alive() == {1, 2} == b.alive())
 
 
+def test_a_session_leaves_promptly_while_a_peer_endpoint_never_answers(tmp_path):
+    # Seen in `mrta run --agents process`: an agent told to stop (SIGTERM) took 10 s to
+    # exit, because closing waited out Zenoh's 10 s handshake with a peer endpoint held
+    # by a socket that accepts and never speaks.
+    with socket.create_server(("127.0.0.1", 0)) as mute:
+        bus = ZenohBus(connect=[f"tcp/127.0.0.1:{mute.getsockname()[1]}"], agent=2)
+        time.sleep(1.0)  # handshakes with the mute socket are under way
+        t0 = time.monotonic()
+        bus.close()
+        assert time.monotonic() - t0 < zenoh_bus.OPEN_TIMEOUT_MS / 1000 + 2.0  # was 8.5 s
+    own = tmp_path / "slow-radio.json5"
+    own.write_text("{ transport: { unicast: { open_timeout: 20000 } } }")
+    key = "transport/unicast/open_timeout"
+    assert zenoh_bus.zenoh_config(config_file=own).get_json(key) == "20000"
+    assert zenoh_bus.zenoh_config().get_json(key) == str(zenoh_bus.OPEN_TIMEOUT_MS)
+
+
 def test_a_peer_config_with_user_and_password_keeps_others_out(tmp_path):
     # --peer-config: Zenoh's own user/password authentication, on loopback.
     users = tmp_path / "fleet-users.txt"

@@ -93,6 +93,10 @@ def _zenoh():
     return zenoh
 
 
+OPEN_TIMEOUT_MS = 3000
+ZENOH_DEFAULT_OPEN_MS = 10_000
+
+
 def zenoh_config(
     *,
     listen: Sequence[str] = (),
@@ -134,6 +138,12 @@ def zenoh_config(
     # A peer whose link stays silent (no TCP close, e.g. a cable pulled) is dropped
     # after this; a killed process closes its sockets and is seen at once.
     cfg.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
+    # Closing a session waits out a handshake in flight; with Zenoh's 10 s an agent
+    # told to stop took 10 s to leave while one of its peer endpoints was held by a
+    # socket that never answers. A handshake takes a few round trips, so 3 s still
+    # suits a slow radio link; a value from the config file is kept.
+    if json.loads(cfg.get_json("transport/unicast/open_timeout")) == ZENOH_DEFAULT_OPEN_MS:
+        cfg.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
     return cfg
 
 
