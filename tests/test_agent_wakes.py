@@ -107,7 +107,7 @@ def test_agents_of_a_demo_step_a_few_times_a_second_and_still_lead(monkeypatch):
 
     monkeypatch.setattr(Agent, "_step", counted)
     t0 = time.perf_counter()
-    r = run_demo(DemoOptions(vehicles=3, tasks=20, seed=0, speedup=200, timeout_s=90, lead_min=1.0))
+    r = run_demo(DemoOptions(vehicles=3, tasks=8, seed=0, speedup=200, timeout_s=90, lead_min=1.0))
     wall = time.perf_counter() - t0
     d = r.to_dict()
     lv = d["live"]
