@@ -71,7 +71,10 @@ def test_demo_matches_simulate_on_the_same_scenario(capsys, tmp_path):
 
 
 def test_dropped_vehicle_hands_its_task_to_another():
-    r = run_demo(DemoOptions(**SMALL, drop={1: 5.0}))
+    # Silenced mid-leg (minute 8, on its way to its second victim). At minute 5 it can
+    # still be over its first one, between that release and its next mission, where a
+    # lost vehicle holds nothing: a loaded run of the whole suite found it there.
+    r = run_demo(DemoOptions(**SMALL, drop={1: 8.0}))
     d = r.to_dict()
     _every_task_settled(d)
     assert d["live"]["lost"] == [1]
