@@ -344,6 +344,36 @@ def test_bad_endpoints_and_config_files_are_one_line_errors(tmp_path):
         assert until(lambda: a.alive() == {1, 2} == b.alive())
 
 
+def test_every_agent_hears_only_once_the_agents_hear_each_other():
+    # `mrta run --agents process` starts the mission clock on this: a ground station
+    # hearing both agents is not enough (each agent links to the ground first, and
+    # two agents that cannot hear each other both claimed one victim).
+    g, a1 = free_port(), free_port()
+    with (
+        ZenohBus(listen=[f"tcp/127.0.0.1:{g}"], swarm="mesh") as ground,
+        ZenohBus(
+            listen=[f"tcp/127.0.0.1:{a1}"], connect=[f"tcp/127.0.0.1:{g}"], agent=1, swarm="mesh"
+        ),
+    ):
+        # agent 2 reaches the ground only: no link to agent 1
+        with ZenohBus(connect=[f"tcp/127.0.0.1:{g}"], agent=2, swarm="mesh"):
+            assert until(lambda: ground.alive() == {1, 2})
+            ground.catch_up(0.5)
+            assert ground.swarm_alive() == {1, 2}
+            assert not ground.every_agent_hears({1, 2})
+            assert ground.every_agent_hears({1})
+        # agent 2 again, now linked to agent 1 as well
+        with ZenohBus(
+            connect=[f"tcp/127.0.0.1:{g}", f"tcp/127.0.0.1:{a1}"], agent=2, swarm="mesh"
+        ):
+
+            def meshed() -> bool:
+                ground.catch_up(0.3)
+                return ground.every_agent_hears({1, 2})
+
+            assert until(meshed, timeout=10.0)
+
+
 def test_a_session_leaves_promptly_while_a_peer_endpoint_never_answers(tmp_path):
     # Seen in `mrta run --agents process`: an agent told to stop (SIGTERM) took 10 s to
     # exit, because closing waited out Zenoh's 10 s handshake with a peer endpoint held
