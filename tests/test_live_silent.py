@@ -19,6 +19,7 @@ import pytest
 from mission.geodesy import LocalFrame
 from mission.scenario import load_scenario
 from sim_stub import Swarm, VehicleConfig
+from sim_stub.battery import BatteryPack
 from uav_bridge.connection import Connection
 from uav_bridge.live import LiveOptions, run_live
 from uav_bridge.live_view import ProgressTable
@@ -42,7 +43,8 @@ def _fly(tmp_path, margin_min: float, resume_when, autopilot: str = "px4", victi
     """Two stubs, one task; the vehicle that takes off goes silent 0.5 km out
     and comes back when `resume_when(swarm, silent_index)` is true."""
     frame, sc = _scenario(tmp_path, victim)
-    config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
+    # the paper's pack on both (the ArduPilot stub's own lasts about 5 km, a kit a sortie)
+    config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5, battery=BatteryPack())
     with Swarm(2, autopilot=autopilot, speedup=SPEEDUP, home=DEPOT, config=config) as swarm:
         out: dict = {}
 
@@ -202,3 +204,83 @@ def test_demo_drop_and_return_every_second_kit_is_reported(monkeypatch):
     booked = sum(s.delivered for route in res.routes for s in route)
     assert booked == res.tasks_done == len(kits)  # every task with a kit counted once
     assert sum(kits.values()) == booked + len(lv["duplicates"]) + lv["double_releases"]
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_a_vehicle_lost_as_its_lead_divert_is_sent_keeps_the_task_it_flies_on_to(
+    tmp_path, monkeypatch, autopilot
+):
+    # A link lost just as the lead decision's take-over begins: its divert (which
+    # would stop the old mission, uav_bridge.takeover) never reaches the vehicle,
+    # so it flies on to the task it was flying to and releases there. That task was
+    # handed back at once, as after a divert that stopped the old mission: a peer
+    # could fly it too. Only the queued task, never on board, goes back at once.
+    from pymavlink import mavutil
+
+    import sim_stub.link
+
+    frame = LocalFrame(*DEPOT)
+    rows = ["id,lat,lon,deadline_min"]
+    for tid, (x, y) in {1: (4.5, 0.0), 2: (4.8, 0.4), 3: (-4.5, 0.0)}.items():
+        lat, lon = frame.to_wgs84(x, y)
+        rows.append(f"{tid},{float(lat):.7f},{float(lon):.7f},200")
+    path = tmp_path / "three.csv"
+    path.write_text("\n".join(rows) + "\n")
+    sc = load_scenario(tasks_file=path, depot_latlon=DEPOT)
+
+    cut: list = []
+    parsers: dict = {}
+    inner = sim_stub.link.Link._incoming
+
+    def incoming(link, data, addr, now):
+        parser = parsers.setdefault(id(link), mavutil.mavlink.MAVLink(None))
+        parser.robust_parsing = True
+        for m in parser.parse_buffer(data) or []:
+            divert = m.get_type() in ("COMMAND_INT", "COMMAND_LONG") and (
+                m.command == mavutil.mavlink.MAV_CMD_DO_REPOSITION
+            )
+            if divert and not cut:
+                cut.append(link)
+                link.faults.silent = True  # this datagram, and all after it, lost
+        inner(link, data, addr, now)
+
+    monkeypatch.setattr(sim_stub.link.Link, "_incoming", incoming)
+    # the paper's pack on both (the ArduPilot stub's own lasts about 5 km, a kit a sortie)
+    config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5, battery=BatteryPack())
+    with Swarm(2, autopilot=autopilot, speedup=SPEEDUP, home=DEPOT, config=config) as swarm:
+
+        def back_when_landed():
+            def landed(s):
+                return any(
+                    st.silent and st.landed and not st.armed and len(st.releases) == 1
+                    for st in s.states()
+                )
+
+            if swarm.wait_until(landed, timeout=90):
+                for st, h in zip(swarm.states(), swarm, strict=True):
+                    if st.silent:
+                        h.resume()
+
+        th = threading.Thread(target=back_when_landed, daemon=True)
+        th.start()
+        with Connection([url for _, url in swarm.endpoints], lost_timeout=1.5) as conn:
+            vehicles = conn.wait_vehicles(2, timeout=10)
+            r = run_live(
+                vehicles,
+                sc,
+                LiveOptions(speedup=SPEEDUP, timeout_s=150, silent_margin_min=30.0, lead_min=1.0),
+            )
+        th.join(timeout=1)
+        states = swarm.states()
+    assert cut, ("no lead divert was sent", [v["events"] for v in r.live["vehicles"]])
+    lv, res = r.live, r.result
+    [k] = [i for i, v in enumerate(lv["vehicles"]) if any("lost" in e for e in v["events"])]
+    events = " | ".join(lv["vehicles"][k]["events"])
+    lost = re.search(r"lost \(no heartbeat\)[^|]*", events).group(0)
+    # it holds the task it flies on to; the queued one, never on board, goes back
+    held = re.search(r"holds task (\d) until .*; task (\d) handed back", lost)
+    assert held and held.group(1) != held.group(2), lost
+    assert "released while silent" in events, events
+    # one kit per victim, every victim served
+    assert [len(st.releases) for st in states] in ([1, 2], [2, 1]), states
+    assert lv["duplicates"] == [] and res.tasks_done == 3 and lv["ended"] == "complete"

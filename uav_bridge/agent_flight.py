@@ -46,7 +46,7 @@ from uav_bridge.mission_items import Mission, build_mission
 from uav_bridge.naming import about_vehicle, without_vehicle
 from uav_bridge.old_progress import old_current, read_old_current
 from uav_bridge.peers import RETIRED
-from uav_bridge.takeover import LandedMeanwhile, take_over
+from uav_bridge.takeover import DivertUnanswered, LandedMeanwhile, take_over
 
 __all__ = ["FlightMixin"]
 
@@ -338,7 +338,10 @@ class FlightMixin:
             if race is not None:
                 self._deliver_raced(old, race, now)
             if self.vehicle.telemetry.lost:
-                self._lose(now, mid_upload=True)
+                # A divert answered stopped the old mission: nothing of it flies on.
+                # One unanswered may never have reached the vehicle, which then flies
+                # on to its task and releases there: that task is held, not re-served.
+                self._lose(now, flies_on=isinstance(exc, DivertUnanswered))
                 return
             back = [k for k in (task, queued) if k is not None]
             self.task = self.next_task = None

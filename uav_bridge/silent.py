@@ -92,12 +92,14 @@ def holds_for(
 class SilentMixin:
     """Lost, held, back and reconciled (a part of :class:`~uav_bridge.agent.Agent`)."""
 
-    def _lose(self, now: float, *, mid_upload: bool = False) -> None:
+    def _lose(self, now: float, *, flies_on: bool = True) -> None:
+        """Lost: hold the tasks of the mission it may still be flying (`flies_on`
+        False: a divert has stopped it, or it is on the ground), hand back the rest."""
         f = self.flight
         pos = self.telemetry.position_km(self.frame) if self.telemetry is not None else None
         self.silences.append([now, None])
         targets = []
-        if not mid_upload and self.state == "to_task" and f is not None and pos is not None:
+        if flies_on and self.state == "to_task" and f is not None and pos is not None:
             for tid in (f.task, f.next_task):
                 n = self._notice(tid)
                 if n is not None and tid in (self.task, self.next_task):

@@ -49,7 +49,7 @@ from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, Mission
 from uav_bridge.old_progress import read_old_current
 from uav_bridge.vehicle import CommandError, UploadReport
 
-__all__ = ["LandedMeanwhile", "TakeoverReport", "take_over"]
+__all__ = ["DivertUnanswered", "LandedMeanwhile", "TakeoverReport", "take_over"]
 
 #: Wall seconds to wait for MISSION_CURRENT to show the item set as current.
 CURRENT_TIMEOUT_S = 3.0
@@ -69,6 +69,12 @@ class LandedMeanwhile(CommandError):
     AUTO without a take-off item. The caller still has the old mission on board
     (finished, or ended by a failsafe) and decides again from the ground.
     """
+
+
+class DivertUnanswered(TimeoutError):
+    """The divert that stops the old mission got no answer (the link lost): the
+    vehicle may never have had it, and then flies its old mission on, releasing
+    its kits where that mission does. Nothing of the new mission went up."""
 
 
 @dataclass(frozen=True)
@@ -206,6 +212,9 @@ def take_over(
     LandedMeanwhile
         The divert was refused by a vehicle that has landed since, and `mission`
         has no take-off (nothing uploaded).
+    DivertUnanswered
+        In flight, the divert got no answer: the old mission may still be flown
+        (nothing uploaded).
     MissionError, CommandError, TimeoutError
         As :meth:`~uav_bridge.Vehicle.upload_mission` and :meth:`~uav_bridge.Vehicle.command`;
         a :class:`~uav_bridge.mission_check.MissionCheckError` before anything is sent.
@@ -223,6 +232,8 @@ def take_over(
         t0 = time.perf_counter()
         try:
             vehicle.reposition(lat, lon, alt if ardupilot else None)
+        except TimeoutError as exc:
+            raise DivertUnanswered(str(exc)) from exc
         except CommandError as refused:
             if not _landed_meanwhile(vehicle):
                 raise
