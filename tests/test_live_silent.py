@@ -43,8 +43,7 @@ def _fly(tmp_path, margin_min: float, resume_when, autopilot: str = "px4", victi
     """Two stubs, one task; the vehicle that takes off goes silent 0.5 km out
     and comes back when `resume_when(swarm, silent_index)` is true."""
     frame, sc = _scenario(tmp_path, victim)
-    # the paper's pack on both (the ArduPilot stub's own lasts about 5 km, a kit a sortie)
-    config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5, battery=BatteryPack())
+    config = VehicleConfig(turnaround_s=0.0, position_delay_s=0.5)
     with Swarm(2, autopilot=autopilot, speedup=SPEEDUP, home=DEPOT, config=config) as swarm:
         out: dict = {}
 
