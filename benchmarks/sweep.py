@@ -1,11 +1,13 @@
 """The scalability sweep in parallel (prints one JSON object).
 
-- the sweep (1000 tasks, 1..100 robots, dec and rnd: 26 missions, CSV and plot) with
-  1 worker and with N workers (default every core): wall times and their ratio;
+- the sweep (1000 tasks, 1..100 robots, dec, dec-plus and rnd: 39 missions, CSV and
+  plot) with 1 worker and with N workers (default every core): wall times and their ratio;
 - the same on a Dask LocalCluster of N single-thread worker processes on 127.0.0.1
   (the cluster's start-up timed apart);
 - the whole command, ``mrta experiment scalability --out DIR`` (default workers), as a
-  user runs it: target <= 10 s on this machine (2 cores);
+  user runs it: target <= 10 s on this machine (2 cores); and with the paper's methods
+  only (``--methods dec,rnd``, the sweep issue 15 set that target on, before issue 12
+  added the dec-plus column);
 - whether the three CSVs agree once the timing columns are left out.
 
 Uses the paper's 1000-task set when present, else the generator's (seed 0). The load
@@ -86,6 +88,11 @@ def main() -> None:
         command = _best(
             lambda: subprocess.run(cmd, env=env, check=True, capture_output=True), args.repeat
         )
+        paper = [*cmd, "--methods", "dec,rnd"]
+        paper[paper.index(str(out["cli"]))] = str(Path(tmp, "paper"))
+        paper_only = _best(
+            lambda: subprocess.run(paper, env=env, check=True, capture_output=True), args.repeat
+        )
         csvs = [_untimed(out[k] / "scalability.csv") for k in ("one", "many", "dask", "cli")]
     print(
         json.dumps(
@@ -103,6 +110,7 @@ def main() -> None:
                 "speedup_local_cluster_over_1": round(one / on_dask, 2),
                 "command_default_workers_s": round(command, 2),
                 "command_target_s": 10.0,
+                "command_paper_methods_s": round(paper_only, 2),
                 "csv_identical_untimed": all(c == csvs[0] for c in csvs[1:]),
             },
             indent=2,
