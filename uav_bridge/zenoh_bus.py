@@ -93,7 +93,7 @@ def _zenoh():
     return zenoh
 
 
-OPEN_TIMEOUT_MS = 3000
+OPEN_TIMEOUT_MS = 5000
 ZENOH_DEFAULT_OPEN_MS = 10_000
 
 
@@ -140,8 +140,9 @@ def zenoh_config(
     cfg.insert_json5("transport/link/tx/lease", str(int(lease_ms)))
     # Closing a session waits out a handshake in flight; with Zenoh's 10 s an agent
     # told to stop took 10 s to leave while one of its peer endpoints was held by a
-    # socket that never answers. A handshake takes a few round trips, so 3 s still
-    # suits a slow radio link; a value from the config file is kept.
+    # socket that never answers. A handshake (TCP, TLS, Zenoh's own) takes four or
+    # five round trips: 5 s still suits a link of 1 s round trip (a satellite's is
+    # 0.6-0.8 s, where 3 s would not); a value from the config file is kept.
     if json.loads(cfg.get_json("transport/unicast/open_timeout")) == ZENOH_DEFAULT_OPEN_MS:
         cfg.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
     return cfg
