@@ -82,17 +82,17 @@ def main() -> None:
                 ),
                 args.repeat,
             )
-        cmd = [sys.executable, "-m", "uav_bridge.cli", "experiment", "scalability"]
-        cmd += ["--out", str(out["cli"])] + (["--generate"] if generated else [])
         env = dict(os.environ, PYTHONPATH=str(ROOT))
-        command = _best(
-            lambda: subprocess.run(cmd, env=env, check=True, capture_output=True), args.repeat
-        )
-        paper = [*cmd, "--methods", "dec,rnd"]
-        paper[paper.index(str(out["cli"]))] = str(Path(tmp, "paper"))
-        paper_only = _best(
-            lambda: subprocess.run(paper, env=env, check=True, capture_output=True), args.repeat
-        )
+
+        def command_s(folder: Path, *extra: str) -> float:
+            cmd = [sys.executable, "-m", "uav_bridge.cli", "experiment", "scalability"]
+            cmd += ["--out", str(folder), *(["--generate"] if generated else []), *extra]
+            return _best(
+                lambda: subprocess.run(cmd, env=env, check=True, capture_output=True), args.repeat
+            )
+
+        command = command_s(out["cli"])
+        paper_only = command_s(Path(tmp, "paper"), "--methods", "dec,rnd")
         csvs = [_untimed(out[k] / "scalability.csv") for k in ("one", "many", "dask", "cli")]
     print(
         json.dumps(

@@ -232,9 +232,10 @@ def test_a_vehicle_lost_as_its_lead_divert_is_sent_keeps_the_task_it_flies_on_to
     inner = sim_stub.link.Link._incoming
 
     def incoming(link, data, addr, now):
-        parser = parsers.setdefault(id(link), mavutil.mavlink.MAVLink(None))
-        parser.robust_parsing = True
-        for m in parser.parse_buffer(data) or []:
+        if id(link) not in parsers:
+            parsers[id(link)] = mavutil.mavlink.MAVLink(None)
+            parsers[id(link)].robust_parsing = True
+        for m in parsers[id(link)].parse_buffer(data) or []:
             divert = m.get_type() in ("COMMAND_INT", "COMMAND_LONG") and (
                 m.command == mavutil.mavlink.MAV_CMD_DO_REPOSITION
             )

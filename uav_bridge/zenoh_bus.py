@@ -142,7 +142,8 @@ def zenoh_config(
     # told to stop took 10 s to leave while one of its peer endpoints was held by a
     # socket that never answers. A handshake (TCP, TLS, Zenoh's own) takes four or
     # five round trips: 5 s still suits a link of 1 s round trip (a satellite's is
-    # 0.6-0.8 s, where 3 s would not); a value from the config file is kept.
+    # 0.6-0.8 s, where 3 s would not). A config file's own value is kept, unless it
+    # is Zenoh's 10 s, which cannot be told from none.
     if json.loads(cfg.get_json("transport/unicast/open_timeout")) == ZENOH_DEFAULT_OPEN_MS:
         cfg.insert_json5("transport/unicast/open_timeout", str(OPEN_TIMEOUT_MS))
     return cfg
