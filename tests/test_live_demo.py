@@ -71,20 +71,29 @@ def test_demo_matches_simulate_on_the_same_scenario(capsys, tmp_path):
 
 
 def test_dropped_vehicle_hands_its_task_to_another():
-    # Silenced mid-leg (minute 8, on its way to its second victim). At minute 5 it can
-    # still be over its first one, between that release and its next mission, where a
-    # lost vehicle holds nothing: a loaded run of the whole suite found it there.
+    # Silenced at minute 8, most often on its way to its second victim. At this speedup
+    # a loaded machine stretches the step to a next mission (decide, divert, upload,
+    # start) over minutes of the mission: two loaded runs found the vehicle there at its
+    # silence, at minute 5 and at minute 8, with no hold (nothing flying on). The hold
+    # itself is test_live_silent's, whose trigger is the vehicle's position.
     r = run_demo(DemoOptions(**SMALL, drop={1: 8.0}))
     d = r.to_dict()
     _every_task_settled(d)
     assert d["live"]["lost"] == [1]
     events = " ".join(d["live"]["vehicles"][0]["events"])
-    # It never comes back: its task is held until its expected arrival plus the
-    # margin (it may still be flying there), then handed back and re-served.
     held = re.search(r"lost \(no heartbeat\)[^;]*; holds task (\d+) until ([\d.]+) min", events)
-    assert held, events
-    tid, until = int(held.group(1)), float(held.group(2))
-    assert re.search(rf"task {tid} handed back: no word by", events), events
+    if held:
+        # On its way: its task is held until its expected arrival plus the margin
+        # (it may still be flying there), then handed back and re-served.
+        tid, until = int(held.group(1)), float(held.group(2))
+        assert re.search(rf"task {tid} handed back: no word by", events), events
+    else:
+        # Between missions, or in a take-over whose divert had stopped the old one:
+        # nothing flies on, so its task went back at once.
+        lost = r"([\d.]+) min +vehicle 1: lost \(no heartbeat\)[^;]*; task (\d+) handed back"
+        back = re.search(lost, events)
+        assert back, events
+        tid, until = int(back.group(2)), float(back.group(1))
     ids = [int(i) for i in generate(20, 0).tasks.ids]
     k = ids.index(tid)
     assert r.result.done_by[k] in (1, 2)  # rows of vehicles 2 and 3, not the lost one
