@@ -35,6 +35,7 @@ class Reason(StrEnum):
     NO_RANGE = "no_range"
     NO_FEASIBLE_TASK = "no_feasible_task"
     UNMATCHED = "unmatched"
+    SORTIE = "sortie"  # dec-plus under overload: the next victim of its sortie
 
 
 @dataclass(frozen=True)

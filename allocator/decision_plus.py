@@ -1,5 +1,5 @@
 """dec-plus: one robot's decision, Dec-MRTA's matching with sortie-aware incentives and
-deadline urgency gated by the fleet's load.
+deadline urgency gated by the fleet's load, and whole shared sorties under overload.
 
 The decision keeps the paper's shape: a robot, at its own decision time, builds the
 bigraph of the whole swarm (its own state now, its peers' next-free states as last
@@ -21,6 +21,7 @@ from .decision import CACHE_FROM, Decision, Reason, _canonical_rows, _order, _ow
 from .incentive import DEFAULT_PARAMS
 from .latest_start import latest_starts
 from .matching import _match_positive
+from .sortie_mode import SortieBook, decide_sortie
 from .state import IncentiveParams, Robots, Tasks
 from .weight_cache import WeightCache, _state
 
@@ -84,6 +85,18 @@ class PlusParams:
         (:func:`allocator.latest_start.latest_starts`) when that schedule fits:
         then the slack is the earlier of the task's own and its latest start, and
         the load gate is open (False: the task's own slack and the gate alone).
+    sortie_load : float, default 1
+        Fleet load above which a robot with a :class:`allocator.sortie_mode.SortieBook`
+        flies whole sorties of it (:func:`allocator.sortie_mode.decide_sortie`)
+        instead of matching (inf: never). Without a book, `fallback_load` applies.
+    sortie_neighbours : int, default 20
+        Nearest tasks each task may be joined with when the book is cut
+        (:func:`allocator.sorties.savings_sorties`).
+    sortie_deadline_weight : float, default 0.03
+        Penalty of a join per kilometre of flight between the two deadlines, km/km
+        (:func:`allocator.sorties.savings_sorties`): 0.03 keeps a victim due within
+        the hour out of a sortie of victims due at the end, on the tuned
+        urgent-victim cases.
     """
 
     urgency: float = 4.0
@@ -99,6 +112,9 @@ class PlusParams:
     top: int = 8
     fallback_load: float = 1.6
     backward_schedule: bool = True
+    sortie_load: float = 1.0
+    sortie_neighbours: int = 20
+    sortie_deadline_weight: float = 0.03
 
     def __post_init__(self) -> None:
         # options come from the command line as JSON values: a word where a number
@@ -120,10 +136,19 @@ class PlusParams:
             v = getattr(self, name)
             if not (np.isfinite(v) and v >= 0):
                 raise ValueError(f"PlusParams.{name} is {v}; it must be a finite number >= 0")
-        if not self.fallback_load >= 0:
+        for name in ("fallback_load", "sortie_load"):
+            if not getattr(self, name) >= 0:
+                raise ValueError(
+                    f"PlusParams.{name} is {getattr(self, name)}; it must be >= 0 (inf: never)"
+                )
+        if int(self.sortie_neighbours) != self.sortie_neighbours or self.sortie_neighbours < 1:
             raise ValueError(
-                f"PlusParams.fallback_load is {self.fallback_load}; it must be >= 0 (inf: never)"
+                f"PlusParams.sortie_neighbours is {self.sortie_neighbours}; "
+                "it must be a whole number >= 1"
             )
+        w = self.sortie_deadline_weight
+        if not (np.isfinite(w) and w >= 0):
+            raise ValueError(f"PlusParams.sortie_deadline_weight is {w}; it must be >= 0")
         for name in ("urgency_scale", "load_width", "alpha"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"PlusParams.{name} must be positive")
@@ -279,13 +304,23 @@ def _load(
     `km_per_kit`, or `hop` times the open tasks' spacing). With ``between=0`` it
     is a lower bound of the load, which needs no spacing.
     """
-    horizon = q.horizon if q.horizon is not None else float(tasks.deadline.max())
-    left = np.maximum(horizon - np.maximum(robots.free_time, now), 0.0)
+    left = np.maximum(_horizon(tasks, q) - np.maximum(robots.free_time, now), 0.0)
     if between is None:
         between = _between(tasks, q)
     per_kit = 2.0 * float(d0.mean()) / _sortie_kits(robots, q) + between
     deliverable = float((left * robots.speed).sum()) / max(per_kit, 1e-9)
     return len(tasks) / max(deliverable, 1e-9)
+
+
+def _leave(book: SortieBook | None) -> None:
+    """The robot decides by matching from here: whatever sortie it flew is over."""
+    if book is not None:
+        book.plan.clear()
+
+
+def _horizon(tasks: Tasks, q: PlusParams) -> float:
+    """End of the mission: given, or the latest open deadline."""
+    return q.horizon if q.horizon is not None else float(tasks.deadline.max())
 
 
 def _gate(load: float, q: PlusParams) -> float:
@@ -348,6 +383,7 @@ def decide_plus(
     plus: PlusParams | None = None,
     *,
     reuse: bool = True,
+    book: SortieBook | None = None,
 ) -> Decision:
     r"""The dec-plus decision of one robot at its decision time.
 
@@ -356,7 +392,8 @@ def decide_plus(
     takes its own match, or flies home when it has no payload, no range, no feasible
     task or no match. The edge set is Eq. (1)'s (a task is feasible when it is
     reached by its deadline with the range to fly home after it), so the same
-    choices are legal; the weights differ in four ways.
+    choices are legal; the weights differ in four ways, and under overload the
+    decision is made for whole sorties (item 5).
 
     1. *The flight home is shared by the kits on board.* Eq. (1) weighs a task by
        the range left after it and the flight home, :math:`l^r - d_{ri} - d_{i0}`,
@@ -391,6 +428,22 @@ def decide_plus(
        no throughput. On the tuned village cases with 5 robots this serves the
        village cut off first whole; when the schedule does not fit, nothing changes.
 
+    5. *Whole sorties under overload.* With a `book` and the fleet's load above
+       ``sortie_load``, the robot no longer matches victims one at a time: it flies
+       whole sorties of the mission's savings decomposition (Clarke & Wright, 1964;
+       :func:`allocator.sorties.savings_sorties`), leaving those too costly per kit
+       for the fleet's remaining flight and flying the one due first of the rest
+       (:func:`allocator.sortie_mode.decide_sortie`; best-effort scheduling under
+       overload, Locke, 1986). A fleet that chains each victim to its last eats the
+       field from the depot outwards, and its sorties end at their farthest victim:
+       on n1000_run_1 with 10 robots dec flies 3.08 km per kit and a centralized
+       planner 2.91, which is the whole gap between their 0.644 and 0.687. In
+       sortie mode it is 0.676. Every robot cuts the same sorties from the tasks
+       known at the start, so none is needed beyond dec's messages: a sortie with a
+       victim claimed or served is not started again. Once tasks are released
+       during the mission the book is stale (robots learning of them at different
+       times would cut them differently) and items 1-4 decide again.
+
     Everything is computed from the arguments: the communication model (what the
     robot knows of its peers and of the tasks) is the caller's, as for ``dec``.
 
@@ -410,6 +463,12 @@ def decide_plus(
     reuse : bool, default True
         Reuse weight rows of earlier decisions in this thread, as
         :func:`allocator.decide`'s keyword of the same name.
+    book : SortieBook, optional
+        The robot's memory of the mission's sorties. With it, a fleet loaded
+        beyond ``sortie_load`` flies whole sorties
+        (:func:`allocator.sortie_mode.decide_sortie`); without it, or once tasks
+        were released after the book was cut, a fleet loaded beyond
+        ``fallback_load`` takes dec's decision.
 
     Returns
     -------
@@ -457,20 +516,33 @@ def decide_plus(
     if idle is not None:
         return idle
     now = float(robots.free_time[r])
+    # (whether the book still holds is asked only when it would be used: the set
+    # test costs a tenth of a matching at 100 x 1000)
+    sorties = book is not None and not book.stale and np.isfinite(q.sortie_load)
     # the bound without the flight between victims settles a far overloaded fleet
     # without the spacing's nearest-neighbour search
-    if _load(robots, tasks, d0, now, q, between=0.0) > q.fallback_load:
+    low = _load(robots, tasks, d0, now, q, between=0.0)
+    if sorties and low > q.sortie_load and book.holds(tasks):
+        return decide_sortie(robot_id, robots, tasks, p, book, horizon=_horizon(tasks, q))
+    if low > q.fallback_load:
+        _leave(book)
         return decide(robot_id, robots, tasks, p, reuse=reuse)
     # the flight between victims on the spacing's bound from above, which settles an
     # open gate without the exact spacing and then serves the backward schedule too
     between = None if q.km_per_kit is not None else _between(tasks, q, upper=True)
     g = _settled_gate(robots, tasks, d0, now, q, between)
+    if sorties and q.sortie_load < q.load_knee - GATE_OPEN * q.load_width:
+        g = None  # a settled gate bounds the load by less than the sortie mode's start
     if g is None:
         between = _between(tasks, q)
         load = _load(robots, tasks, d0, now, q, between=between)
+        if sorties and load > q.sortie_load and book.holds(tasks):
+            return decide_sortie(robot_id, robots, tasks, p, book, horizon=_horizon(tasks, q))
+        _leave(book)
         if load > q.fallback_load:
             return decide(robot_id, robots, tasks, p, reuse=reuse)
         g = _gate(load, q)
+    _leave(book)
     rows, cols = _canonical_rows(robots, p), _order(tasks.ids)
     if np.isfinite(q.peers_within):
         rows = rows[robots.free_time[rows] <= robots.free_time[r] + q.peers_within]

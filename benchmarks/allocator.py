@@ -51,6 +51,7 @@ from scipy.optimize import linear_sum_assignment
 import allocator.decision_plus
 import allocator.matching
 from allocator import Robots, Tasks, allocate, decide, incentive_graph, matching_weight
+from allocator.sortie_mode import SortieBook
 from allocator.weight_cache import thread_cache
 from mission.datasets import flood_set, load_mat
 from mission.domain import Fleet
@@ -168,8 +169,18 @@ def main() -> int:
             finally:
                 allocator.matching.linear_sum_assignment = inner
             allocator.decision_plus._local.cache.clear()
+            # each robot with its book of sorties, cut once from the tasks (as the
+            # simulator's dec-plus does at the start, outside any decision)
+            first = SortieBook.cut(
+                tasks, robots.depot[0], scenario.fleet.capacity, speed=scenario.fleet.speed
+            )
+            books = {r: first.for_robot() for r in range(m)}
             plus = [
-                timed(lambda r=r, rob=rob, tk=tk: allocator.decision_plus.decide_plus(r, rob, tk))
+                timed(
+                    lambda r=r, rob=rob, tk=tk, b=books: allocator.decision_plus.decide_plus(
+                        r, rob, tk, book=b[r]
+                    )
+                )
                 for r, rob, tk in states
             ]
             plus_ms = float(np.median(plus) * 1e3)

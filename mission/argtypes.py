@@ -120,10 +120,13 @@ def join_negative_values(argv: Sequence[str]) -> list[str]:
 
 
 def key_value(text: str) -> tuple[str, object]:
-    """KEY=VALUE, the value read as JSON when it is JSON (numbers, true, null)."""
+    """KEY=VALUE, the value read as JSON when it is JSON (numbers, true, null), and
+    ``inf`` as infinity (which JSON spells Infinity: options take it for "never")."""
     key, sep, value = text.partition("=")
     if not sep or not key.isidentifier():
         raise argparse.ArgumentTypeError(f"{text!r} is not KEY=VALUE")
+    if value.strip().lower() in ("inf", "+inf"):
+        return key, float("inf")
     try:
         return key, json.loads(value)
     except json.JSONDecodeError:

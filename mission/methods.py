@@ -105,9 +105,15 @@ class DecMRTA(Method):
 
 class DecPlus(Method):
     """dec-plus: Dec-MRTA's per-robot matching with deadline urgency gated by the
-    fleet's load (:func:`allocator.decision_plus.decide_plus`, where it departs from
-    the paper and why). Options are the fields of
-    :class:`allocator.decision_plus.PlusParams`."""
+    fleet's load, and whole sorties of a shared decomposition under overload
+    (:func:`allocator.decision_plus.decide_plus`, where it departs from the paper
+    and why). Options are the fields of :class:`allocator.decision_plus.PlusParams`.
+
+    Each robot keeps its own :class:`allocator.sortie_mode.SortieBook`. The book is
+    cut once from the tasks known at the start, which every robot is given alike
+    (so all cut the same sorties, and the cut is made once for all of them); a
+    live agent, which has no scenario, cuts it from its first view.
+    """
 
     name = "dec-plus"
 
@@ -115,10 +121,13 @@ class DecPlus(Method):
         from allocator.decision_plus import PlusParams
 
         self.plus = PlusParams(**options)
+        self._first: Any = None  # the book cut from the tasks known at the start
+        self._books: dict[int, Any] = {}
 
     def start(self, scenario: Scenario | None, robots: int, seed: int) -> None:
         from dataclasses import replace
 
+        self._first, self._books = None, {}
         if scenario is None:
             # A live agent (uav_bridge.agent) has no Scenario: decide_plus then
             # takes the horizon from the open deadlines (capped at the horizon)
@@ -129,13 +138,44 @@ class DecPlus(Method):
             self.plus = replace(self.plus, horizon=float(scenario.horizon))
         if self.plus.capacity is None:
             self.plus = replace(self.plus, capacity=float(scenario.fleet.capacity))
+        t = scenario.tasks
+        known = t.release <= 0.0
+        depot = np.asarray(scenario.depot, dtype=float).reshape(-1, 2)[0]
+        self._first = self._cut(
+            Tasks(t.position[known], t.deadline[known], t.ids[known]),
+            depot,
+            scenario.fleet.capacity,
+            scenario.fleet.speed,
+        )
+
+    def _cut(self, tasks: Tasks, depot: np.ndarray, capacity: float, speed: float) -> Any:
+        from allocator.sortie_mode import SortieBook
+
+        return SortieBook.cut(
+            tasks,
+            depot,
+            max(int(capacity), 1),
+            speed=speed,
+            neighbours=int(self.plus.sortie_neighbours),
+            deadline_weight=self.plus.sortie_deadline_weight,
+        )
 
     def decide(
         self, robot_id: int, robots: Robots, tasks: Tasks, params: IncentiveParams
     ) -> int | None:
         from allocator.decision_plus import decide_plus
 
-        return decide_plus(robot_id, robots, tasks, params, self.plus, reuse=self.reuse).task_id
+        book = self._books.get(robot_id)
+        if book is None:
+            if self._first is None:
+                r = int(np.flatnonzero(robots.ids == robot_id)[0])
+                kits = self.plus.capacity or float(robots.payload.max())
+                self._first = self._cut(tasks, robots.depot[r], kits, float(robots.speed[r]))
+            book = self._books[robot_id] = self._first.for_robot()
+        decision = decide_plus(
+            robot_id, robots, tasks, params, self.plus, reuse=self.reuse, book=book
+        )
+        return decision.task_id
 
 
 class RndFeas(Method):

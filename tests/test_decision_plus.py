@@ -140,19 +140,21 @@ def test_at_least_dec_on_tuned_cases(shape, seed, robots):
 
 def test_ungated_urgency_collapses_an_overloaded_fleet():
     # why the gate exists: 3 robots cannot serve 200 victims; urgency alone costs throughput
+    # (in matching mode: the sortie mode, which takes over there, is kept out)
     sc = generate_shape("flood", 200, 2)
-    gated = simulate(sc, "dec-plus", robots=3).completion_rate
-    ungated = dp_method(load_knee=1e6, fallback_load=float("inf"))
+    matching = {"sortie_load": float("inf")}
+    gated = simulate(sc, dp_method(**matching), robots=3).completion_rate
+    ungated = dp_method(load_knee=1e6, fallback_load=float("inf"), **matching)
     assert simulate(sc, ungated, robots=3).completion_rate < gated
 
 
-def test_far_overloaded_fleet_takes_decs_decision():
-    # 3 robots for 200 victims: every decision of the mission is dec's, so is the result
+def test_far_overloaded_fleet_without_sorties_takes_decs_decision():
+    # 3 robots for 200 victims, sortie mode off: every decision is dec's, so is the result
     sc = generate_shape("edge", 200, 4)
     dec = simulate(sc, "dec", robots=3)
-    plus = simulate(sc, "dec-plus", robots=3)
+    plus = simulate(sc, dp_method(sortie_load=float("inf")), robots=3)
     np.testing.assert_array_equal(plus.done_by, dec.done_by)
-    never = simulate(sc, dp_method(fallback_load=float("inf")), robots=3)
+    never = simulate(sc, dp_method(fallback_load=float("inf"), sortie_load=float("inf")), robots=3)
     assert not np.array_equal(never.done_by, dec.done_by)
 
 
@@ -174,11 +176,17 @@ def test_bad_option_is_a_one_line_error(capsys):
         ("alpha=null", "PlusParams.alpha is None; it must be a number"),
         ("urgency=true", "PlusParams.urgency is True; it must be a number"),
         ("backward_schedule=maybe", "PlusParams.backward_schedule is 'maybe'; it must be true"),
+        ("sortie_load=-1", "PlusParams.sortie_load is -1; it must be >= 0 (inf: never)"),
+        ("sortie_neighbours=2.5", "PlusParams.sortie_neighbours is 2.5; it must be a whole"),
+        ("sortie_deadline_weight=nope", "PlusParams.sortie_deadline_weight is 'nope'"),
     ):
         assert main([*argv, "--method-option", option]) == 2
         err = capsys.readouterr().err.strip()
         assert "\n" not in err and says in err and "Traceback" not in err, err
     assert main([*argv, "--method-option", "backward_schedule=false", "--json", "--no-routes"]) == 0
+    capsys.readouterr()
+    # "inf" is never, as the options' help says (JSON alone would spell it Infinity)
+    assert main([*argv, "--method-option", "sortie_load=inf", "--json", "--no-routes"]) == 0
     capsys.readouterr()
     assert main([*argv, "--json", "--no-routes"]) == 0
     assert json.loads(capsys.readouterr().out)["method"] == "dec-plus"
