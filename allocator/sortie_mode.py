@@ -31,8 +31,8 @@ from .state import IncentiveParams, Robots, Tasks
 __all__ = ["SortieBook", "decide_sortie"]
 
 # A robot this close to its depot (km) is there: a live vehicle's position is
-# measured, and a landed one is a few metres off the depot's coordinates.
-AT_DEPOT_KM = 0.05
+# measured, and the bridge takes one landed within 60 m as landed at the depot.
+AT_DEPOT_KM = 0.1
 
 
 @dataclass

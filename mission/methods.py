@@ -85,6 +85,12 @@ class Method:
         """
         raise NotImplementedError(f"{type(self).__name__} is not a decentralized method")
 
+    def know_mission(
+        self, tasks: Tasks, depot: np.ndarray, capacity: int, speed: float, horizon: float
+    ) -> None:
+        """Called by a live agent, once, with the tasks every robot is given at the
+        start (the simulator passes them in :meth:`start`'s scenario)."""
+
     def plan(self, scenario: Scenario) -> Plan:
         """Routes for the whole fleet (centralized methods only)."""
         raise NotImplementedError(f"{type(self).__name__} is not a centralized method")
@@ -112,7 +118,8 @@ class DecPlus(Method):
     Each robot keeps its own :class:`allocator.sortie_mode.SortieBook`. The book is
     cut once from the tasks known at the start, which every robot is given alike
     (so all cut the same sorties, and the cut is made once for all of them); a
-    live agent, which has no scenario, cuts it from its first view.
+    live agent passes them in :meth:`know_mission` (without that, the book is cut
+    from the robot's first view, which its peers' first claims may already lack).
     """
 
     name = "dec-plus"
@@ -125,28 +132,34 @@ class DecPlus(Method):
         self._books: dict[int, Any] = {}
 
     def start(self, scenario: Scenario | None, robots: int, seed: int) -> None:
-        from dataclasses import replace
-
         self._first, self._books = None, {}
         if scenario is None:
             # A live agent (uav_bridge.agent) has no Scenario: decide_plus then
             # takes the horizon from the open deadlines (capped at the horizon)
             # and the sortie size from the fullest payload in the swarm's state.
             return
-        # the mission's horizon and sortie size, which a robot knows before it starts
-        if self.plus.horizon is None:
-            self.plus = replace(self.plus, horizon=float(scenario.horizon))
-        if self.plus.capacity is None:
-            self.plus = replace(self.plus, capacity=float(scenario.fleet.capacity))
         t = scenario.tasks
         known = t.release <= 0.0
-        depot = np.asarray(scenario.depot, dtype=float).reshape(-1, 2)[0]
-        self._first = self._cut(
+        self.know_mission(
             Tasks(t.position[known], t.deadline[known], t.ids[known]),
-            depot,
+            np.asarray(scenario.depot, dtype=float).reshape(-1, 2)[0],
             scenario.fleet.capacity,
             scenario.fleet.speed,
+            scenario.horizon,
         )
+
+    def know_mission(
+        self, tasks: Tasks, depot: np.ndarray, capacity: int, speed: float, horizon: float
+    ) -> None:
+        from dataclasses import replace
+
+        # the mission's horizon and sortie size, which a robot knows before it starts
+        if self.plus.horizon is None:
+            self.plus = replace(self.plus, horizon=float(horizon))
+        if self.plus.capacity is None:
+            self.plus = replace(self.plus, capacity=float(capacity))
+        if self._first is None:
+            self._first = self._cut(tasks, depot, capacity, speed)
 
     def _cut(self, tasks: Tasks, depot: np.ndarray, capacity: float, speed: float) -> Any:
         from allocator.sortie_mode import SortieBook

@@ -219,3 +219,43 @@ def test_paper_set_at_ten_and_twenty_robots_reaches_the_planners_figures():
     sc = load_mat(flood_set(1000, 1))
     assert simulate(sc, "dec-plus", robots=10).completion_rate >= 0.672
     assert simulate(sc, "dec-plus", robots=20).completion_rate >= 0.990
+
+
+def test_robots_given_the_mission_cut_the_same_book_whatever_they_saw_claimed():
+    tasks = _two_clusters(near_due=200.0)
+    a, b = DecPlus(), DecPlus()
+    for m in (a, b):
+        m.start(None, 0, 0)  # as a live agent starts its method
+        m.know_mission(tasks, np.array(DEPOT), 5, SPEED, 300.0)
+    # b's first view lacks the task a took first
+    a.decide(0, _robots(2, ids=[0, 1]), tasks, P)
+    keep = tasks.ids != 100
+    b.decide(1, _robots(2, ids=[0, 1]), tasks.subset(keep), P)
+    assert [s.tolist() for s in a._books[0].sorties] == [s.tolist() for s in b._books[1].sorties]
+    assert a.plus.horizon == 300.0 and a.plus.capacity == 5.0
+
+
+def test_an_agent_tells_its_method_the_tasks_known_at_the_start():
+    from types import SimpleNamespace
+
+    from uav_bridge.agent_claims import ClaimsMixin
+    from uav_bridge.peers import TaskArrays
+
+    told = []
+    known = TaskArrays(
+        np.array([1, 2, 3]),
+        np.array([[1.0, 0.0], [2.0, 0.0], [3.0, 0.0]]),
+        np.array([50.0, np.inf, 90.0]),
+        np.array([0.0, 0.0, 30.0]),  # task 3 is released at minute 30
+    )
+    agent = SimpleNamespace(
+        view=SimpleNamespace(task_arrays=lambda: known),
+        method=SimpleNamespace(know_mission=lambda *a: told.append(a)),
+        depot=np.zeros(2),
+        cfg=SimpleNamespace(capacity=4, speed_km_min=0.5, horizon_min=120.0),
+        _told_mission=False,
+    )
+    ClaimsMixin._tell_mission(agent)
+    ((tasks, _depot, capacity, speed, horizon),) = told
+    assert tasks.ids.tolist() == [1, 2] and tasks.deadline.tolist() == [50.0, 120.0]
+    assert (capacity, speed, horizon) == (4, 0.5, 120.0) and agent._told_mission

@@ -187,6 +187,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin, WakesMixin):
         # idle decision that found nothing feasible, (its version but the view's,
         # those ids): see _idle
         self._seen: tuple[np.ndarray, bool] | None = None
+        self._told_mission = False  # the method was given the tasks known at the start
         self._idle_nothing: tuple[tuple, np.ndarray] | None = None
         self._ground_since: float | None = None
         self._grounded_since: float | None = None

@@ -119,7 +119,25 @@ class ClaimsMixin:
         *_, known, _, open_ = self._open_tasks(now)
         return bool(np.isin(known.ids[open_], seen).all())
 
+    def _tell_mission(self) -> None:
+        """Give the method, once, the tasks every agent was given at the start: dec-plus
+        cuts its sorties from them, the same for every agent whatever each has seen
+        claimed by its first decision."""
+        self._told_mission = True
+        known = self.view.task_arrays()
+        at_start = known.release_min <= 0.0
+        deadline = np.minimum(known.deadline_min, self.cfg.horizon_min)
+        self.method.know_mission(
+            Tasks(known.xy[at_start], deadline[at_start], known.ids[at_start]),
+            self.depot,
+            self.cfg.capacity,
+            self.cfg.speed_km_min,
+            self.cfg.horizon_min,
+        )
+
     def _choose(self, t, now: float, own: tuple, exclude: set[int] = frozenset()):
+        if not self._told_mission:
+            self._tell_mission()
         robots, tasks, notices = self._view_now(t, now, own, exclude)
         c0 = time.perf_counter()
         choice = None
