@@ -25,7 +25,7 @@ import numpy as np
 
 from .decision import Decision, Reason
 from .incentive import feasible_row
-from .sorties import best_orders, savings_sorties
+from .sorties import EXACT_ORDER, best_orders, savings_sorties
 from .state import IncentiveParams, Robots, Tasks
 
 __all__ = ["SortieBook", "decide_sortie"]
@@ -248,11 +248,15 @@ def _trimmed(
 
     Near the end of the mission few whole sorties fit before the horizon; without
     this a robot would fly single victims nearest home while a sortie's first
-    three still fit.
+    three still fit. Every subset is tried up to ``EXACT_ORDER`` members; a longer
+    sortie is cut short at either end.
     """
     m = members.size
     for size in range(m - 1, 0, -1):
-        subsets = np.array([members[list(c)] for c in itertools.combinations(range(m), size)])
+        if m <= EXACT_ORDER:
+            subsets = np.array([members[list(c)] for c in itertools.combinations(range(m), size)])
+        else:  # too many subsets to try: the sortie cut short at either end
+            subsets = np.array([members[:size], members[::-1][:size]])
         order, length = best_orders(
             subsets, tasks.position, tasks.deadline, pos, depot,
             now=now, speed=speed, service_time=service_time,

@@ -259,3 +259,17 @@ def test_an_agent_tells_its_method_the_tasks_known_at_the_start():
     ((tasks, _depot, capacity, speed, horizon),) = told
     assert tasks.ids.tolist() == [1, 2] and tasks.deadline.tolist() == [50.0, 120.0]
     assert (capacity, speed, horizon) == (4, 0.5, 120.0) and agent._told_mission
+
+
+def test_a_long_sortie_too_late_as_a_whole_is_flown_cut_short():
+    # twelve kits a sortie, twelve victims 1 km apart on an arc 4 km out, all due at
+    # minute 12.5: each alone is reached at 6, one after the other at 6, 7.5, ...:
+    # five fit, five neighbours from one end of the arc
+    step = 2 * np.arcsin(1 / 8)
+    pos = 4 * np.array([[np.cos(k * step), np.sin(k * step)] for k in range(12)])
+    tasks = Tasks(pos, np.full(12, 12.5), np.arange(100, 112))
+    book = SortieBook.cut(tasks, np.array(DEPOT), 12, speed=SPEED)
+    assert len(book.sorties) == 1
+    d = decide_sortie(0, _robots(1, payload=12), tasks, P, book, horizon=300.0)
+    flown = sorted([d.task_id, *book.plan])
+    assert flown in (list(range(100, 105)), list(range(107, 112)))
