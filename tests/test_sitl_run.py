@@ -135,11 +135,10 @@ def test_a_mixed_fleet_of_arducopter_and_two_px4_delivers_every_victim(tmp_path)
     assert by_kind["ardupilot"] > 0 and by_kind["px4"] > 0, served
     # PX4 reports its release items reached; ArduPilot only its gripper text.
     confirmed = out["live"]["confirmed"]
-    # (A PX4 release report lost on the busy loopback leaves a later item's: seen in CI.)
-    assert confirmed["item_reached"] + confirmed["later_item"] == by_kind["px4"], (
-        confirmed,
-        served,
-    )
+    # (A PX4 release report lost on the busy loopback leaves a later item's, or with
+    # that lost too, MISSION_CURRENT past the release: both seen in CI.)
+    px4_ways = confirmed["item_reached"] + confirmed["later_item"] + confirmed["progress"]
+    assert px4_ways == by_kind["px4"], (confirmed, served)
     assert confirmed["gripper"] == by_kind["ardupilot"], (confirmed, served)
 
 
