@@ -437,9 +437,9 @@ def decide_plus(
        overload, Locke, 1986). A fleet that chains each victim to its last eats the
        field from the depot outwards, and its sorties end at their farthest victim:
        on n1000_run_1 with 10 robots dec flies 3.08 km per kit and a centralized
-       planner 2.91, which is the whole gap between their 0.644 and 0.687. In
-       sortie mode it is 0.676. Every robot cuts the same sorties from the tasks
-       known at the start, so none is needed beyond dec's messages: a sortie with a
+       planner 2.91, which is the whole gap between their 0.644 and 0.686 (OR-Tools,
+       60 s). In sortie mode it is 0.681. Every robot cuts the same sorties from the tasks
+       known at the start, so no message beyond dec's is needed: a sortie with a
        victim claimed or served is not started again. Once tasks are released
        during the mission the book is stale (robots learning of them at different
        times would cut them differently) and items 1-4 decide again.
