@@ -517,7 +517,7 @@ def decide_plus(
         return idle
     now = float(robots.free_time[r])
     # (whether the book still holds is asked only when it would be used: the set
-    # test costs a tenth of a matching at 100 x 1000)
+    # test costs 24 us, a twentieth of a decision at 100 x 1000)
     sorties = book is not None and not book.stale and np.isfinite(q.sortie_load)
     # the bound without the flight between victims settles a far overloaded fleet
     # without the spacing's nearest-neighbour search

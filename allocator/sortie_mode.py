@@ -155,8 +155,10 @@ def decide_sortie(
         return Decision(robot_id, None, Reason.NO_FEASIBLE_TASK)
     pos, depot = robots.position[r], robots.depot[r]
     now, speed = float(robots.free_time[r]), float(robots.speed[r])
-    where = {int(t): i for i, t in enumerate(tasks.ids.tolist())}
     if np.hypot(*(pos - depot)) > AT_DEPOT_KM:
+        # the plan's few ids only: a map of every open task costs 0.16 ms at 1000
+        at = np.flatnonzero(np.isin(tasks.ids, book.plan))
+        where = {int(tasks.ids[i]): int(i) for i in at}
         left = [where[t] for t in book.plan if t in where and feasible[where[t]]]
         if left:
             order, km = best_orders(
@@ -171,7 +173,7 @@ def decide_sortie(
         home = np.hypot(tasks.x - depot[0], tasks.y - depot[1])
         detour = np.where(feasible, d + home, np.inf)
         return _take(robot_id, robots, r, tasks, int(np.argmin(detour)), params)
-    return _start_sortie(robot_id, robots, r, tasks, params, book, feasible, where, horizon)
+    return _start_sortie(robot_id, robots, r, tasks, params, book, feasible, horizon)
 
 
 def _start_sortie(
@@ -182,9 +184,9 @@ def _start_sortie(
     params: IncentiveParams,
     book: SortieBook,
     feasible: np.ndarray,
-    where: dict[int, int],
     horizon: float,
 ) -> Decision:
+    where = {int(t): i for i, t in enumerate(tasks.ids.tolist())}
     pos, depot = robots.position[r], robots.depot[r]
     now, speed = float(robots.free_time[r]), float(robots.speed[r])
     kits = int(robots.payload[r])
