@@ -7,8 +7,10 @@ Follows https://mavlink.io/en/services/mission.html as an autopilot does:
   the client answered with a legacy MISSION_ITEM), re-requests after
   ``item_timeout_s`` and gives up after ``give_up_s`` without an item (PX4:
   250 ms and 5 s; ArduPilot: 1 s and 8 s) or, without it, ``retries``
-  re-requests, sending
-  MAV_MISSION_OPERATION_CANCELLED. Items are taken in order only, as both
+  re-requests. ArduPilot then sends MAV_MISSION_OPERATION_CANCELLED and says
+  "Mission upload timeout" (MissionItemProtocol::update); PX4 sends no ACK, only
+  "Operation timeout" (MavlinkMissionManager::check_active_mission), so that the
+  uploader learns of it from the answer to its next item. Items are taken in order only, as both
   autopilots do (ArduPilot MissionItemProtocol.cpp, PX4 mavlink_mission.cpp):
   a duplicate or an item out of order (beyond the count too) gets MISSION_ACK
   MAV_MISSION_INVALID_SEQUENCE from ArduPilot, which goes on with the upload,
@@ -121,6 +123,8 @@ class MissionServer:
     give_up_s : float, optional
         Instead of `retries`: the upload ends after this long without an item
         (as PX4 and ArduPilot do; see ``Flavour.mission_give_up_s``).
+    say : callable(severity, text), optional
+        Sends a STATUSTEXT (the vehicle's, so that it is also kept in its log).
     """
 
     def __init__(
@@ -136,6 +140,7 @@ class MissionServer:
         item_timeout_s: float = 0.25,
         retries: int = 5,
         give_up_s: float | None = None,
+        say: Callable[[int, str], None] | None = None,
     ) -> None:
         self.flavour = flavour
         self.mav = mav
@@ -147,12 +152,16 @@ class MissionServer:
         self.item_timeout_s = item_timeout_s
         self.retries = retries
         self.give_up_s = give_up_s
+        self.say = say if say is not None else self._say
         self.items: list[MissionItem] = []  # the committed mission (no home item)
         self.refuse_uploads = False
         self.uploads_completed = 0
         self.uploads_failed = 0
         self._upload: _Upload | None = None
         self._last_done: tuple[tuple[int, int], int, float] | None = None
+
+    def _say(self, severity: int, text: str) -> None:
+        self.send(self.mav.statustext_encode(severity, text.encode()[:50]))
 
     # What a client sees ------------------------------------------------------------
 
@@ -202,7 +211,11 @@ class MissionServer:
             else now - up.last_heard >= self.give_up_s
         )
         if silent_too_long:
-            self._ack(up.client, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+            if self._ardupilot:
+                self._ack(up.client, mavlink.MAV_MISSION_OPERATION_CANCELLED)
+                self.say(mavlink.MAV_SEVERITY_WARNING, "Mission upload timeout")
+            else:
+                self.say(mavlink.MAV_SEVERITY_CRITICAL, "Operation timeout\t")
             self._fail()
             return
         up.retries += 1

@@ -136,6 +136,7 @@ class Vehicle(TelemetryOut):
             max_items=config.max_items,
             item_timeout_s=flavour.mission_retry_s,
             give_up_s=flavour.mission_give_up_s,
+            say=self.statustext,
         )
         self.dropout_at_sim: float | None = None
         self.resume_at_sim: float | None = None

@@ -509,6 +509,87 @@ def test_px4_busy_with_an_upload_left_by_a_dead_ground_station_takes_the_next_on
     assert time.monotonic() - t0 < 4.0  # not by waiting out PX4's 5 s timeout
 
 
+def _stall_an_upload(url: str, sysid: int, items: list[MissionItem], wait_s: float):
+    """Start an upload with the bridge's ids, send item 0, then only listen (an
+    uploader whose answers are all lost) until the vehicle gives up; then send
+    item 1 as an uploader's re-send would. Returns (requests, acks, texts, the
+    ACK of that late item)."""
+    from pymavlink import mavutil
+
+    from uav_bridge.connection import GCS_COMPONENT_ID, GCS_SYSTEM_ID
+
+    gcs = mavutil.mavlink_connection(
+        url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="ardupilotmega"
+    )
+    requests: list[int] = []
+    acks: list[int] = []
+    texts: list[str] = []
+    kinds = ["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK", "STATUSTEXT"]
+    try:
+        deadline = time.monotonic() + wait_s
+        given_up, beat = False, 0.0
+        while time.monotonic() < deadline and not given_up:
+            if time.monotonic() - beat >= 1.0:  # a ground station's 1 Hz, not a mission message
+                gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+                beat = time.monotonic()
+            if not requests:
+                gcs.mav.mission_count_send(sysid, 1, len(items), 0)
+            msg = gcs.recv_match(type=kinds, blocking=True, timeout=0.3)
+            if msg is None or msg.get_srcSystem() != sysid:
+                continue
+            if msg.get_type() == "STATUSTEXT":
+                texts.append(msg.text)
+                given_up = "timeout" in msg.text
+            elif msg.get_type() == "MISSION_ACK":
+                acks.append(msg.type)
+            else:
+                if msg.seq == 0 and not requests:
+                    gcs.mav.send(items[0].to_message(sysid, 1))
+                requests.append(msg.seq)
+        # An ACK sent with the text comes within a moment of it (or not at all).
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:
+            msg = gcs.recv_match(type=["MISSION_ACK"], blocking=True, timeout=0.2)
+            if msg is not None and msg.get_srcSystem() == sysid:
+                acks.append(msg.type)
+        gcs.mav.send(items[1].to_message(sysid, 1))
+        late = None
+        end = time.monotonic() + 3.0
+        while late is None and time.monotonic() < end:
+            msg = gcs.recv_match(type=["MISSION_ACK"], blocking=True, timeout=0.3)
+            if msg is not None and msg.get_srcSystem() == sysid:
+                late = msg.type
+        return requests, acks, texts, late
+    finally:
+        gcs.close()
+
+
+def test_an_upload_whose_answers_are_lost_is_given_up_as_the_autopilot_does(backend):
+    # Seen in CI on PX4 SITL under load: an upload stalled, PX4 said "Operation
+    # timeout" and nothing else, and answered the next item with MAV_MISSION_ERROR
+    # ("IGN MISSION_ITEM: No transfer"). PX4 gives up 5 s of its clock after the
+    # last message from the uploader, silently; ArduPilot 8 s after the last item,
+    # with OPERATION_CANCELLED (MissionItemProtocol::update). The stub gave PX4
+    # ArduPilot's ACK. Either way the vehicle then takes the next upload.
+    vehicle = backend.vehicle
+    mission = build_mission(_targets(3), autopilot=backend.autopilot, depot=DEPOT)
+    requests, acks, texts, late = _stall_an_upload(
+        backend.cli_url, vehicle.sysid, list(mission.items), wait_s=20.0
+    )
+    # Item 0 taken (a request for it repeated by a second MISSION_COUNT aside),
+    # then item 1 asked for again and again while it waited.
+    assert requests[:1] == [0] and requests[-1] == 1, (requests, acks, texts)
+    assert requests.count(1) >= 3 and 0 not in requests[requests.index(1) :], requests
+    if backend.autopilot == "px4":
+        assert any(t.startswith("Operation timeout") for t in texts), texts
+        assert acks == [], acks
+    else:
+        assert "Mission upload timeout" in texts, texts
+        assert acks == [mavlink.MAV_MISSION_OPERATION_CANCELLED], acks
+    assert late == mavlink.MAV_MISSION_ERROR
+    vehicle.upload_mission(mission)  # verified by read-back
+
+
 # ------------------------------------------------------------------------ mrta upload / download
 
 

@@ -19,6 +19,7 @@ import pytest
 
 from tests.sitl import HOME, sitl
 from tests.sitl_observer import Observer, metres
+from tests.udp_relays import MutableUdpRelay, StallFirstUpload
 
 pytestmark = pytest.mark.slow
 
@@ -38,8 +39,11 @@ def _victims() -> list[tuple[int, float, float]]:
     ]
 
 
-def _fly(vehicles, victims, tmp_path, speedup: float) -> tuple[dict, list[Observer]]:
-    """`mrta run` (as a user types it) over `vehicles`; the independent observers' records."""
+def _fly(
+    vehicles, victims, tmp_path, speedup: float, urls: dict[int, str] | None = None
+) -> tuple[dict, list[Observer]]:
+    """`mrta run` (as a user types it) over `vehicles` (reached at ``urls[sysid]``
+    where given); the independent observers' records."""
     tasks = tmp_path / "victims.csv"
     tasks.write_text(
         "id,lat,lon,deadline_min\n"
@@ -49,7 +53,7 @@ def _fly(vehicles, victims, tmp_path, speedup: float) -> tuple[dict, list[Observ
     try:
         cmd = [sys.executable, "-m", "uav_bridge.cli", "run"]
         for v in vehicles:
-            cmd += ["--connect", v.url]
+            cmd += ["--connect", (urls or {}).get(v.sysid, v.url)]
         cmd += [
             "--tasks", str(tasks),
             "--speedup", f"{speedup:g}",
@@ -70,14 +74,27 @@ def _fly(vehicles, victims, tmp_path, speedup: float) -> tuple[dict, list[Observ
     return json.loads(proc.stdout), observers
 
 
-def _fly_mixed(px4s: int, victims, tmp_path) -> tuple[list, dict, list[Observer]]:
-    """One ArduCopter (system id 11) and `px4s` PX4 SIH instances, flown by `_fly`."""
+def _fly_mixed(
+    px4s: int, victims, tmp_path, stall: StallFirstUpload | None = None
+) -> tuple[list, dict, list[Observer]]:
+    """One ArduCopter (system id 11) and `px4s` PX4 SIH instances, flown by `_fly`;
+    with `stall`, the last PX4's link goes through a relay that loses its first
+    upload (:class:`tests.udp_relays.StallFirstUpload`)."""
     with (
         sitl("ardupilot", 1, speedup=PX4_SPEEDUP, first_sysid=11) as ap,
         sitl("px4", px4s, speedup=PX4_SPEEDUP) as px4,
     ):
         vehicles = ap + px4
-        out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP)
+        relay = None
+        if stall is not None:
+            host, port = px4[-1].url.removeprefix("udpout:").rsplit(":", 1)
+            relay = MutableUdpRelay((host, int(port)), drop=stall)
+        try:
+            urls = {px4[-1].sysid: relay.url} if relay else None
+            out, observers = _fly(vehicles, victims, tmp_path, PX4_SPEEDUP, urls)
+        finally:
+            if relay:
+                relay.close()
     return vehicles, out, observers
 
 
@@ -126,9 +143,17 @@ def test_a_mixed_fleet_of_arducopter_and_two_px4_delivers_every_victim(tmp_path)
     # Two PX4 instances side by side (their own ports and system ids) and an
     # ArduCopter, in one run: what a two-PX4 run and a mixed run each flew apart
     # before (about 45 s of CI each).
+    # The second PX4's first upload is lost on its link (every item after the
+    # first, for 4 s): PX4 gives up after 5 s of its clock with only "Operation
+    # timeout", and the vehicle is tried again rather than retired (seen in CI under
+    # load: it never flew). _check holds every vehicle to a real flight.
     victims = _victims()[:5]
-    vehicles, out, observers = _fly_mixed(2, victims, tmp_path)
+    stall = StallFirstUpload(window_s=4.0)
+    vehicles, out, observers = _fly_mixed(2, victims, tmp_path, stall)
     _check(out, observers, vehicles, victims)
+    stalled = next(r for r in out["live"]["vehicles"] if r["vehicle"] == vehicles[-1].sysid)
+    assert stall.dropped > 0 and "upload failed" in " | ".join(stalled["events"]), stalled
+    assert stalled["state"] != "retired" and out["live"]["rejected"] == [], stalled
     kind = {v.sysid: v.autopilot for v in vehicles}
     served = {row["vehicle"]: row["delivered"] for row in out["live"]["vehicles"]}
     by_kind = {k: sum(n for v, n in served.items() if kind[v] == k) for k in ("ardupilot", "px4")}

@@ -21,6 +21,7 @@ from mission.domain import Fleet
 from mission.scenario import load_scenario
 from tests.sitl import HOME, sitl
 from tests.sitl_observer import Observer, metres
+from tests.udp_relays import MutableUdpRelay
 from uav_bridge.connection import Connection
 from uav_bridge.live import LiveOptions, run_live
 from uav_bridge.telemetry import wait_position_ready
@@ -68,50 +69,6 @@ class MutableRelay:
     def close(self) -> None:
         self._stop.set()
         self._server.close()
-
-
-class MutableUdpRelay:
-    """UDP relay for PX4's GCS link: the bridge talks to 127.0.0.1:port; the relay
-    talks to `target` from `local_port` (the fixed port PX4 locks to); while
-    :attr:`muted`, datagrams are dropped both ways."""
-
-    def __init__(self, target: tuple[str, int], local_port: int) -> None:
-        self.target, self.muted = target, False
-        self._front = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._front.bind(("127.0.0.1", 0))
-        self.port = self._front.getsockname()[1]
-        self._back = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self._back.bind(("127.0.0.1", local_port))
-        self._client = None
-        self._stop = threading.Event()
-        threading.Thread(target=self._pipe, args=(self._front, True), daemon=True).start()
-        threading.Thread(target=self._pipe, args=(self._back, False), daemon=True).start()
-
-    def _pipe(self, sock: socket.socket, from_client: bool) -> None:
-        sock.settimeout(0.2)
-        while not self._stop.is_set():
-            try:
-                data, addr = sock.recvfrom(65536)
-            except TimeoutError:
-                continue
-            except OSError:
-                return
-            if from_client:
-                self._client = addr
-            if self.muted:
-                continue
-            try:
-                if from_client:
-                    self._back.sendto(data, self.target)
-                elif self._client is not None:
-                    self._front.sendto(data, self._client)
-            except OSError:
-                pass
-
-    def close(self) -> None:
-        self._stop.set()
-        self._front.close()
-        self._back.close()
 
 
 def test_arducopter_silent_on_its_way_delivers_and_the_kit_is_booked_once_when_back(tmp_path):

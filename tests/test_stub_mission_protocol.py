@@ -169,7 +169,7 @@ def test_refused_uploads_are_denied_and_change_nothing(px4):
     _same(c.download(), old)
 
 
-def test_abandoned_upload_is_re_requested_then_cancelled_and_old_mission_kept(px4):
+def test_abandoned_upload_is_re_requested_then_given_up_silently_and_old_mission_kept(px4):
     _swarm, c = px4
     old = _mission(3)
     assert c.upload(old)[0] == ACCEPTED
@@ -177,21 +177,29 @@ def test_abandoned_upload_is_re_requested_then_cancelled_and_old_mission_kept(px
     first = c.recv("MISSION_REQUEST_INT")
     c.send_item(0, takeoff())
     t0 = time.monotonic()
-    requests = []
-    ack = None
-    while time.monotonic() - t0 < 10:
-        msg = c.recv(["MISSION_REQUEST_INT", "MISSION_ACK"], 5)
-        if msg is None or msg.get_type() == "MISSION_ACK":
-            ack = msg
+    requests, acks, gave_up = [], [], None
+    while time.monotonic() - t0 < 10 and gave_up is None:
+        msg = c.recv(["MISSION_REQUEST_INT", "MISSION_ACK", "STATUSTEXT"], 5)
+        if msg is None:
             break
-        requests.append(msg.seq)
+        if msg.get_type() == "MISSION_ACK":
+            acks.append(msg.type)
+        elif msg.get_type() == "STATUSTEXT":
+            gave_up = msg.text if msg.text.startswith("Operation timeout") else None
+        else:
+            requests.append(msg.seq)
     assert first.seq == 0
-    # As PX4 (mavlink_mission.h): re-request the missing item every 250 ms, give up
-    # after 5 s without an item.
+    # As PX4 (mavlink_mission.cpp): re-request the missing item every 250 ms, give
+    # up after 5 s without an item, with a STATUSTEXT and no MISSION_ACK.
     waited = time.monotonic() - t0
+    assert gave_up == "Operation timeout\t" and acks == [], (gave_up, acks)
     assert set(requests) == {1} and 15 <= len(requests) <= 21, requests
     assert 4.5 <= waited <= 6.5, waited
-    assert ack is not None and ack.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert c.recv("MISSION_ACK", 0.5) is None
+    # The item the uploader sends next finds no transfer: MAV_MISSION_ERROR.
+    c.send_item(1, waypoint(*offset(*HOME, 100.0, 50.0)))
+    ack = c.recv("MISSION_ACK")
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ERROR
     _same(c.download(), old)
 
 

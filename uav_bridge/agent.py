@@ -194,6 +194,7 @@ class Agent(ClaimsMixin, FlightMixin, DeliveryMixin, SilentMixin, WakesMixin):
         self._upload_s: collections.deque[float] = collections.deque(maxlen=5)
         self.error: BaseException | None = None
         self._retry_at = 0.0
+        self.upload_failures = 0  # take-overs failed in a row on the link (agent_flight)
         self._flown = False  # since the last turn-around
         self.holds: dict = {}  # task -> silent.Hold, while the vehicle is silent
         self._expected: dict[int, float] = {}  # task -> expected arrival, while silent

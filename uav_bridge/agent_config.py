@@ -13,9 +13,14 @@ from uav_bridge.mission_items import FlightProfile
 from uav_bridge.silent import SILENT_MARGIN_MIN
 from uav_bridge.turnaround import SWAP_MODES
 
-__all__ = ["ARM_RETRY_S", "AgentConfig", "MissionClock"]
+__all__ = ["ARM_RETRY_S", "UPLOAD_RETRY_S", "UPLOAD_TRIES", "AgentConfig", "MissionClock"]
 
 ARM_RETRY_S = 5.0
+#: Wall seconds before a vehicle on the ground whose take-over failed on the link
+#: (:func:`uav_bridge.takeover.transient`) is decided for again, and how many
+#: take-overs in a row may fail so before it is retired.
+UPLOAD_RETRY_S = 2.0
+UPLOAD_TRIES = 3
 
 
 class MissionClock:

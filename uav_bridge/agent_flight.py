@@ -29,7 +29,9 @@ mission is started belongs to the old one. That report is the vehicle's and is
 taken as A's delivery, and the new mission is started at B's waypoint instead
 of A's. A release reported over A after that is counted as a double release,
 never as a second delivery. A vehicle that refuses a mission is reported and
-*retired*: its task goes back.
+*retired*: its task goes back. One on the ground whose take-over failed on the
+link (:func:`~uav_bridge.takeover.transient`: a transfer timed out or given up)
+hands its task back and is tried again, up to ``UPLOAD_TRIES`` times in a row.
 """
 
 from __future__ import annotations
@@ -40,13 +42,13 @@ import math
 import time
 from dataclasses import dataclass, field, replace
 
-from uav_bridge.agent_config import ARM_RETRY_S
+from uav_bridge.agent_config import ARM_RETRY_S, UPLOAD_RETRY_S, UPLOAD_TRIES
 from uav_bridge.delivery import ReleaseWatch
 from uav_bridge.mission_items import Mission, build_mission
 from uav_bridge.naming import about_vehicle, without_vehicle
 from uav_bridge.old_progress import old_current, read_old_current
 from uav_bridge.peers import RETIRED
-from uav_bridge.takeover import DivertUnanswered, LandedMeanwhile, take_over
+from uav_bridge.takeover import DivertUnanswered, LandedMeanwhile, take_over, transient
 
 __all__ = ["FlightMixin"]
 
@@ -346,14 +348,26 @@ class FlightMixin:
             back = [k for k in (task, queued) if k is not None]
             self.task = self.next_task = None
             self.flight = None
-            if isinstance(exc, ArmError) and not self.vehicle.telemetry.airborne:
+            on_ground = not self.vehicle.telemetry.airborne
+            if isinstance(exc, ArmError) and on_ground:
                 # Pre-arm checks that have not passed yet: shown, and tried again.
                 reason = without_vehicle(self.id, str(exc))
                 self._log(f"not ready to fly ({reason}); task(s) {back} handed back; will retry")
-                self.state = "idle"
-                self._retry_at = time.monotonic() + ARM_RETRY_S
-                self._idle_version = self._idle_nothing = None
-                self._publish()
+                self._retry_later(ARM_RETRY_S)
+                return
+            flying = in_flight or queued is not None or not on_ground
+            if not flying and transient(exc) and self.upload_failures < UPLOAD_TRIES - 1:
+                # A transfer that died on a busy link (PX4 gives up after 5 s of its
+                # clock without an item, 1 s of ours at 5x, and says only "Operation
+                # timeout"): nothing flies on the ground, so it is tried again rather
+                # than the vehicle retired (seen in CI on PX4 SITL under load).
+                self.upload_failures += 1
+                reason = without_vehicle(self.id, str(exc))
+                self._log(
+                    f"upload failed ({reason}); task(s) {back} handed back; will retry "
+                    f"({self.upload_failures} of {UPLOAD_TRIES - 1})"
+                )
+                self._retry_later(UPLOAD_RETRY_S)
                 return
             self.rejections.append(about_vehicle(self.id, str(exc)))
             refusal = without_vehicle(self.id, str(exc))
@@ -365,6 +379,7 @@ class FlightMixin:
                     self.vehicle.return_to_launch()
             return
         self._record("mission_uploaded", task=task, ok=True, upload_s=report.upload_s)
+        self.upload_failures = 0
         self._upload_s.append(report.upload_s)
         self.point_to_ack_ms.append((report.acked - trigger) * 1e3)
         if after_release and task is not None:
@@ -383,6 +398,14 @@ class FlightMixin:
             self.lead_decisions += 1
             if race is not None:
                 self._deliver_raced(old, race, now)
+
+    def _retry_later(self, wait_s: float) -> None:
+        """Idle at the depot, its task(s) handed back, until `wait_s` wall seconds
+        have passed (then decided for afresh)."""
+        self.state = "idle"
+        self._retry_at = time.monotonic() + wait_s
+        self._idle_version = self._idle_nothing = None
+        self._publish()
 
     def _landed_instead(self, old: _Flight | None, task, queued) -> None:
         """The vehicle landed before the new mission could take over

@@ -45,11 +45,16 @@ from dataclasses import dataclass
 
 from pymavlink.dialects.v20 import ardupilotmega as mavlink
 
+from uav_bridge.mission_errors import (
+    MissionCancelledError,
+    MissionGenericError,
+    MissionVerifyError,
+)
 from uav_bridge.mission_items import FIRST_NON_NAV_COMMAND, Mission
 from uav_bridge.old_progress import read_old_current
 from uav_bridge.vehicle import CommandError, UploadReport
 
-__all__ = ["DivertUnanswered", "LandedMeanwhile", "TakeoverReport", "take_over"]
+__all__ = ["DivertUnanswered", "LandedMeanwhile", "TakeoverReport", "take_over", "transient"]
 
 #: Wall seconds to wait for MISSION_CURRENT to show the item set as current.
 CURRENT_TIMEOUT_S = 3.0
@@ -157,6 +162,24 @@ def _landed_meanwhile(vehicle) -> bool:
             return not t.armed  # the heartbeat's own word, fresh
         time.sleep(0.02)
     return False
+
+
+def transient(exc: BaseException) -> bool:
+    """Whether a failed :func:`take_over` may succeed when tried again as it was.
+
+    True for what a busy or lossy link does: no answer in time (the bridge's
+    timeouts), a transfer the vehicle gave up or cancelled (PX4 answers an item
+    after its own timeout with MAV_MISSION_ERROR, ArduPilot cancels), a
+    read-back that differs (an upload the vehicle dropped half-way) and a
+    command answered MAV_RESULT_TEMPORARILY_REJECTED. False for a refusal
+    that would come again: an item or count the vehicle does not take, uploads
+    denied, a command refused or a mission the bridge's own check rejects.
+    """
+    if isinstance(exc, TimeoutError | MissionGenericError | MissionCancelledError):
+        return True
+    if isinstance(exc, MissionVerifyError):
+        return True
+    return isinstance(exc, CommandError) and exc.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
 
 def _takes_off(mission: Mission) -> bool:
