@@ -564,13 +564,17 @@ def _stall_an_upload(url: str, sysid: int, items: list[MissionItem], wait_s: flo
         gcs.close()
 
 
-def test_an_upload_whose_answers_are_lost_is_given_up_as_the_autopilot_does(backend):
+@pytest.mark.parametrize("autopilot", AUTOPILOTS)
+def test_an_upload_whose_answers_are_lost_is_given_up_as_the_autopilot_does(request, autopilot):
     # Seen in CI on PX4 SITL under load: an upload stalled, PX4 said "Operation
     # timeout" and nothing else, and answered the next item with MAV_MISSION_ERROR
     # ("IGN MISSION_ITEM: No transfer"). PX4 gives up 5 s of its clock after the
     # last message from the uploader, silently; ArduPilot 8 s after the last item,
     # with OPERATION_CANCELLED (MissionItemProtocol::update). The stub gave PX4
-    # ArduPilot's ACK. Either way the vehicle then takes the next upload.
+    # ArduPilot's ACK. Either way the vehicle then takes the next upload. The stub
+    # is held to the same in tests/test_stub_mission_protocol.py (its give-up is in
+    # wall seconds, 5 and 8, which here would be spent on the SITL worker).
+    backend = request.getfixturevalue(f"sitl_{autopilot}")
     vehicle = backend.vehicle
     mission = build_mission(_targets(3), autopilot=backend.autopilot, depot=DEPOT)
     requests, acks, texts, late = _stall_an_upload(

@@ -203,6 +203,24 @@ def test_abandoned_upload_is_re_requested_then_given_up_silently_and_old_mission
     _same(c.download(), old)
 
 
+def test_abandoned_upload_on_ardupilot_is_cancelled_with_its_text(ardupilot):
+    # As ArduPilot (MissionItemProtocol::update), held to SITL in
+    # tests/test_sitl_mission.py: 8 s after the last item, OPERATION_CANCELLED and
+    # "Mission upload timeout"; an item after it gets MAV_MISSION_ERROR.
+    swarm, c = ardupilot
+    c.mav.mission_count_send(1, 1, 3, 0)
+    assert c.recv("MISSION_REQUEST").seq == 0
+    c.send_item(0, takeoff())
+    t0 = time.monotonic()
+    ack = c.recv("MISSION_ACK", 12)
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_OPERATION_CANCELLED
+    assert 7.0 <= time.monotonic() - t0 <= 9.5
+    assert "Mission upload timeout" in swarm.vehicle(1).statustexts()
+    c.send_item(1, waypoint(*offset(*HOME, 100.0, 50.0)))
+    ack = c.recv("MISSION_ACK")
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ERROR
+
+
 def test_duplicates_and_out_of_order_items_are_dropped_the_upload_goes_on(px4, ardupilot):
     for (_swarm, c), nack in ((px4, None), (ardupilot, mavlink.MAV_MISSION_INVALID_SEQUENCE)):
         items = _mission(4)
