@@ -89,6 +89,13 @@ class PlusParams:
         Fleet load above which a robot with a :class:`allocator.sortie_mode.SortieBook`
         flies whole sorties of it (:func:`allocator.sortie_mode.decide_sortie`)
         instead of matching (inf: never). Without a book, `fallback_load` applies.
+    sortie_by_deadline : bool, default True
+        Compare `sortie_load` with the fleet's load by deadline too
+        (:func:`_demand_load`: the tasks due by a deadline over the deliveries
+        the fleet can make by then, at the worst deadline): a fleet that can serve
+        its tasks by the end of the mission but not those due by minute 180 is
+        overloaded until then. On the tuned cases it wins one (villages seed 3
+        with 5 robots, 0.855 to 0.880) and loses none.
     sortie_neighbours : int, default 20
         Nearest tasks each task may be joined with when the book is cut
         (:func:`allocator.sorties.savings_sorties`).
@@ -113,6 +120,7 @@ class PlusParams:
     fallback_load: float = 1.6
     backward_schedule: bool = True
     sortie_load: float = 1.0
+    sortie_by_deadline: bool = True
     sortie_neighbours: int = 20
     sortie_deadline_weight: float = 0.03
 
@@ -121,11 +129,9 @@ class PlusParams:
         # or a flag belongs must be named, not fail inside numpy
         for f in fields(self):
             v = getattr(self, f.name)
-            if f.name == "backward_schedule":
+            if f.name in ("backward_schedule", "sortie_by_deadline"):
                 if not isinstance(v, (bool, np.bool_)):
-                    raise ValueError(
-                        f"PlusParams.backward_schedule is {v!r}; it must be true or false"
-                    )
+                    raise ValueError(f"PlusParams.{f.name} is {v!r}; it must be true or false")
             elif not (
                 (v is None and f.default is None)
                 or (isinstance(v, Real) and not isinstance(v, bool))
@@ -310,6 +316,37 @@ def _load(
     per_kit = 2.0 * float(d0.mean()) / _sortie_kits(robots, q) + between
     deliverable = float((left * robots.speed).sum()) / max(per_kit, 1e-9)
     return len(tasks) / max(deliverable, 1e-9)
+
+
+def _demand_load(
+    robots: Robots,
+    tasks: Tasks,
+    d0: np.ndarray,
+    now: float,
+    q: PlusParams,
+    between: float,
+) -> float:
+    """The fleet's load by deadline: the largest, over the open tasks' deadlines t,
+    of the tasks due by t over the deliveries the fleet can make by t (the
+    processor-demand bound, Baruah et al., 1990), among the t by which every
+    robot can fly a whole sortie. A load of 0.9 with half the tasks due in the
+    first third of the mission is an overload until then."""
+    horizon = _horizon(tasks, q)
+    t = np.sort(np.minimum(tasks.deadline, horizon))
+    free = np.maximum(robots.free_time, now)
+    order = np.argsort(free)
+    fs, vs = free[order], robots.speed[order]
+    cv, cvf = np.cumsum(vs), np.cumsum(vs * fs)
+    k = np.searchsorted(fs, t, side="right")
+    flight = np.where(k > 0, t * cv[k - 1] - cvf[k - 1], 0.0)
+    kits = _sortie_kits(robots, q)
+    per_kit = 2.0 * float(d0.mean()) / kits + between
+    deliverable = flight / max(per_kit, 1e-9)
+    ok = deliverable >= robots.ids.size * kits
+    if not ok.any():
+        return 0.0
+    due = np.arange(1, t.size + 1, dtype=float)
+    return float((due[ok] / deliverable[ok]).max())
 
 
 def _leave(book: SortieBook | None) -> None:
@@ -522,7 +559,11 @@ def decide_plus(
     # the bound without the flight between victims settles a far overloaded fleet
     # without the spacing's nearest-neighbour search
     low = _load(robots, tasks, d0, now, q, between=0.0)
-    if sorties and low > q.sortie_load and book.holds(tasks):
+    low_due = low
+    if sorties and q.sortie_by_deadline and low <= q.sortie_load:
+        # (a sort of the deadlines: 0.04 ms at 1000 tasks)
+        low_due = _demand_load(robots, tasks, d0, now, q, between=0.0)
+    if sorties and low_due > q.sortie_load and book.holds(tasks):
         return decide_sortie(robot_id, robots, tasks, p, book, horizon=_horizon(tasks, q))
     if low > q.fallback_load:
         _leave(book)
@@ -536,7 +577,10 @@ def decide_plus(
     if g is None:
         between = _between(tasks, q)
         load = _load(robots, tasks, d0, now, q, between=between)
-        if sorties and load > q.sortie_load and book.holds(tasks):
+        by_due = load
+        if sorties and q.sortie_by_deadline and load <= q.sortie_load:
+            by_due = _demand_load(robots, tasks, d0, now, q, between)
+        if sorties and by_due > q.sortie_load and book.holds(tasks):
             return decide_sortie(robot_id, robots, tasks, p, book, horizon=_horizon(tasks, q))
         _leave(book)
         if load > q.fallback_load:

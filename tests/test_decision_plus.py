@@ -176,6 +176,7 @@ def test_bad_option_is_a_one_line_error(capsys):
         ("alpha=null", "PlusParams.alpha is None; it must be a number"),
         ("urgency=true", "PlusParams.urgency is True; it must be a number"),
         ("backward_schedule=maybe", "PlusParams.backward_schedule is 'maybe'; it must be true"),
+        ("sortie_by_deadline=1", "PlusParams.sortie_by_deadline is 1; it must be true or false"),
         ("sortie_load=-1", "PlusParams.sortie_load is -1; it must be >= 0 (inf: never)"),
         ("sortie_neighbours=2.5", "PlusParams.sortie_neighbours is 2.5; it must be a whole"),
         ("sortie_deadline_weight=nope", "PlusParams.sortie_deadline_weight is 'nope'"),

@@ -273,3 +273,61 @@ def test_a_long_sortie_too_late_as_a_whole_is_flown_cut_short():
     d = decide_sortie(0, _robots(1, payload=12), tasks, P, book, horizon=300.0)
     flown = sorted([d.task_id, *book.plan])
     assert flown in (list(range(100, 105)), list(range(107, 112)))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    st.integers(1, 5),
+    st.integers(1, 40),
+    st.integers(0, 10_000),
+    st.floats(0.0, 2.0),
+)
+def test_the_load_by_deadline_is_the_worst_deadline_s_tasks_over_the_deliveries_by_then(
+    m, n, seed, between
+):
+    from allocator.decision_plus import _demand_load, _sortie_kits
+
+    rng = np.random.default_rng(seed)
+    robots = Robots(
+        rng.uniform(-5, 5, (m, 2)),
+        rng.uniform(0, 100, m),
+        np.full(m, 140.0),
+        rng.integers(1, 6, m),
+        rng.uniform(0.3, 1.0, m),
+        DEPOT,
+    )
+    tasks = Tasks(rng.uniform(-8, 8, (n, 2)), rng.uniform(1, 400, n), np.arange(n))
+    now = float(robots.free_time.min())
+    q = PlusParams(horizon=300.0)
+    d0 = np.hypot(*tasks.position.T)
+    got = _demand_load(robots, tasks, d0, now, q, between)
+    # brute force over every deadline, each robot's flight until then
+    kits = _sortie_kits(robots, q)
+    per_kit = 2.0 * d0.mean() / kits + between
+    want = 0.0
+    for t in np.minimum(tasks.deadline, 300.0):
+        flight = sum(
+            v * max(t - max(f, now), 0.0)
+            for f, v in zip(robots.free_time, robots.speed, strict=True)
+        )
+        deliverable = flight / per_kit
+        if deliverable >= m * kits:
+            due = int((np.minimum(tasks.deadline, 300.0) <= t).sum())
+            want = max(want, due / deliverable)
+    assert got == pytest.approx(want, rel=1e-9, abs=1e-12)
+
+
+def test_a_fleet_able_to_serve_all_by_the_end_but_not_by_an_early_deadline_flies_sorties():
+    # ten victims 2 km out, all due at minute 7: over the whole mission one robot
+    # could serve 250, but by minute 7 only six (4.7 km of flight at 0.8 km a kit)
+    tasks = Tasks(
+        np.c_[np.full(10, 2.0), np.linspace(-0.4, 0.4, 10)], np.full(10, 7.0), np.arange(10)
+    )
+    q = PlusParams(horizon=300.0, capacity=5.0)
+    by_due = decide_plus(0, _robots(1), tasks, P, q, book=_book(tasks))
+    assert by_due.reason is Reason.SORTIE
+    by_end = decide_plus(
+        0, _robots(1), tasks, P, PlusParams(horizon=300.0, capacity=5.0, sortie_by_deadline=False),
+        book=_book(tasks),
+    )  # fmt: skip
+    assert by_end.reason is not Reason.SORTIE
