@@ -466,7 +466,9 @@ def decide_plus(
        village cut off first whole; when the schedule does not fit, nothing changes.
 
     5. *Whole sorties under overload.* With a `book` and the fleet's load above
-       ``sortie_load``, the robot no longer matches victims one at a time: it flies
+       ``sortie_load`` (over the mission, or by its worst deadline with
+       ``sortie_by_deadline``: :func:`_demand_load`, the processor-demand bound of
+       Baruah et al., 1990), the robot no longer matches victims one at a time: it flies
        whole sorties of the mission's savings decomposition (Clarke & Wright, 1964;
        :func:`allocator.sorties.savings_sorties`), leaving those too costly per kit
        for the fleet's remaining flight and flying the one due first of the rest

@@ -265,15 +265,16 @@ def _add_simulate(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--method",
         choices=sorted(METHODS),
-        default="dec",
-        help="dec: Dec-MRTA (maximum weight matching); dec-plus: Dec-MRTA's matching with "
-        "sortie-aware incentives and deadline urgency gated by the fleet's load, and whole "
+        default="dec-plus",
+        help="dec: Dec-MRTA (maximum weight matching), the paper's method; "
+        "dec-plus: Dec-MRTA's matching with sortie-aware incentives and deadline urgency "
+        "gated by the fleet's load, and whole "
         "shared sorties when the fleet is overloaded (options: --method-option urgency=4, "
         "sortie_load=inf (no sorties) etc., allocator.decision_plus.PlusParams); "
         "rnd: RND-Feas (random feasible task); "
         "ilp: the paper's centralized ILP (HiGHS; small cases; --method-option time_limit=S); "
         "vrp: OR-Tools multi-trip routing (--method-option time_limit=S, 60 if not given) "
-        "(default: dec)",
+        "(default: dec-plus)",
     )
     p.add_argument(
         "--method-option",

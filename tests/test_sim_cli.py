@@ -36,7 +36,8 @@ def _json(capsys, argv):
 def test_generated_json_has_every_metric_and_routes(capsys):
     out = _json(capsys, ["simulate", "--generate", "80", "--robots", "6", "--seed", "3", "--json"])
     assert KEYS <= set(out)
-    assert out["method"] == "dec" and out["robots"] == 6 and out["seed"] == 3
+    # dec-plus is the default (issue 12); dec, the paper's, is --method dec
+    assert out["method"] == "dec-plus" and out["robots"] == 6 and out["seed"] == 3
     assert out["tasks_total"] == 80 and len(out["routes"]) == 6
     done = sum(s["delivered"] for route in out["routes"] for s in route)
     assert done == out["tasks_done"] and out["conflicts"] == 0
@@ -167,7 +168,8 @@ def test_robots_are_numbered_from_1_as_vehicles_are(capsys):
 
 def test_method_options_reach_the_constructor(capsys):
     assert main(["simulate", "--generate", "10", "--robots", "2", "--method-option", "x=1"]) == 2
-    assert "method 'dec': bad option" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "method 'dec-plus': bad option" in err and "unexpected keyword argument 'x'" in err
     with pytest.raises(SystemExit) as exc:
         main(["simulate", "--generate", "10", "--robots", "2", "--method-option", "=1"])
     assert exc.value.code == 2

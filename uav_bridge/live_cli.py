@@ -473,9 +473,10 @@ def add_method_option(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--method",
         choices=[m for m in sorted(METHODS) if m in ("dec", "dec-plus", "rnd")],
-        default="dec",
+        default="dec-plus",
         help="dec: Dec-MRTA (the paper); dec-plus: Dec-MRTA with load-gated deadline urgency "
-        "(see README); rnd: random feasible task (default: dec)",
+        "and whole shared sorties when the fleet is overloaded (see README); "
+        "rnd: random feasible task (default: dec-plus)",
     )
 
 
