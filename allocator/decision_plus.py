@@ -563,7 +563,7 @@ def decide_plus(
     low = _load(robots, tasks, d0, now, q, between=0.0)
     low_due = low
     if sorties and q.sortie_by_deadline and low <= q.sortie_load:
-        # (a sort of the deadlines: 0.04 ms at 1000 tasks)
+        # (sorting the deadlines: 34 us at 100 x 1000, a sixteenth of a decision)
         low_due = _demand_load(robots, tasks, d0, now, q, between=0.0)
     if sorties and low_due > q.sortie_load and book.holds(tasks):
         return decide_sortie(robot_id, robots, tasks, p, book, horizon=_horizon(tasks, q))

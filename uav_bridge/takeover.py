@@ -175,9 +175,8 @@ def transient(exc: BaseException) -> bool:
     that would come again: an item or count the vehicle does not take, uploads
     denied, a command refused or a mission the bridge's own check rejects.
     """
-    if isinstance(exc, TimeoutError | MissionGenericError | MissionCancelledError):
-        return True
-    if isinstance(exc, MissionVerifyError):
+    link = TimeoutError | MissionGenericError | MissionCancelledError | MissionVerifyError
+    if isinstance(exc, link):
         return True
     return isinstance(exc, CommandError) and exc.result == mavlink.MAV_RESULT_TEMPORARILY_REJECTED
 
