@@ -109,7 +109,9 @@ def decide_sortie(
     """The sortie-mode decision of one robot with at least one feasible task.
 
     At the depot the robot starts a sortie of its book. Of the whole sorties (every
-    victim still open, and feasible for it by Eq. (1)'s edge test) it keeps
+    victim still open: none claimed or served by a peer), with their victims
+    feasible for it by Eq. (1)'s edge test (a victim nobody reaches in time does
+    not hold its sortie-mates back), it keeps
     those whose flight per kit the fleet can afford: sorted by that cost, the
     sorties up to where their flight adds up to the fleet's remaining flight
     (each robot's speed times the time to `horizon`). Of those it flies the one
@@ -192,10 +194,13 @@ def _start_sortie(
     kits = int(robots.payload[r])
     groups: dict[int, list[list[int]]] = {}
     for sortie in book.sorties:
-        members = [where[t] for t in sortie.tolist() if t in where and feasible[where[t]]]
-        # a sortie a peer has begun (or that is too late in part) is left to it
-        if members and len(members) == sortie.size:
-            members = members[:kits]
+        present = [where[t] for t in sortie.tolist() if t in where]
+        # a sortie a peer has begun is left to it; one with a victim this robot
+        # cannot reach in time is still whole (nobody has that victim)
+        if len(present) != sortie.size:
+            continue
+        members = [i for i in present if feasible[i]][:kits]
+        if members:
             groups.setdefault(len(members), []).append(members)
     flights, km = [], []
     for size in sorted(groups):

@@ -60,6 +60,20 @@ def test_the_sortie_due_first_is_flown_when_the_fleet_can_afford_both():
     assert book.picks == 1
 
 
+def test_a_victim_nobody_reaches_in_time_does_not_hold_its_sortie_back():
+    # the far cluster is due first, and one of its victims at minute 5, which no
+    # robot 9 km out reaches (13.5 min): its four sortie-mates are still flown first.
+    # Seen on edge seed 2 with 5 robots: two sorties of urgent victims were never
+    # started for one victim each that could not be saved, and all ten were lost.
+    tasks = _two_clusters(near_due=300.0, far_due=200.0)
+    tasks = Tasks(tasks.position, np.r_[tasks.deadline[:5], 5.0, tasks.deadline[6:]], tasks.ids)
+    book = _book(tasks)
+    assert sorted(sorted(s.tolist()) for s in book.sorties)[1] == list(range(105, 110))
+    d = decide_sortie(0, _robots(1), tasks, P, book, horizon=300.0)
+    assert d.reason is Reason.SORTIE and 106 <= d.task_id < 110
+    assert sorted([d.task_id, *book.plan]) == list(range(106, 110))
+
+
 def test_a_sortie_the_fleet_cannot_afford_is_left_however_urgent():
     # sorties of about 4.6, 8.6 and 18.6 km (2 km east, 4 km north, 9 km west); one
     # robot with 15 minutes left flies 10 km: the first two are what the fleet can
