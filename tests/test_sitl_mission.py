@@ -467,16 +467,22 @@ def test_arducopter_keeps_its_index_through_a_shorter_upload(kind, request):
     assert vehicle.drops.insane == insane
 
 
-def _abandon_an_upload(url: str, sysid: int, items: list[MissionItem]) -> None:
-    """A ground station with the bridge's ids that starts an upload, sends one item
-    and dies (an ``mrta agent`` killed mid-upload, on the same link)."""
+def _as_the_bridge(url: str):
+    """A pymavlink connection with the bridge's system and component ids: to the
+    vehicle, a ground station the bridge's transfers could be talking to."""
     from pymavlink import mavutil
 
     from uav_bridge.connection import GCS_COMPONENT_ID, GCS_SYSTEM_ID
 
-    gcs = mavutil.mavlink_connection(
+    return mavutil.mavlink_connection(
         url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="ardupilotmega"
     )
+
+
+def _abandon_an_upload(url: str, sysid: int, items: list[MissionItem]) -> None:
+    """A ground station with the bridge's ids that starts an upload, sends one item
+    and dies (an ``mrta agent`` killed mid-upload, on the same link)."""
+    gcs = _as_the_bridge(url)
     try:
         gcs.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         deadline = time.monotonic() + 10.0
@@ -514,13 +520,7 @@ def _stall_an_upload(url: str, sysid: int, items: list[MissionItem], wait_s: flo
     uploader whose answers are all lost) until the vehicle gives up; then send
     item 1 as an uploader's re-send would. Returns (requests, acks, texts, the
     ACK of that late item)."""
-    from pymavlink import mavutil
-
-    from uav_bridge.connection import GCS_COMPONENT_ID, GCS_SYSTEM_ID
-
-    gcs = mavutil.mavlink_connection(
-        url, source_system=GCS_SYSTEM_ID, source_component=GCS_COMPONENT_ID, dialect="ardupilotmega"
-    )
+    gcs = _as_the_bridge(url)
     requests: list[int] = []
     acks: list[int] = []
     texts: list[str] = []
