@@ -136,8 +136,12 @@ def test_a_page_that_goes_away_or_stalls_disturbs_nothing():
         for _ in range(1000):
             server.wake()
         assert time.perf_counter() - t0 < 0.1
-        time.sleep(0.5)
-        assert source.calls - before >= 5  # the pushes went on
+        # the pushes went on: 5 ticks of 0.05 s, given up to 2 s (a clean-clone CI
+        # beside the SITL tests made 4 in a fixed 0.5 s)
+        deadline = time.monotonic() + 2.0
+        while source.calls - before < 5 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert source.calls - before >= 5
         assert _events(server, 0.4)  # and a new page is served
         deadline = time.monotonic() + 3.0
         while server.clients > 1 and time.monotonic() < deadline:
